@@ -1,0 +1,110 @@
+# ctendo: `make demo` runs the whole pipeline on the default phantom; `make test` the tests.
+# Each stage's target is a real output file, so make re-runs only what changed.
+SHELL := bash
+.SHELLFLAGS := -eu -o pipefail -c
+.DELETE_ON_ERROR:
+.DEFAULT_GOAL := help
+
+PYTHON ?= python3
+VENV ?= .venv
+BIN := $(VENV)/bin
+STAMP := $(VENV)/.stamp-install
+CTENDO := $(BIN)/ctendo
+SEED ?= 0
+
+.PHONY: help install demo test bench experiment clean
+
+help:
+	@echo "make demo        install, run the pipeline on the default phantom into out/demo/"
+	@echo "make test        install, run the test suite"
+	@echo "make bench       install, run benchmarks/ (figures and ratios)"
+	@echo "make experiment  the paper's protocol (5 trials) into out/experiment/"
+	@echo "make clean       remove out/ (keeps .venv)"
+
+# ---------------------------------------------------------------- installation (stamped)
+# System libraries: open3d needs libusb-1.0 at import time.
+$(VENV)/.stamp-system:
+	@if ! ldconfig -p 2>/dev/null | grep -q 'libusb-1.0.so.0'; then \
+	  echo "installing system library libusb-1.0-0"; \
+	  SUDO=""; [ "$$(id -u)" = 0 ] || SUDO=sudo; \
+	  $$SUDO apt-get update -qq && DEBIAN_FRONTEND=noninteractive $$SUDO apt-get install -y -qq libusb-1.0-0 >/dev/null; \
+	fi
+	@mkdir -p $(VENV) && touch $@
+
+# torch is several GB of wheels: installed once per .venv, never again on pyproject edits.
+$(VENV)/.stamp-torch: $(VENV)/.stamp-system
+	@test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
+	$(BIN)/python -m pip install -q --upgrade pip
+	$(BIN)/python -m pip install -q "torch>=2.2"
+	@touch $@
+
+$(STAMP): pyproject.toml $(VENV)/.stamp-torch
+	$(BIN)/python -m pip install -q -e '.[test]'
+	@touch $@
+
+install: $(STAMP)
+
+# ---------------------------------------------------------------- tests and benchmarks
+test: $(STAMP)
+	$(BIN)/python -m pytest tests
+
+bench: $(STAMP)
+	@for b in benchmarks/bench_*.py; do echo "== $$b"; $(BIN)/python $$b; done
+
+# ---------------------------------------------------------------- the demo pipeline
+DEMO := out/demo
+PH := $(DEMO)/phantom
+SEG := $(DEMO)/segment
+PLN := $(DEMO)/plan
+REG := $(DEMO)/register
+CAL := $(DEMO)/calib
+XR := $(DEMO)/xray
+RUN := $(DEMO)/run
+REP := $(DEMO)/report
+
+$(PH)/phantom.json $(PH)/landmarks.mrk.json $(PH)/truth.npz &: configs/phantom.toml | $(STAMP)
+	$(CTENDO) phantom --seed $(SEED) --out-dir $(PH)
+
+$(SEG)/cavity.npz $(SEG)/segment.json &: $(PH)/phantom.json $(PH)/landmarks.mrk.json configs/segment.toml | $(STAMP)
+	$(CTENDO) segment-ct $(PH)/ct --landmarks $(PH)/landmarks.mrk.json --out-dir $(SEG)
+
+$(PLN)/path.json: $(SEG)/cavity.npz $(PH)/landmarks.mrk.json configs/plan.toml configs/endoscope.toml | $(STAMP)
+	$(CTENDO) plan $(SEG)/cavity.npz --landmarks $(PH)/landmarks.mrk.json --seed $(SEED) --out $@
+
+$(REG)/markers.json: $(PLN)/path.json configs/setup.toml | $(STAMP)
+	$(CTENDO) simulate markers --path $(PLN)/path.json --seed $(SEED) --out $@
+
+$(REG)/frames.json: $(REG)/markers.json | $(STAMP)
+	$(CTENDO) register $(REG)/markers.json --out-dir $(REG)
+
+$(CAL)/calib-data.npz: configs/endoscope.toml | $(STAMP)
+	$(CTENDO) simulate calib-data --seed $(SEED) --out $@
+
+$(CAL)/calibration.json: $(CAL)/calib-data.npz | $(STAMP)
+	$(CTENDO) calibrate $(CAL)/calib-data.npz --out $@
+
+$(CAL)/image-points.json: $(PLN)/path.json configs/setup.toml | $(STAMP)
+	$(CTENDO) simulate image-points --path $(PLN)/path.json --seed $(SEED) --out $@
+
+$(CAL)/image_map.json: $(CAL)/image-points.json | $(STAMP)
+	$(CTENDO) calibrate image-map $(CAL)/image-points.json --out $@
+
+$(XR)/frames.npz: $(PH)/phantom.json $(PLN)/path.json configs/setup.toml | $(STAMP)
+	$(CTENDO) simulate xray --ct $(PH)/ct --path $(PLN)/path.json --n-frames 8 --seed $(SEED) --out-dir $(XR)
+
+$(XR)/tips.json: $(XR)/frames.npz | $(STAMP)
+	$(CTENDO) detect-tip $(XR)/frames.npz --out $@ --overlays $(XR)/overlays
+
+$(RUN)/run.npz $(RUN)/run.json &: $(PLN)/path.json $(SEG)/cavity.npz $(REG)/frames.json $(CAL)/calibration.json $(CAL)/image_map.json configs/control.toml | $(STAMP)
+	$(CTENDO) run-control --path $(PLN)/path.json --cavity $(SEG)/cavity.npz --ct $(PH)/ct \
+	  --frames $(REG)/frames.json --calibration $(CAL)/calibration.json --image-map $(CAL)/image_map.json \
+	  --seed $(SEED) --out-dir $(RUN)
+
+$(REP)/report.md: $(RUN)/run.npz $(PLN)/path.json $(CAL)/calibration.json $(XR)/tips.json | $(STAMP)
+	$(CTENDO) evaluate $(RUN)/run.npz --path $(PLN)/path.json --calibration $(CAL)/calibration.json --out-dir $(REP)
+
+demo: $(REP)/report.md
+	@echo "demo done: report at $(REP)/report.md (all outputs in $(DEMO)/)"
+
+clean:
+	rm -rf out

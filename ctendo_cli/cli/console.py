@@ -1,0 +1,61 @@
+"""Terminal output shared by the commands: notes and progress on stderr, results on stdout."""
+
+from __future__ import annotations
+
+import sys
+from contextlib import contextmanager
+from typing import Iterable, Iterator, TypeVar
+
+from rich.console import Console
+
+T = TypeVar("T")
+
+_err = Console(stderr=True, highlight=False)
+_quiet = False
+
+
+def set_quiet(quiet: bool) -> None:
+    global _quiet
+    _quiet = bool(quiet)
+
+
+def is_quiet() -> bool:
+    return _quiet
+
+
+def note(message: str) -> None:
+    """A human-readable line on stderr (suppressed by --quiet)."""
+    if not _quiet:
+        _err.print(message, markup=False)
+
+
+def warn(message: str) -> None:
+    """A warning on stderr, shown even with --quiet."""
+    _err.print(f"warning: {message}", markup=False, style="yellow")
+
+
+def result(text: str) -> None:
+    """Machine-readable output on stdout (e.g. the path of a report)."""
+    sys.stdout.write(text.rstrip("\n") + "\n")
+    sys.stdout.flush()
+
+
+def track(items: Iterable[T], description: str, *, total: int | None = None) -> Iterator[T]:
+    """Iterate with a progress bar on stderr (none with --quiet or when stderr is no terminal)."""
+    if _quiet or not _err.is_terminal:
+        yield from items
+        return
+    from rich.progress import track as rich_track
+
+    yield from rich_track(items, description=description, total=total, console=_err,
+                          transient=True)
+
+
+@contextmanager
+def status(message: str) -> Iterator[None]:
+    """A spinner on stderr for one long step."""
+    if _quiet or not _err.is_terminal:
+        yield
+        return
+    with _err.status(message):
+        yield

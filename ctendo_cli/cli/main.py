@@ -1,0 +1,50 @@
+"""Entry point of the ``ctendo`` console script.
+
+Importing a command module registers its commands on :data:`ctendo_cli.cli.app.app`; the
+order below is the order of the pipeline in ``ctendo --help``. Exit codes: 0 ok, 1 bad data
+or a failed stage (one line on stderr naming the file and the problem), 2 usage.
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+
+from ctendo_cli.cli.app import app
+from ctendo_cli.errors import CtendoError
+
+# Registration order = order in --help.
+from ctendo_cli.cli import phantom as _phantom  # noqa: F401,E402
+from ctendo_cli.cli import segment as _segment  # noqa: F401,E402
+from ctendo_cli.cli import plan as _plan  # noqa: F401,E402
+from ctendo_cli.cli import register as _register  # noqa: F401,E402
+from ctendo_cli.cli import calibrate as _calibrate  # noqa: F401,E402
+from ctendo_cli.cli import detect as _detect  # noqa: F401,E402
+from ctendo_cli.cli import control as _control  # noqa: F401,E402
+from ctendo_cli.cli import evaluate as _evaluate  # noqa: F401,E402
+
+
+def run(argv: list[str] | None = None) -> None:
+    """Run the CLI; turn :class:`CtendoError` and missing files into exit 1 with one line."""
+    code = 0
+    try:
+        app(args=argv, prog_name="ctendo")
+    except SystemExit as exc:
+        code = exc.code if isinstance(exc.code, int) else (0 if exc.code is None else 1)
+    except CtendoError as exc:
+        print(f"ctendo: error: {exc}", file=sys.stderr)
+        code = 1
+    except (FileNotFoundError, IsADirectoryError, PermissionError) as exc:
+        print(f"ctendo: error: {exc.filename}: {exc.strerror}", file=sys.stderr)
+        code = 1
+    sys.stdout.flush()
+    sys.stderr.flush()
+    if "ompl" in sys.modules:
+        # nanobind (OMPL's bindings) prints "leaked instance" warnings during interpreter
+        # teardown; they are noise for users, so skip the teardown once output is flushed.
+        os._exit(code)
+    sys.exit(code)
+
+
+if __name__ == "__main__":
+    run()

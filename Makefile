@@ -74,8 +74,8 @@ $(PLN)/path.json: $(SEG)/cavity.npz $(PH)/landmarks.mrk.json configs/plan.toml c
 $(REG)/markers.json: $(PLN)/path.json configs/setup.toml | $(STAMP)
 	$(CTENDO) simulate markers --path $(PLN)/path.json --seed $(SEED) --out $@
 
-$(REG)/frames.json: $(REG)/markers.json | $(STAMP)
-	$(CTENDO) register $(REG)/markers.json --out-dir $(REG)
+$(REG)/frames.json: $(REG)/markers.json $(PLN)/path.json | $(STAMP)
+	$(CTENDO) register $(REG)/markers.json --path $(PLN)/path.json --out-dir $(REG)
 
 $(CAL)/calib-data.npz: configs/endoscope.toml | $(STAMP)
 	$(CTENDO) simulate calib-data --seed $(SEED) --out $@
@@ -108,3 +108,8 @@ demo: $(REP)/report.md
 
 clean:
 	rm -rf out
+
+# >>> experiment (owned by the evaluation stage: the paper's protocol, 5 trials)
+experiment:
+	@echo "make experiment: not built yet (issue #8)"; exit 1
+# <<< experiment

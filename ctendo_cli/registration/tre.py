@@ -1,0 +1,120 @@
+"""Predicted registration errors: TRE (Fitzpatrick-West-Maurer), FRE, FLE from residuals.
+
+Conventions. FLE is the RMS length of the 3-D localisation error of one marker,
+``FLE^2 = E|e|^2`` (for isotropic Gaussian noise of standard deviation sigma per axis,
+``FLE = sqrt(3) sigma``). TRE and FRE are RMS lengths in the same sense. All mm.
+
+For N markers with equal, isotropic, independent FLE (Fitzpatrick, West & Maurer 1998,
+IEEE TMI 17(5)):
+
+    E[TRE^2(r)] ~= FLE^2 / N * (1 + 1/3 sum_k d_k^2 / f_k^2)        (first order)
+    E[FRE^2]    ~= (1 - 2/N) FLE^2          (FRE^2 = mean of squared residuals)
+
+with d_k the distance of the target r from principal axis k of the marker set and f_k the
+RMS distance of the markers from that axis. :func:`tre_covariance` gives the full (3, 3)
+covariance of the target error to the same first order, for any weights and per-marker FLE;
+with equal weights and FLE its trace is the FWM expression (tested).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ctendo_cli import frames
+
+
+def fwm_tre_sq(body_pts: np.ndarray, targets: np.ndarray, fle_mm: float) -> np.ndarray:
+    """FWM expected squared TRE (mm^2) at targets (M, 3), markers (N, 3), both in the body frame."""
+    P = np.asarray(body_pts, dtype=float)
+    r = np.atleast_2d(np.asarray(targets, dtype=float))
+    c = P.mean(axis=0)
+    X = P - c
+    # Principal axes of the marker set; f_k^2 = mean squared distance of markers from axis k.
+    _, _, Vt = np.linalg.svd(X, full_matrices=False)
+    proj = X @ Vt.T  # (N, 3) coordinates along the axes
+    sq = proj ** 2
+    f_sq = np.array([np.mean(sq.sum(axis=1) - sq[:, k]) for k in range(3)])
+    rp = (r - c) @ Vt.T
+    rsq = rp ** 2
+    d_sq = np.stack([rsq.sum(axis=1) - rsq[:, k] for k in range(3)], axis=1)  # (M, 3)
+    return fle_mm ** 2 / len(P) * (1.0 + np.sum(d_sq / f_sq, axis=1) / 3.0)
+
+
+def tre_covariance(body_pts: np.ndarray, targets: np.ndarray, fle_mm: np.ndarray | float, *,
+                   weights: np.ndarray | None = None) -> np.ndarray:
+    """First-order covariance (M, 3, 3), mm^2, of the mapped target error, body frame.
+
+    Linearises the weighted least-squares fit ``min sum w_i |R p_i + t - q_i|^2`` about the
+    truth: with noise ``e_i`` on the measured markers (isotropic, ``E|e_i|^2 = fle_i^2``),
+    the pose error ``xi = (omega, tau)`` is ``(J^T W J)^-1 J^T W e`` with ``J_i = [-skew(p_i), I]``
+    and the target error ``omega x r + tau``. Frame: the body's (rotate by the registered
+    rotation to express it in the reference frame; the trace is frame independent).
+
+    Parameters
+    ----------
+    body_pts : (N, 3)
+    targets : (M, 3)
+        Target points in the body frame, mm.
+    fle_mm : float or (N,)
+        Per-marker FLE (RMS 3-D length), mm.
+    weights : (N,), optional
+        The weights the registration used.
+    """
+    P = np.asarray(body_pts, dtype=float)
+    r = np.atleast_2d(np.asarray(targets, dtype=float))
+    n = len(P)
+    w = np.ones(n) if weights is None else np.asarray(weights, dtype=float)
+    var = np.broadcast_to(np.asarray(fle_mm, dtype=float) ** 2 / 3.0, (n,))  # per axis
+    c = (w @ P) / w.sum()  # linearise about the weighted centroid (any origin gives the same)
+    J = np.zeros((3 * n, 6))
+    for i, p in enumerate(P - c):
+        J[3 * i:3 * i + 3, :3] = -frames.skew(p)
+        J[3 * i:3 * i + 3, 3:] = np.eye(3)
+    Wd = np.repeat(w, 3)
+    A = J.T @ (J * Wd[:, None])
+    Ainv = np.linalg.inv(A)
+    B = J.T @ (J * (Wd ** 2 * np.repeat(var, 3))[:, None])
+    cov_xi = Ainv @ B @ Ainv  # (6, 6), omega then tau
+    out = np.empty((len(r), 3, 3))
+    for m, x in enumerate(r - c):
+        G = np.hstack([-frames.skew(x), np.eye(3)])  # d(target)/d(omega, tau)
+        out[m] = G @ cov_xi @ G.T
+    return out
+
+
+def expected_fre_rms_mm(n_markers: int, fle_mm: float) -> float:
+    """sqrt(E[FRE^2]) for n markers of equal FLE: ``sqrt(1 - 2/N) FLE`` (3N - 6 degrees of freedom)."""
+    return float(np.sqrt(max(0.0, 1.0 - 2.0 / n_markers)) * fle_mm)
+
+
+def estimate_fle_mm(residuals_mm: list[np.ndarray]) -> tuple[float, int]:
+    """FLE (mm) from the residuals of several independent registrations, pooled.
+
+    Unbiased in FLE^2 to first order: ``FLE^2 = sum |r|^2 / sum (N_b - 2)`` (each body of
+    ``N_b`` markers leaves ``3 N_b - 6`` degrees of freedom out of ``3 N_b`` per-axis
+    residual components). Returns the estimate and the number of degrees of freedom.
+    """
+    ss = sum(float(np.sum(np.asarray(r) ** 2)) for r in residuals_mm)
+    dof = sum(3 * len(r) - 6 for r in residuals_mm)
+    if dof <= 0:
+        return float("nan"), 0
+    return float(np.sqrt(3.0 * ss / dof)), dof
+
+
+# Gauss-Hermite nodes for E|x| of a Gaussian: deterministic, no sampling.
+_GH_X, _GH_W = np.polynomial.hermite_e.hermegauss(24)
+_GH_W = _GH_W / _GH_W.sum()
+
+
+def expected_norm_mm(cov: np.ndarray) -> float:
+    """E|x| (mm) for x ~ N(0, cov), cov (3, 3), by a 24^3-node Gauss-Hermite product rule.
+
+    The FWM formula predicts the RMS ``sqrt(E|x|^2) = sqrt(trace cov)``; the mean length is
+    smaller (by ``sqrt(8 / (3 pi)) = 0.921`` for isotropic errors), so compare Monte-Carlo
+    means with this and Monte-Carlo RMS with the FWM value.
+    """
+    evals = np.clip(np.linalg.eigvalsh(np.asarray(cov, dtype=float)), 0.0, None)
+    s = np.sqrt(evals)
+    x, y, z = np.meshgrid(_GH_X * s[0], _GH_X * s[1], _GH_X * s[2], indexing="ij")
+    wts = _GH_W[:, None, None] * _GH_W[None, :, None] * _GH_W[None, None, :]
+    return float(np.sum(wts * np.sqrt(x * x + y * y + z * z)))

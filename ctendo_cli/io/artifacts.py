@@ -65,7 +65,7 @@ TIPS = Schema("ctendo.tips", 1, "json", ("frames",))
 RUN = Schema("ctendo.run", 1, "npz", ("t_s", "q", "q_dot", "tip_true_base", "tip_measured_base",
                                       "target_base", "min_clearance_mm", "solve_time_s", "status"))
 RUN_SUMMARY = Schema("ctendo.run_summary", 1, "json", ("success",))
-METRICS = Schema("ctendo.metrics", 1, "json", ("trials",))
+METRICS = Schema("ctendo.metrics", 1, "json", ("trials", "summary"))
 
 SCHEMAS: dict[str, Schema] = {
     s.name: s

@@ -126,3 +126,22 @@ def simulate_markers(*, base_from_phantom: np.ndarray, phantom_from_carm: np.nda
                   "transforms": truth, "fle_mm": config.fle_mm, "frames": config.frames,
                   "seed": seed, "outliers": applied},
     }
+
+
+def simulate_default_bench(*, config: MarkerSimConfig, seed: int, outliers: list[Outlier] = (),
+                           robot_urdf: str | None = None) -> tuple[dict[str, Any], np.ndarray]:
+    """:func:`simulate_markers` for the default bench (``configs/setup.toml``, kinematics model).
+
+    Returns the ``markers.json`` payload and the true ``base_from_endo`` (4, 4) at the
+    measuring configuration.
+    """
+    from ctendo_cli.kinematics.system import load_system  # pinocchio: import where used
+    from ctendo_cli.phantom.setup import default_setup
+
+    setup = default_setup()
+    base_from_endo = load_system(robot_urdf=robot_urdf).base_from_endo(setup.q_measure)
+    payload = simulate_markers(
+        base_from_phantom=setup.base_from_phantom, phantom_from_carm=setup.phantom_from_carm,
+        base_from_camera=setup.base_from_camera, base_from_endo=base_from_endo,
+        q_measured=setup.q_measure, config=config, seed=seed, outliers=list(outliers))
+    return payload, base_from_endo

@@ -79,13 +79,14 @@ def register_body(body: MarkerBody, *, config: RegisterConfig,
         fit = fit_rigid(P, Q, weights=w)
         return BodyRegistration(body, fit.ref_from_body, np.arange(len(P)), [], fit.residuals_mm,
                                 None)
-    thr = config.outlier_threshold_mm
-    if fle_frame_mm is not None:
-        thr = max(thr, config.outlier_fle_factor * fle_frame_mm / np.sqrt(body.n_frames.min()))
-    robust = fit_rigid_robust(P, Q, threshold_mm=thr, collinear_tol_mm=config.collinear_tol_mm,
-                              weights=w, max_drops=config.max_rejections_per_body)
+    fle = fle_frame_mm if fle_frame_mm is not None else config.outlier_fle_mm
+    robust = fit_rigid_robust(P, Q, threshold_mm=config.outlier_threshold_mm,
+                              collinear_tol_mm=config.collinear_tol_mm,
+                              fle_mm=fle / np.sqrt(body.n_frames),
+                              fle_factor=config.outlier_fle_factor, weights=w,
+                              max_drops=config.max_rejections_per_body)
     return BodyRegistration(body, robust.fit.ref_from_body, robust.kept, robust.rejected,
-                            robust.fit.residuals_mm, float(thr))
+                            robust.fit.residuals_mm, config.outlier_threshold_mm)
 
 
 @dataclass
@@ -107,6 +108,7 @@ class BenchRegistration:
             for r in b.rejected:
                 out.append({"body": b.body.name, "frame": frame, "id": b.body.ids[r.index],
                             "loo_residual_mm": r.loo_residual_mm,
+                            "threshold_mm": r.threshold_mm,
                             "fre_before_mm": r.fre_before_mm, "fre_after_mm": r.fre_after_mm,
                             "ambiguous": r.ambiguous})
         return out
@@ -127,7 +129,7 @@ class BenchRegistration:
                 "residuals_mm": dict(zip(kept_ids, map(float, b.residuals_mm))),
                 "n_frames": dict(zip(ids, map(int, b.body.n_frames))),
                 "spread_mm": dict(zip(ids, map(float, b.body.spread_mm))),
-                "outlier_threshold_mm": b.threshold_mm,
+                "outlier_threshold_floor_mm": b.threshold_mm,
                 "camera_from_body": b.camera_from_body,
             }
         return {
@@ -160,6 +162,22 @@ def _tre_report(contrib: list[tuple[BodyRegistration, np.ndarray]], fle_mm: floa
     rms = np.sqrt(np.trace(cov, axis1=1, axis2=2))
     mean = np.array([expected_norm_mm(c) for c in cov])
     return rms, mean
+
+
+def phantom_points_from_path(waypoints_plane: np.ndarray, ct_from_plane: np.ndarray,
+                             landmarks_lps: dict[str, np.ndarray]
+                             ) -> tuple[dict[str, np.ndarray], np.ndarray, np.ndarray]:
+    """Landmarks and waypoints of path.json in the phantom frame (== the plane frame).
+
+    Returns ``({name: (3,)}, path (N, 3) with z = 0, ct_from_phantom (4, 4))``.
+    """
+    ct_from_phantom = np.asarray(ct_from_plane, dtype=float)
+    phantom_from_ct = frames.invert(ct_from_phantom)
+    targets = {str(k): frames.apply(phantom_from_ct, np.asarray(v, dtype=float))
+               for k, v in landmarks_lps.items()}
+    xy = np.asarray(waypoints_plane, dtype=float).reshape(-1, 2)
+    path = np.column_stack([xy, np.zeros(len(xy))])
+    return targets, path, ct_from_phantom
 
 
 def register_bench(markers: MarkerSet, base_from_endo: np.ndarray, *, config: RegisterConfig,
@@ -254,14 +272,14 @@ def register_bench(markers: MarkerSet, base_from_endo: np.ndarray, *, config: Re
         plane["path_to_image_plane_mm"] = {"max": float(dz.max()), "mean": float(dz.mean())}
     plane["targets_to_image_plane_mm"] = {n: float(abs(carm_pts[k, 2])) for k, n in enumerate(names)}
 
-    cross = _cross_check(bodies, base_camera.matrix, base_from_flange)
+    cross = _cross_check(bodies, base_camera.matrix, base_from_flange, fle_used)
     truth_error = _truth_error(graph, markers.truth)
     extra = {"camera_frame": cam, "q_measured": markers.q_measured}
     return BenchRegistration(graph, bodies, fle, tre, plane, cross, truth_error, extra)
 
 
 def _cross_check(bodies: dict[str, BodyRegistration], base_from_camera: np.ndarray,
-                 base_from_flange: np.ndarray | None) -> dict[str, Any] | None:
+                 base_from_flange: np.ndarray | None, fle_mm: float) -> dict[str, Any] | None:
     """Compare base_from_camera via the endoscope with the one from a base/flange target."""
     for frame in ("base", "flange"):
         if frame not in bodies:
@@ -278,10 +296,16 @@ def _cross_check(bodies: dict[str, BodyRegistration], base_from_camera: np.ndarr
         pts = b.body.body_mm[b.kept]
         via_direct = frames.apply(direct @ b.camera_from_body, pts)
         via_endo = frames.apply(base_from_camera @ b.camera_from_body, pts)
+        # Expected discrepancy: both registrations' errors at the cross-check markers.
+        endo = bodies["endo"]
+        in_endo = frames.apply(frames.invert(endo.camera_from_body) @ b.camera_from_body, pts)
+        cov = (endo.covariance_camera(in_endo, fle_mm) + b.covariance_camera(pts, fle_mm))
+        expected = float(np.sqrt(np.mean(np.trace(cov, axis1=1, axis2=2))))
         return {"body": b.body.name, "frame": frame, "base_from_camera_direct": direct,
                 "rotation_deg": float(np.degrees(rot)), "translation_mm": tr,
                 "rms_at_markers_mm": float(np.sqrt(np.mean(np.sum((via_direct - via_endo) ** 2,
-                                                                  axis=1))))}
+                                                                  axis=1)))),
+                "expected_rms_at_markers_mm": expected}
     return None
 
 

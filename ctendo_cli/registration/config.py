@@ -16,8 +16,8 @@ class MarkerLayouts(StrictModel):
                          (-85.0, 70.0, -420.0), (0.0, 95.0, -370.0), (-40.0, -95.0, -440.0)]
     phantom: list[Point] = [(-40.0, -60.0, -50.0), (80.0, -65.0, -40.0), (85.0, 60.0, -55.0),
                             (-45.0, 55.0, -45.0), (20.0, 0.0, -90.0)]
-    endo: list[Point] = [(35.0, 0.0, 0.0), (-25.0, 25.0, 5.0), (-15.0, -30.0, 15.0),
-                         (0.0, 15.0, -35.0), (20.0, 25.0, 30.0)]
+    endo: list[Point] = [(50.0, 0.0, 0.0), (-40.0, 35.0, 5.0), (-20.0, -45.0, 20.0),
+                         (0.0, 20.0, -50.0), (30.0, 35.0, 45.0)]
     base: list[Point] = [(150.0, -200.0, 0.0), (250.0, -200.0, 10.0), (250.0, -300.0, 40.0),
                          (150.0, -300.0, 70.0)]
 
@@ -35,8 +35,10 @@ class RegisterConfig(StrictModel):
     """``[register]``: marker registration.
 
     ``fle_mm`` is one frame's FLE (RMS 3-D length, mm); ``None`` estimates it from the
-    residuals. The outlier threshold is ``outlier_threshold_mm``, raised to
-    ``outlier_fle_factor * FLE / sqrt(frames)`` when the FLE is known.
+    residuals. A marker is dropped when its leave-one-out residual exceeds the larger of
+    ``outlier_threshold_mm`` and ``outlier_fle_factor`` times its predicted RMS
+    ``sqrt(FLE^2 + TRE_others^2)``, with FLE = ``fle_mm`` (or ``outlier_fle_mm`` when that is
+    not given) / sqrt(frames).
     """
 
     fle_mm: float | None = Field(None, gt=0.0)
@@ -44,6 +46,7 @@ class RegisterConfig(StrictModel):
     reject_outliers: bool = True
     outlier_threshold_mm: float = Field(1.0, gt=0.0)
     outlier_fle_factor: float = Field(5.0, gt=0.0)
+    outlier_fle_mm: float = Field(0.25, gt=0.0)
     max_rejections_per_body: int = Field(2, ge=0)
     simulate: MarkerSimConfig = MarkerSimConfig()
 

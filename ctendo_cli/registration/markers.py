@@ -29,6 +29,8 @@ Format (mm everywhere; a user can fill it by hand)::
                                             # coordinates in the robot base (frame "base"),
                                             # or frame "flange" (known on the robot flange)
       },
+      "targets_phantom_mm": {"target": [x, y, z]},  # optional: TRE points, phantom frame
+                                            # (register --path overrides them)
       "truth": {"transforms": [...]}        # optional (simulations): true transforms, only
                                             # used to report the estimate's error
     }
@@ -102,6 +104,7 @@ class MarkerSet:
     q_measured: np.ndarray  # (11,) rad
     base_from_endo: np.ndarray | None  # (4, 4) if given in the file
     truth: dict[str, Any] | None
+    targets_phantom: dict[str, np.ndarray]  # {name: (3,)} mm, phantom frame; may be empty
 
     def body(self, frame: str) -> MarkerBody:
         return self.bodies[frame]
@@ -229,4 +232,9 @@ def parse_markers(doc: dict[str, Any], path: str | Path, *,
         if not frames.is_rigid(bfe, tol=1e-6):
             raise CtendoError("base_from_endo: not a rigid transform", path)
     truth = doc.get("truth")
-    return MarkerSet(bodies, camera, q, bfe, truth if isinstance(truth, dict) else None)
+    raw_targets = doc.get("targets_phantom_mm", {})
+    if not isinstance(raw_targets, dict):
+        raise CtendoError("targets_phantom_mm: expected {name: [x, y, z]}", path)
+    targets = {str(k): finite_array(path, f"targets_phantom_mm.{k}", v, shape=(3,))
+               for k, v in raw_targets.items()}
+    return MarkerSet(bodies, camera, q, bfe, truth if isinstance(truth, dict) else None, targets)

@@ -13,6 +13,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ctendo_cli import frames
+from ctendo_cli.registration.tre import tre_covariance
 
 
 @dataclass(frozen=True)
@@ -123,6 +124,7 @@ class Rejection:
 
     index: int
     loo_residual_mm: float  # distance of the marker from where the others put it
+    threshold_mm: float  # what it had to exceed
     fre_before_mm: float  # FRE (RMS) of all kept markers before the drop
     fre_after_mm: float  # FRE (RMS) of the others
     ambiguous: bool  # another single drop explained the data about as well
@@ -139,6 +141,7 @@ class RobustFit:
 
 def fit_rigid_robust(body_pts: np.ndarray, measured_pts: np.ndarray, *,
                      threshold_mm: float, collinear_tol_mm: float,
+                     fle_mm: float | np.ndarray | None = None, fle_factor: float = 5.0,
                      weights: np.ndarray | None = None, max_drops: int | None = None,
                      ambiguity_ratio: float = 2.0) -> RobustFit:
     """Rigid fit with leave-one-out rejection of displaced markers.
@@ -146,7 +149,9 @@ def fit_rigid_robust(body_pts: np.ndarray, measured_pts: np.ndarray, *,
     Each round fits the kept markers without each one in turn. The candidate is the marker
     whose removal leaves the most rigid set (smallest FRE of the others); it is dropped when
     its leave-one-out residual (its distance from where the other markers' fit puts it)
-    exceeds ``threshold_mm``. Rounds repeat while at least 4 markers remain, the remaining
+    exceeds the threshold: ``threshold_mm``, or, when ``fle_mm`` is given, the larger of that
+    and ``fle_factor`` times the residual's predicted RMS ``sqrt(FLE^2 + TRE_others^2)`` (the
+    others' fit extrapolates to the left-out marker, so its TRE there counts). Rounds repeat while at least 4 markers remain, the remaining
     set stays non-collinear and ``max_drops`` is not reached.
 
     With only 4 markers a single displaced marker cannot always be told apart: when it moves
@@ -159,7 +164,11 @@ def fit_rigid_robust(body_pts: np.ndarray, measured_pts: np.ndarray, *,
     body_pts, measured_pts : (N, 3)
         Corresponding markers, body frame and reference frame, mm.
     threshold_mm
-        Leave-one-out residual above which a marker is an outlier, mm.
+        Leave-one-out residual above which a marker is an outlier, mm (the floor).
+    fle_mm : float or (N,), optional
+        FLE of the measured positions (RMS 3-D), for the noise-scaled threshold.
+    fle_factor
+        Multiple of the predicted leave-one-out RMS that counts as an outlier.
     collinear_tol_mm
         See :func:`check_marker_geometry`; a drop that would leave a collinear set is not made.
     weights : (N,), optional
@@ -172,6 +181,7 @@ def fit_rigid_robust(body_pts: np.ndarray, measured_pts: np.ndarray, *,
     P = np.asarray(body_pts, dtype=float)
     Q = np.asarray(measured_pts, dtype=float)
     w = np.ones(len(P)) if weights is None else np.asarray(weights, dtype=float)
+    fle = None if fle_mm is None else np.broadcast_to(np.asarray(fle_mm, dtype=float), (len(P),))
     kept = np.arange(len(P))
     rejected: list[Rejection] = []
     limit = len(P) if max_drops is None else int(max_drops)
@@ -186,19 +196,24 @@ def fit_rigid_robust(body_pts: np.ndarray, measured_pts: np.ndarray, *,
             f = fit_rigid(P[others], Q[others], weights=w[others])
             i = kept[j]
             loo = float(np.linalg.norm(frames.apply(f.ref_from_body, P[i]) - Q[i]))
-            scores.append((f.fre_rms_mm, loo, j))
+            thr = threshold_mm
+            if fle is not None:
+                tre_sq = np.trace(tre_covariance(P[others], P[i], fle[others],
+                                                 weights=w[others])[0])
+                thr = max(thr, fle_factor * float(np.sqrt(fle[i] ** 2 + tre_sq)))
+            scores.append((f.fre_rms_mm, loo, j, thr))
         if not scores:
             break
         scores.sort()
-        fre_rest, loo, j = scores[0]
-        if loo <= threshold_mm:
+        fre_rest, loo, j, thr = scores[0]
+        if loo <= thr:
             break
-        ambiguous = (len(scores) > 1 and scores[1][1] > threshold_mm
+        ambiguous = (len(scores) > 1 and scores[1][1] > scores[1][3]
                      and scores[1][0] < ambiguity_ratio * max(fre_rest, 1e-12))
         i = int(kept[j])
         kept = np.delete(kept, j)
         fit = fit_rigid(P[kept], Q[kept], weights=w[kept])
-        rejected.append(Rejection(i, loo, fre_all, fit.fre_rms_mm, bool(ambiguous)))
+        rejected.append(Rejection(i, loo, thr, fre_all, fit.fre_rms_mm, bool(ambiguous)))
     return RobustFit(fit, kept, rejected)
 
 

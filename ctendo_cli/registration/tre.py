@@ -101,20 +101,28 @@ def estimate_fle_mm(residuals_mm: list[np.ndarray]) -> tuple[float, int]:
     return float(np.sqrt(3.0 * ss / dof)), dof
 
 
-# Gauss-Hermite nodes for E|x| of a Gaussian: deterministic, no sampling.
-_GH_X, _GH_W = np.polynomial.hermite_e.hermegauss(24)
-_GH_W = _GH_W / _GH_W.sum()
-
-
 def expected_norm_mm(cov: np.ndarray) -> float:
-    """E|x| (mm) for x ~ N(0, cov), cov (3, 3), by a 24^3-node Gauss-Hermite product rule.
+    """E|x| (mm) for x ~ N(0, cov), cov (3, 3), exactly (a 1-D integral, no sampling).
 
+    Uses ``sqrt(q) = 1/(2 sqrt(pi)) int_0^inf (1 - exp(-t q)) t^(-3/2) dt`` and the Gaussian's
+    moment generating function ``E exp(-t x^T x) = prod_k (1 + 2 t lambda_k)^(-1/2)``.
     The FWM formula predicts the RMS ``sqrt(E|x|^2) = sqrt(trace cov)``; the mean length is
     smaller (by ``sqrt(8 / (3 pi)) = 0.921`` for isotropic errors), so compare Monte-Carlo
     means with this and Monte-Carlo RMS with the FWM value.
     """
-    evals = np.clip(np.linalg.eigvalsh(np.asarray(cov, dtype=float)), 0.0, None)
-    s = np.sqrt(evals)
-    x, y, z = np.meshgrid(_GH_X * s[0], _GH_X * s[1], _GH_X * s[2], indexing="ij")
-    wts = _GH_W[:, None, None] * _GH_W[None, :, None] * _GH_W[None, None, :]
-    return float(np.sum(wts * np.sqrt(x * x + y * y + z * z)))
+    from scipy.integrate import quad
+
+    lam = np.clip(np.linalg.eigvalsh(np.asarray(cov, dtype=float)), 0.0, None)
+    if lam.max() <= 0.0:
+        return 0.0
+    scale = float(lam.sum())
+    lam = lam / scale  # integrate in units of the RMS, then scale back
+
+    def integrand(u: float) -> float:  # t = u^2: smooth at 0, ~1/u^2 at infinity
+        t = u * u
+        if t < 1e-8:  # (1 - E exp(-tQ)) / t -> E Q = sum(lam) = 1
+            return 2.0
+        return 2.0 * (1.0 - float(np.prod(1.0 + 2.0 * t * lam) ** -0.5)) / t
+
+    val, _ = quad(integrand, 0.0, np.inf, limit=200, epsabs=1e-12, epsrel=1e-10)
+    return float(val / (2.0 * np.sqrt(np.pi)) * np.sqrt(scale))

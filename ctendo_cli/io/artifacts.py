@@ -56,8 +56,10 @@ PHANTOM_REPORT = Schema("ctendo.phantom", 1, "json", ("seed",))
 PATH = Schema("ctendo.path", 1, "json", ("waypoints_lps", "waypoints_plane", "ct_from_plane"))
 FRAMES = Schema("ctendo.frames", 1, "json", ("transforms",))
 MARKERS = Schema("ctendo.markers", 1, "json", ("bodies",))
-CALIB_DATA = Schema("ctendo.calib_data", 1, "npz", ("q_cmd",))
-CALIBRATION = Schema("ctendo.calibration", 1, "json", ("theta_rz", "k_c"))
+CALIB_DATA = Schema("ctendo.calib_data", 1, "npz", (
+    "q_cmd", "base_markers_camera", "tip_marker_camera", "wrist_marker_camera", "base_markers_endo"))
+CALIBRATION = Schema("ctendo.calibration", 1, "json", (
+    "theta_rz", "k_c", "std_error", "condition_number", "rmse_tip_after_mm", "n_poses"))
 IMAGE_MAP = Schema("ctendo.image_map", 1, "json", ("plane_from_image",))
 IMAGE_CORRESPONDENCES = Schema("ctendo.image_correspondences", 1, "json", ("image_px", "plane_mm"))
 XRAY_FRAMES = Schema("ctendo.xray_frames", 1, "npz", ("images",))

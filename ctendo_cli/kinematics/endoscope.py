@@ -196,3 +196,46 @@ def _gain_map(N: int) -> np.ndarray:
         base[2 * N + 1, 3] = 1.0
         _GAIN_CACHE[N] = base
     return base
+
+
+def tip_and_wrist(geom: EndoGeometry, q_geo: np.ndarray, theta_rz: float = 0.0
+                  ) -> tuple[np.ndarray, np.ndarray]:
+    """Tip and wrist-joint positions for many poses at once, in the marker frame {O_E}.
+
+    {O_E} is the base of the flexible section before the compensation roll (see
+    :mod:`ctendo_cli.kinematics.system`). A batched product of the whole notch-pair
+    transform ``P^N`` (``numpy.linalg.matrix_power``), independent of :func:`segments`.
+
+    Parameters
+    ----------
+    q_geo : (M, 4)
+        Geometric joint angles, rad.
+    theta_rz
+        Roll between {O_E} and the flexible section, rad.
+
+    Returns
+    -------
+    tip, wrist : (M, 3) mm in {O_E}.
+    """
+    q = np.atleast_2d(np.asarray(q_geo, dtype=float))
+    N = geom.n_notch_pairs
+    h2 = 0.5 * geom.flexible_length_mm / N
+    a, b = q[:, 0] / N, q[:, 1] / N
+    ca, sa, cb, sb = np.cos(a), np.sin(a), np.cos(b), np.sin(b)
+    M = len(q)
+    P = np.zeros((M, 4, 4))
+    P[:, 0, 0], P[:, 0, 1], P[:, 0, 2], P[:, 0, 3] = ca, sa * sb, sa * cb, h2 * sa * (1 + cb)
+    P[:, 1, 1], P[:, 1, 2], P[:, 1, 3] = cb, -sb, -h2 * sb
+    P[:, 2, 0], P[:, 2, 1], P[:, 2, 2], P[:, 2, 3] = -sa, ca * sb, ca * cb, h2 * ca * (1 + cb)
+    P[:, 3, 3] = 1.0
+    PN = np.linalg.matrix_power(P, N)
+    cr, sr = np.cos(theta_rz), np.sin(theta_rz)
+    Rz = np.array([[cr, -sr, 0.0], [sr, cr, 0.0], [0.0, 0.0, 1.0]])
+    R_e = Rz @ PN[:, :3, :3]
+    o_e = PN[:, :3, 3] @ Rz.T
+    wrist = o_e + geom.d_c_mm * R_e[:, :, 2]
+    c3, s3, c4, s4 = np.cos(q[:, 2]), np.sin(q[:, 2]), np.cos(q[:, 3]), np.sin(q[:, 3])
+    # z column of Rot_x(theta3) Rot_y(theta4), in the distal-end frame.
+    z_local = np.stack([s4, -s3 * c4, c3 * c4], axis=1)
+    tip = wrist + geom.d_f_mm * np.einsum("mij,mj->mi", R_e, z_local)
+    return tip, wrist

@@ -1,0 +1,698 @@
+"""Endoscope tip detection in C-arm frames: the paper's three steps behind one interface.
+
+1. **Segment** the endoscope with a :class:`Segmenter` (``segment(image) -> mask``):
+   ``classic`` (a Hessian dark-line filter with hysteresis at reduced scale), ``learned`` (a
+   tiny U-Net, :mod:`ctendo_cli.vision.unet`) or a plug-in (e.g. a prompt-driven foundation
+   model such as the paper's LISA, see :mod:`ctendo_cli.vision.plugins`). The shape prior of
+   the paper's prompt ("a thin, long catheter going from the border to the centre") picks the
+   connected component: long, line-like, entering from the image border.
+2. **Centerline**: ``skimage.morphology.skeletonize`` of that component; the main branch is
+   the geodesic path from the skeleton pixel nearest the border (the entry) to the farthest
+   skeleton end.
+3. **Endpoint**: the paper's rule (the skeleton end farthest from the entry point, fewest
+   neighbours), refined to sub-pixel on the full-resolution image: the scope's axis is fitted
+   (a quadratic) through the centres of cross-profiles behind the tip, and the tip is the
+   half-contrast crossing of the profile along that axis, moved back by half the measured
+   tube width (the end cap is a hemisphere, so the tip point sits one half-width-at-half-
+   contrast inside the edge in every direction).
+
+Images: (H, W) arrays, any numeric dtype; the scope is dark (``invert=True`` for bright).
+Pixel coordinates are (u, v) = (column, row), full-resolution pixels.
+"""
+
+from __future__ import annotations
+
+import time
+from collections import deque
+from dataclasses import dataclass, field
+from typing import Callable, Protocol, runtime_checkable
+
+import numpy as np
+
+from ctendo_cli.config import StrictModel, load_section
+from ctendo_cli.errors import CtendoError
+
+
+class DetectConfig(StrictModel):
+    """Tip detection settings (``configs/detect.toml``)."""
+
+    method: str = "classic"
+    scope_radius_mm: float = 1.5
+    pixel_mm: float = 0.42
+    invert: bool = False
+    classic_scale: int = 2
+    ridge_sigma_px: float = 1.0
+    ridge_high: float = 6.0
+    ridge_low: float = 3.0
+    min_length_px: float = 40.0
+    width_tolerance: tuple[float, float] = (0.55, 1.8)
+    min_contrast_snr: float = 4.0
+    min_end_ratio: float = 0.35
+    min_confidence: float = 0.3
+    learned_weights: str = ""
+    learned_threshold: float = 0.5
+    plugin: str = ""
+    plugin_weights: str = ""
+    track_accel_px_s2: float = 400.0
+    track_meas_px: float = 0.7
+    track_gate_chi2: float = 13.8
+    track_reacquire: int = 3
+    track_max_coast_s: float = 2.0
+
+
+def load_detect_config(overrides: dict | None = None) -> DetectConfig:
+    """``configs/detect.toml``, the user's ``[detect]`` table, then ``overrides``."""
+    return load_section("detect", DetectConfig, overrides)
+
+
+@dataclass
+class TipDetection:
+    """Result for one frame: ``uv`` (2,) px (NaN if not found), confidence in [0, 1], seconds."""
+
+    found: bool
+    uv: np.ndarray
+    confidence: float
+    time_s: float
+    width_px: float = float("nan")
+    axis: np.ndarray = field(default_factory=lambda: np.full(2, np.nan))  # unit, toward the tip
+    reason: str = ""
+
+
+@runtime_checkable
+class Segmenter(Protocol):
+    """Step 1 of the detector: the endoscope's pixels.
+
+    ``segment`` takes a normalised frame (H, W) float32 in [0, 1], scope dark, and returns a
+    mask (h, w) (bool, or float probabilities thresholded at 0.5) at the same or a reduced
+    resolution with the same aspect ratio (``W / w`` is the scale). It may contain several
+    components; the detector chooses with the shape prior.
+    """
+
+    name: str
+
+    def segment(self, image: np.ndarray) -> np.ndarray: ...
+
+
+# --------------------------------------------------------------------------- image handling
+def normalise_image(image: np.ndarray, *, invert: bool = False) -> np.ndarray:
+    """(H, W) float32 in [0, 1] (robust 0.1-99.9 percentile stretch), scope dark.
+
+    Raises :class:`CtendoError` for images that are not 2-D, too small, non-finite or constant.
+    """
+    a = np.asarray(image)
+    if a.ndim != 2:
+        raise CtendoError(f"expected a 2-D image, got shape {a.shape}")
+    if min(a.shape) < 32:
+        raise CtendoError(f"image {a.shape[1]}x{a.shape[0]} is too small (at least 32x32)")
+    if not np.issubdtype(a.dtype, np.number):
+        raise CtendoError(f"image has non-numeric dtype {a.dtype}")
+    a = a.astype(np.float32, copy=False)
+    if not np.isfinite(float(a.sum(dtype=np.float64))) and not np.all(np.isfinite(a)):
+        raise CtendoError("image contains NaN or Inf")
+    if not np.isfinite(float(a.sum(dtype=np.float64))):
+        raise CtendoError("image values overflow")
+    sub = a[::4, ::4].ravel()
+    k_lo, k_hi = int(0.001 * (sub.size - 1)), int(0.999 * (sub.size - 1))
+    part = np.partition(sub, [k_lo, k_hi])
+    lo, hi = float(part[k_lo]), float(part[k_hi])
+    if hi - lo <= 1e-9 * max(abs(hi), 1.0):
+        raise CtendoError("image is empty (constant)")
+    out = (a - np.float32(lo)) * np.float32(1.0 / (hi - lo))
+    np.clip(out, 0.0, 1.0, out=out)
+    if invert:
+        out = 1.0 - out
+    return out
+
+
+# --------------------------------------------------------------------------- classic step 1
+class ClassicSegmenter:
+    """Dark-line (ridge) filter: largest Hessian eigenvalue at one scale, with hysteresis.
+
+    Runs at ``1/scale`` resolution (the 3 mm scope is ~7 px wide at 0.42 mm/px, ~3.5 px at
+    half resolution, which the filter resolves) and returns the mask there. The thresholds are
+    in units of the response's robust noise level (its median absolute value), so they adapt
+    to noise and contrast.
+    """
+
+    name = "classic"
+    core_fraction = 0.45
+
+    def __init__(self, config: DetectConfig | None = None) -> None:
+        self.config = config if config is not None else load_detect_config()
+        self.last_response: np.ndarray | None = None
+
+    def segment(self, image: np.ndarray) -> np.ndarray:
+        import cv2
+
+        cfg = self.config
+        s = max(int(cfg.classic_scale), 1)
+        h, w = image.shape
+        small = cv2.resize(image, (w // s, h // s), interpolation=cv2.INTER_AREA) if s > 1 else image
+        g = cv2.GaussianBlur(small, (0, 0), cfg.ridge_sigma_px)
+        resp = bar_response(g, self.bar_offset_px)
+        # Noise per 32 x 32 block (quantum noise varies with attenuation): MAD of the
+        # high-pass of the unsmoothed image, scaled to the smoothed response.
+        noise = _block_noise(small - cv2.GaussianBlur(small, (0, 0), 1.0), 32)
+        noise = cv2.resize(noise, (small.shape[1], small.shape[0]), interpolation=cv2.INTER_LINEAR)
+        noise *= 0.6 / max(cfg.ridge_sigma_px, 0.5)
+        floor = 0.015
+        high = resp > np.maximum(cfg.ridge_high * noise, 2 * floor)
+        low = (resp > np.maximum(cfg.ridge_low * noise, floor)).astype(np.uint8)
+        self.last_response = resp
+        n, labels, stats, _ = cv2.connectedComponentsWithStats(low, connectivity=8)
+        if n <= 1:
+            return np.zeros_like(low, dtype=bool)
+        seeded = np.zeros(n, dtype=bool)
+        seeded[np.unique(labels[high])] = True
+        seeded[0] = False
+        # Drop specks early: the scope's component is long.
+        extent = np.maximum(stats[:, cv2.CC_STAT_WIDTH], stats[:, cv2.CC_STAT_HEIGHT])
+        seeded &= extent * s >= 0.5 * cfg.min_length_px
+        mask = seeded[labels]
+        # Second pass per component: keep what is at least half as strong as the component's
+        # strong core. The scope's contrast is constant along it (log domain), so this cuts
+        # weaker lines (bone walls, the skin) that touch it without breaking the scope.
+        # Per-component median of the strong (seed) responses, by one sort.
+        sel = high & mask
+        lab, val = labels[sel], resp[sel]
+        if lab.size:
+            order = np.lexsort((val, lab))
+            lab, val = lab[order], val[order]
+            counts = np.bincount(lab, minlength=n)
+            starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
+            core = np.zeros(n, dtype=np.float32)
+            has = counts > 0
+            core[has] = val[starts[has] + counts[has] // 2]
+            mask &= resp >= self.core_fraction * core[labels]
+        return mask
+
+    @property
+    def bar_offset_px(self) -> int:
+        """Side-sample offset of the bar detector: ~2.2 scope radii (saturated tubes look wider), in analysis pixels."""
+        r = self.config.scope_radius_mm / self.config.pixel_mm / max(self.config.classic_scale, 1)
+        return max(int(round(2.2 * r)), 2)
+
+
+def bar_response(g: np.ndarray, d: int) -> np.ndarray:
+    """Dark-bar response (H, W): max over 4 directions of min(side_+, side_-) - centre.
+
+    The two samples ``d`` px either side of a pixel along a direction must both be brighter
+    than it, so step edges (one bright side) give ~0 and only thin dark lines (width < ~2d)
+    respond, at any orientation.
+    """
+    import cv2
+
+    h, w = g.shape
+    pad = cv2.copyMakeBorder(g, d, d, d, d, cv2.BORDER_REPLICATE)
+    e = int(round(d / np.sqrt(2.0)))
+    out = np.zeros_like(g)
+    for du, dv in ((d, 0), (0, d), (e, e), (e, -e)):
+        a = pad[d + dv:d + dv + h, d + du:d + du + w]
+        b = pad[d - dv:d - dv + h, d - du:d - du + w]
+        np.maximum(out, np.minimum(a, b) - g, out=out)
+    return out
+
+
+def _block_noise(hp: np.ndarray, block: int) -> np.ndarray:
+    """Noise std of high-pass ``hp`` in ``block`` x ``block`` tiles (H // block, W // block).
+
+    Mean absolute value times sqrt(pi / 2) (the Gaussian relation): a line in the tile raises
+    it a little, which only makes the threshold there more conservative.
+    """
+    import cv2
+
+    h, w = hp.shape
+    hb, wb = max(h // block, 1), max(w // block, 1)
+    t = cv2.resize(np.abs(hp[: hb * block, : wb * block]), (wb, hb), interpolation=cv2.INTER_AREA)
+    return (1.2533 * t).astype(np.float32) + 1e-4
+
+
+# --------------------------------------------------------------------------- steps 2 and 3
+_NEIGH = [(-1, -1), (-1, 0), (-1, 1), (0, -1), (0, 1), (1, -1), (1, 0), (1, 1)]
+
+
+@dataclass
+class _Candidate:
+    label: int
+    touches_border: bool
+    length_px: float  # skeleton length, full-res px
+    score: float
+    branch: np.ndarray  # (M, 2) (u, v) full-res px, entry -> tip
+
+
+def _skeleton_branch(comp: np.ndarray, entry_cost: np.ndarray | None) -> np.ndarray | None:
+    """Main branch (M, 2) (u, v), entry -> tip, of one component's skeleton (component pixels).
+
+    Entry: the skeleton pixel of least ``entry_cost`` (per pixel of the crop: the distance to the
+    image border, or to the end of another piece the component continues). Tip: among skeleton ends (one neighbour), the one geodesically farthest from
+    the entry (ties: fewest neighbours, as in the paper).
+    """
+    from skimage.morphology import skeletonize
+
+    sk = skeletonize(comp)
+    vs, us = np.nonzero(sk)
+    if len(vs) < 3:
+        return None
+    from scipy.sparse import coo_matrix
+
+    idx = np.full((sk.shape[0] + 2, sk.shape[1] + 2), -1, dtype=np.int64)
+    idx[vs + 1, us + 1] = np.arange(len(vs))
+    rows, cols = [], []
+    for dv, du in _NEIGH:
+        j = idx[vs + 1 + dv, us + 1 + du]
+        ok = j >= 0
+        rows.append(np.flatnonzero(ok))
+        cols.append(j[ok])
+    rows_a, cols_a = np.concatenate(rows), np.concatenate(cols)
+    deg = np.bincount(rows_a, minlength=len(vs))
+    graph = coo_matrix((np.ones(len(rows_a)), (rows_a, cols_a)), shape=(len(vs), len(vs))).tocsr()
+    entry = int(np.argmin(entry_cost[vs, us])) if entry_cost is not None else None
+    if entry is None:
+        ends0 = np.flatnonzero(deg <= 1)
+        entry = int(ends0[0]) if len(ends0) else 0
+    from scipy.sparse.csgraph import breadth_first_order
+
+    order, pred = breadth_first_order(graph, entry, directed=False, return_predecessors=True)
+    dist = np.full(len(vs), -1.0)
+    dist[entry] = 0.0
+    for k in order[1:]:
+        dist[k] = dist[pred[k]] + 1.0
+    parent = np.where(pred >= 0, pred, -1)
+    parent[entry] = -1
+    ends = np.flatnonzero((deg <= 1) & (dist >= 0))
+    pool = ends if len(ends) else np.flatnonzero(dist >= 0)
+    far = dist[pool].max()
+    cand = pool[dist[pool] >= far - 1.0]
+    tip = int(cand[np.argmin(deg[cand])])
+    path = [tip]
+    while parent[path[-1]] >= 0:
+        path.append(int(parent[path[-1]]))
+    path.reverse()
+    return np.column_stack([us[path], vs[path]]).astype(np.float64)
+
+
+def _candidates(mask: np.ndarray, scale: float, full_shape: tuple[int, int],
+                config: DetectConfig, prior_uv: np.ndarray | None, max_n: int = 3
+                ) -> list[_Candidate]:
+    """Components of ``mask`` ranked by the shape prior, each with its main branch (full res).
+
+    A component that does not reach the border is joined to a border-reaching one when it
+    continues that one's free end (gap <= 30 px, directions within ~40 deg): an occluder or a
+    low-contrast stretch (e.g. the skin line) can break the scope's mask in two.
+    """
+    import cv2
+
+    m = mask.astype(np.uint8)
+    n, labels, stats, _ = cv2.connectedComponentsWithStats(m, connectivity=8)
+    h, w = m.shape
+    pieces = []
+    order = np.argsort(-stats[1:, cv2.CC_STAT_AREA]) + 1 if n > 1 else []
+    for lab in order[:8]:
+        x0, y0, bw, bh, area = stats[lab]
+        if max(bw, bh) * scale < 0.3 * config.min_length_px:
+            continue
+        crop = labels[y0:y0 + bh, x0:x0 + bw] == lab
+        yy, xx = np.mgrid[y0:y0 + bh, x0:x0 + bw]
+        bdist = np.minimum(np.minimum(xx, w - 1 - xx), np.minimum(yy, h - 1 - yy)).astype(float)
+        pieces.append((int(lab), (x0, y0), crop, xx, yy, bool(bdist[crop].min() <= 2), bdist))
+    out: list[_Candidate] = []
+    border_branches = []
+    for lab, (x0, y0), crop, xx, yy, touches, bdist in pieces:
+        if not touches:
+            continue
+        br = _skeleton_branch(crop, bdist)
+        if br is None:
+            continue
+        border_branches.append((br + [x0, y0] + 0.5) * scale - 0.5)
+    for lab, (x0, y0), crop, xx, yy, touches, bdist in pieces:
+        if touches:
+            continue
+        for k, bb in enumerate(border_branches):
+            end = (bb[-1] + 0.5) / scale - 0.5  # analysis px
+            back = bb[max(len(bb) - 8, 0)]
+            d_end = bb[-1] - back
+            cost = np.hypot(xx - end[0], yy - end[1])
+            if cost[crop].min() * scale > 30.0:
+                continue
+            br = _skeleton_branch(crop, cost)
+            if br is None or len(br) < 3:
+                continue
+            br = (br + [x0, y0] + 0.5) * scale - 0.5
+            d_new = br[min(5, len(br) - 1)] - br[0]
+            gap = br[0] - bb[-1]
+            cosang = float(d_end @ d_new) / (np.linalg.norm(d_end) * np.linalg.norm(d_new) + 1e-9)
+            gap_ok = np.linalg.norm(gap) < 6.0 or float(gap @ d_end) > 0.6 * np.linalg.norm(gap) * np.linalg.norm(d_end)
+            if cosang > 0.75 and gap_ok:
+                border_branches[k] = np.vstack([bb, br])
+                break
+    for br in border_branches:
+        length = float(np.linalg.norm(np.diff(br, axis=0), axis=1).sum())
+        if length < config.min_length_px:
+            continue
+        score = length
+        if prior_uv is not None and np.all(np.isfinite(prior_uv)):
+            score /= 1.0 + float(np.linalg.norm(br[-1] - prior_uv)) / 20.0
+        out.append(_Candidate(0, True, length, score, br))
+    out.sort(key=lambda c: -c.score)
+    return out[:max_n]
+
+
+def _bilinear(img: np.ndarray, u: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """Bilinear samples of img at (u, v) (any shape), edge-clamped."""
+    h, w = img.shape
+    u = np.clip(u, 0.0, w - 1.001)
+    v = np.clip(v, 0.0, h - 1.001)
+    u0 = np.floor(u).astype(np.intp)
+    v0 = np.floor(v).astype(np.intp)
+    fu, fv = u - u0, v - v0
+    a = img[v0, u0] * (1 - fu) + img[v0, u0 + 1] * fu
+    b = img[v0 + 1, u0] * (1 - fu) + img[v0 + 1, u0 + 1] * fu
+    return a * (1 - fv) + b * fv
+
+
+def _crossing(prof: np.ndarray, xs: np.ndarray, i0: int, level: float, step: int) -> float:
+    """Position where ``prof`` first rises to ``level`` walking from ``i0`` by ``step`` (NaN if never)."""
+    i = i0
+    while 0 <= i + step < len(prof):
+        j = i + step
+        if prof[j] >= level > prof[i] or (prof[j] >= level and prof[i] < level):
+            f = (level - prof[i]) / (prof[j] - prof[i] + 1e-12)
+            return float(xs[i] + f * (xs[j] - xs[i]))
+        i = j
+    return float("nan")
+
+
+def refine_tip(image: np.ndarray, branch: np.ndarray, config: DetectConfig
+               ) -> tuple[np.ndarray, float, float, np.ndarray, str]:
+    """Sub-pixel tip (2,), confidence, measured width (px), axis (2,), reason ("" if accepted).
+
+    ``image``: normalised full-resolution frame, scope dark; ``branch`` (M, 2) the main branch,
+    entry -> coarse tip, full-resolution px.
+    """
+    import cv2
+
+    r_px = config.scope_radius_mm / config.pixel_mm
+    tip0 = branch[-1]
+    # Axis direction from the branch's last ~10 px.
+    cum = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(branch[::-1], axis=0), axis=1))])
+    back = branch[::-1][np.searchsorted(cum, min(10.0, cum[-1]))]
+    axis = tip0 - back
+    if np.linalg.norm(axis) < 1e-6:
+        return tip0, 0.0, np.nan, np.full(2, np.nan), "degenerate skeleton"
+    axis /= np.linalg.norm(axis)
+    h, w = image.shape
+    R = int(np.ceil(6 * r_px + 20))
+    u0, v0 = int(max(tip0[0] - R, 0)), int(max(tip0[1] - R, 0))
+    u1, v1 = int(min(tip0[0] + R + 1, w)), int(min(tip0[1] + R + 1, h))
+    patch = image[v0:v1, u0:u1]
+    sm = cv2.GaussianBlur(patch, (0, 0), 1.0)
+    # Image noise from the raw patch: MAD of a 2x2 difference (robust to edges).
+    d = patch[1:, 1:] - patch[:-1, :-1]
+    noise = 1.4826 * float(np.median(np.abs(d - np.median(d)))) / np.sqrt(2.0) + 1e-4
+    noise_sm = noise / (2.0 * np.sqrt(np.pi))  # after the sigma = 1 blur
+    org = np.array([u0, v0], dtype=float)
+    tip = tip0.copy()
+    width = np.nan
+    reason = ""
+    conf = 0.0
+    half_span = 2.2 * r_px + 3.0
+    s_lat = np.arange(-half_span, half_span + 0.01, 0.5)
+    for _ in range(2):
+        nrm = np.array([-axis[1], axis[0]])
+        ts = np.array([-13.0, -10.5, -8.0, -5.5, -3.0]) * (r_px / 3.57)
+        centres, widths, depths, bgs = [], [], [], []
+        for t in ts:
+            c = tip + t * axis
+            pu = c[0] + s_lat * nrm[0] - org[0]
+            pv = c[1] + s_lat * nrm[1] - org[1]
+            prof = _bilinear(sm, pu, pv)
+            core = np.abs(s_lat) <= r_px + 2.0
+            i0 = int(np.flatnonzero(core)[np.argmin(prof[core])])
+            dip = float(prof[i0])
+            out_l = prof[s_lat < -1.6 * r_px]
+            out_r = prof[s_lat > 1.6 * r_px]
+            bg_l, bg_r = float(out_l.mean()), float(out_r.mean())
+            depth = min(bg_l, bg_r) - dip
+            if depth <= 0:
+                continue
+            lft = _crossing(prof, s_lat, i0, dip + 0.5 * (bg_l - dip), -1)
+            rgt = _crossing(prof, s_lat, i0, dip + 0.5 * (bg_r - dip), +1)
+            if not (np.isfinite(lft) and np.isfinite(rgt)):
+                continue
+            centres.append((t, 0.5 * (lft + rgt)))
+            widths.append(rgt - lft)
+            depths.append(depth)
+            bgs.append(dip)
+        if len(centres) < 3:
+            return tip, 0.0, np.nan, axis, "no tube cross-section behind the tip"
+        ct = np.array(centres)
+        deg = 2 if len(ct) >= 4 else 1
+        coef = np.polyfit(ct[:, 0], ct[:, 1], deg)
+        width = float(np.median(widths))
+        depth = float(np.median(depths))
+        # Along the fitted (curved) axis, past the coarse tip into the background.
+        ta = np.arange(-6.0 * (r_px / 3.57), 4.0 * r_px + 8.0, 0.25)
+        off = np.polyval(coef, ta)
+        slope = np.polyval(np.polyder(coef), ta)
+        prof = np.zeros_like(ta)
+        for s_off in (-1.0, 0.0, 1.0):
+            pu = tip[0] + ta * axis[0] + (off + s_off) * nrm[0] - org[0]
+            pv = tip[1] + ta * axis[1] + (off + s_off) * nrm[1] - org[1]
+            prof += _bilinear(sm, pu, pv)
+        prof /= 3.0
+        inside = float(np.median(bgs))  # the shaft's darkest level, from the cross-sections
+        outside = float(np.median(prof[ta > ta[-1] - 6.0]))
+        end_depth = outside - inside
+        level = inside + 0.5 * end_depth
+        t_edge = np.nan
+        below = np.flatnonzero(prof < level)
+        if len(below):
+            # Walk outward from the darkest sample near the coarse tip to the first crossing.
+            near = below[np.argmin(np.abs(ta[below] - min(0.0, ta[below].max())))]
+            for i in range(int(near), len(ta) - 1):
+                if prof[i] < level <= prof[i + 1]:
+                    t_edge = ta[i] + (level - prof[i]) / (prof[i + 1] - prof[i] + 1e-12) * 0.25
+                    break
+        if not np.isfinite(t_edge) or end_depth <= 0:
+            return tip, 0.0, width, axis, "no end edge along the axis"
+        t_tip = t_edge - END_OFFSET * width
+        new_tip = tip + t_tip * axis + np.polyval(coef, t_tip) * nrm
+        tan = axis + np.polyval(np.polyder(coef), t_tip) * nrm
+        moved = float(np.linalg.norm(new_tip - tip))
+        tip = new_tip
+        axis = tan / np.linalg.norm(tan)
+        del slope
+        snr = depth / noise_sm
+        exp_w = 2.0 * 0.866 * r_px
+        wr = width / exp_w
+        end_ratio = end_depth / max(depth, 1e-6)
+        conf = float(np.clip(min(snr / (2 * config.min_contrast_snr), 1.0)
+                             * min(end_ratio, 1.0)
+                             * (1.0 if config.width_tolerance[0] <= wr <= config.width_tolerance[1]
+                                else 0.0), 0.0, 1.0))
+        reason = ""
+        if snr < config.min_contrast_snr:
+            reason = f"low contrast (snr {snr:.1f})"
+        elif not (config.width_tolerance[0] <= wr <= config.width_tolerance[1]):
+            reason = f"width {width:.1f} px is not the scope's ({exp_w:.1f} px)"
+        elif end_ratio < config.min_end_ratio:
+            reason = f"no clear end (end/shaft contrast {end_ratio:.2f})"
+        if moved < 2.0:
+            break
+    return tip, conf, width, axis, reason
+
+
+#: Tip = end edge (half contrast) minus this fraction of the measured FWHM width. 0.5 for an
+#: unblurred hemispherical cap (both are 0.866 r from the axis); blur widens the cross-section
+#: more than it moves the end edge, and 0.43 removes the bias measured on simulated frames
+#: (benchmarks/eval_detect.py reports the residual along-axis bias).
+END_OFFSET = 0.43
+
+# --------------------------------------------------------------------------- the detector
+SEGMENTERS: dict[str, Callable[[DetectConfig], Segmenter]] = {}
+
+
+def register_segmenter(name: str, factory: Callable[[DetectConfig], Segmenter]) -> None:
+    """Add a segmenter factory under ``name`` (``detect_tip(method=name)``)."""
+    SEGMENTERS[name] = factory
+
+
+def _learned_factory(config: DetectConfig) -> Segmenter:
+    from ctendo_cli.vision.unet import LearnedSegmenter
+
+    return LearnedSegmenter.load(config.learned_weights or None,
+                                 threshold=config.learned_threshold)
+
+
+def _plugin_factory(config: DetectConfig) -> Segmenter:
+    from ctendo_cli.vision.plugins import load_plugin
+
+    return load_plugin(config.plugin, config.plugin_weights or None)
+
+
+register_segmenter("classic", ClassicSegmenter)
+register_segmenter("learned", _learned_factory)
+register_segmenter("plugin", _plugin_factory)
+
+
+class TipDetector:
+    """Steps 1-3 with one segmenter; build once, call :meth:`detect` per frame."""
+
+    def __init__(self, method: str | Segmenter = "classic", *, config: DetectConfig | None = None
+                 ) -> None:
+        self.config = config if config is not None else load_detect_config()
+        if isinstance(method, str):
+            if method not in SEGMENTERS:
+                raise CtendoError(f"unknown segmentation method {method!r}; "
+                                  f"choose from {sorted(SEGMENTERS)}")
+            self.segmenter = SEGMENTERS[method](self.config)
+        else:
+            self.segmenter = method
+        self.method = getattr(self.segmenter, "name", type(self.segmenter).__name__)
+
+    def detect(self, image: np.ndarray, *, prior_uv: np.ndarray | None = None) -> TipDetection:
+        t0 = time.perf_counter()
+        img = normalise_image(image, invert=self.config.invert)
+        mask = np.asarray(self.segmenter.segment(img))
+        if mask.dtype != bool:
+            mask = mask > 0.5
+        if mask.ndim != 2 or mask.shape[0] == 0:
+            raise CtendoError(f"segmenter {self.method!r} returned a mask of shape {mask.shape}")
+        scale = img.shape[1] / mask.shape[1]
+        best: TipDetection | None = None
+        for cand in _candidates(mask, scale, img.shape, self.config, prior_uv):
+            uv, conf, width, axis, reason = refine_tip(img, cand.branch, self.config)
+            found = reason == "" and conf >= self.config.min_confidence
+            det = TipDetection(found, uv, conf, 0.0, width, axis, reason)
+            if found:
+                best = det
+                break
+            if best is None or conf > best.confidence:
+                best = det
+        if best is None:
+            best = TipDetection(False, np.full(2, np.nan), 0.0, 0.0, reason="no line-like object")
+        if not best.found:
+            best.uv = np.full(2, np.nan) if not np.all(np.isfinite(best.uv)) else best.uv
+        best.time_s = time.perf_counter() - t0
+        return best
+
+
+_DETECTORS: dict[str, TipDetector] = {}
+
+
+def detect_tip(image: np.ndarray, *, method: str = "classic", prior_uv: np.ndarray | None = None,
+               config: DetectConfig | None = None) -> TipDetection:
+    """Detect the endoscope tip in one frame (H, W); the detector is cached per method.
+
+    Returns a :class:`TipDetection`; ``found`` is False (and ``uv`` the best guess or NaN)
+    when no object passes the shape prior and the contrast/width/end checks.
+    """
+    if config is not None:
+        return TipDetector(method, config=config).detect(image, prior_uv=prior_uv)
+    if method not in _DETECTORS:
+        _DETECTORS[method] = TipDetector(method)
+    return _DETECTORS[method].detect(image, prior_uv=prior_uv)
+
+
+# --------------------------------------------------------------------------- video mode
+@dataclass
+class TrackedTip:
+    """Tracker output for one frame.
+
+    ``predicted``: no measurement was used (tip hidden, not found, or gated out) and ``uv`` is
+    the constant-velocity prediction. ``gated``: a detection existed but was rejected as an
+    outlier. ``valid``: the track is initialised (else ``uv`` is NaN). ``sigma_px``: 1-sigma
+    position uncertainty.
+    """
+
+    uv: np.ndarray
+    predicted: bool
+    gated: bool
+    valid: bool
+    sigma_px: float
+    velocity_px_s: np.ndarray
+
+
+class TipTracker:
+    """Constant-velocity Kalman filter on (u, v, du/dt, dv/dt) with Mahalanobis gating.
+
+    A detection whose squared Mahalanobis distance to the prediction exceeds ``gate_chi2`` is
+    rejected (the tip jumped: a false detection or a hidden tip); ``reacquire`` consecutive
+    rejected detections that agree with each other restart the track there, so a wrong lock
+    does not persist. After ``max_coast_s`` without measurements the track is dropped.
+    """
+
+    def __init__(self, *, accel_px_s2: float = 400.0, meas_px: float = 0.7, gate_chi2: float = 13.8,
+                 reacquire: int = 3, max_coast_s: float = 2.0) -> None:
+        self.q = accel_px_s2 ** 2
+        self.r = meas_px ** 2
+        self.gate = gate_chi2
+        self.reacquire = reacquire
+        self.max_coast_s = max_coast_s
+        self.x: np.ndarray | None = None
+        self.P = np.eye(4)
+        self.t: float | None = None
+        self.t_meas: float | None = None
+        self._rejected: list[np.ndarray] = []
+
+    @classmethod
+    def from_config(cls, config: DetectConfig) -> "TipTracker":
+        return cls(accel_px_s2=config.track_accel_px_s2, meas_px=config.track_meas_px,
+                   gate_chi2=config.track_gate_chi2, reacquire=config.track_reacquire,
+                   max_coast_s=config.track_max_coast_s)
+
+    def _init(self, uv: np.ndarray, t_s: float) -> None:
+        self.x = np.array([uv[0], uv[1], 0.0, 0.0])
+        self.P = np.diag([self.r, self.r, 50.0 ** 2, 50.0 ** 2])
+        self.t = self.t_meas = t_s
+        self._rejected = []
+
+    def _predict(self, t_s: float) -> None:
+        dt = max(t_s - (self.t if self.t is not None else t_s), 0.0)
+        F = np.eye(4)
+        F[0, 2] = F[1, 3] = dt
+        G = np.array([[dt ** 3 / 3, dt ** 2 / 2], [dt ** 2 / 2, dt]]) * self.q
+        Q = np.zeros((4, 4))
+        Q[np.ix_([0, 2], [0, 2])] = G
+        Q[np.ix_([1, 3], [1, 3])] = G
+        self.x = F @ self.x
+        self.P = F @ self.P @ F.T + Q
+        self.t = t_s
+
+    def _out(self, predicted: bool, gated: bool) -> TrackedTip:
+        if self.x is None:
+            return TrackedTip(np.full(2, np.nan), True, gated, False, float("inf"), np.zeros(2))
+        return TrackedTip(self.x[:2].copy(), predicted, gated, True,
+                          float(np.sqrt(max(self.P[0, 0], self.P[1, 1]))), self.x[2:].copy())
+
+    def update(self, det: TipDetection | None, t_s: float) -> TrackedTip:
+        """Advance to time ``t_s`` (s) and fuse ``det`` (None or not found: predict only)."""
+        z = None if det is None or not det.found or not np.all(np.isfinite(det.uv)) else \
+            np.asarray(det.uv, dtype=float)
+        if self.x is None:
+            if z is None:
+                return self._out(True, False)
+            self._init(z, t_s)
+            return self._out(False, False)
+        self._predict(t_s)
+        if z is None:
+            if self.t_meas is not None and t_s - self.t_meas > self.max_coast_s:
+                self.x = None
+            return self._out(True, False)
+        S = self.P[:2, :2] + self.r * np.eye(2)
+        y = z - self.x[:2]
+        d2 = float(y @ np.linalg.solve(S, y))
+        if d2 > self.gate:
+            self._rejected.append(z)
+            recent = self._rejected[-self.reacquire:]
+            if (len(recent) >= self.reacquire
+                    and np.max(np.linalg.norm(np.array(recent) - recent[-1], axis=1)) < 10.0):
+                self._init(z, t_s)
+                return self._out(False, True)
+            return self._out(True, True)
+        self._rejected = []
+        K = self.P[:, :2] @ np.linalg.inv(S)
+        self.x = self.x + K @ y
+        self.P = (np.eye(4) - K[:, :2] @ np.eye(2, 4)) @ self.P
+        self.t_meas = t_s
+        return self._out(False, False)

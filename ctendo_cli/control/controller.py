@@ -1,0 +1,297 @@
+"""The per-tick optimal control problem (paper eq. 7), as a QP over the joint velocities.
+
+Variables ``x = [q_dot (n), s (3)]``: the ``n = 11`` joint velocities (7 arm, 4 endoscope;
+rad/s) and a task slack ``s`` (mm/s, base frame)::
+
+    min   1/2 q_dot' A q_dot + 1/2 w |s|^2 (+ 1/2 mu |q_dot - q_dot_prev|^2)
+    s.t.  J q_dot - s = x_dot                        soft tip task (always feasible)
+          n_j' J_j q_dot >= -xi (d_j - d_s)/d_i      velocity damper per constrained body point
+          N_k' J q_dot <= v_max / r                  tip-speed polytope (26 directions)
+          lb <= q_dot <= ub                          joint velocity + position limits
+
+Design choices (the paper leaves them open):
+
+- **Task sign.** The paper writes ``x_dot = (x_actual - x_target)/dt``; that drives the tip
+  away from the target. We use ``x_dot = x_target - x_actual`` scaled by a gain (see
+  :mod:`ctendo_cli.control.tracking`), which converges.
+- **Soft task.** The equality is kept feasible with the slack ``s`` weighted by ``w``
+  (``slack_weight``): when the inequalities forbid the requested tip motion, the tip moves
+  as close to it as they allow, and q_dot = 0 is always feasible from a safe state.
+- **Distance constraints** ``||p_obstacle - g^j(q)|| > d_o`` become velocity dampers on the
+  signed distance field of the cavity: with ``d_j`` the SDF at body point ``j`` (distance
+  from the scope's centreline to the wall) and ``d_s = d_o + scope radius``, the row
+  ``grad(d_j)' J_j q_dot >= -xi (d_j - d_s) / d_i`` is added when ``d_j < d_s + d_i``. In
+  discrete time, with ``xi dt / d_i < 1``, the first-order distance never drops below
+  ``d_s``. Inside ``d_s`` (possible only after a model error) the row asks for a push back
+  of at most ``recover_mm_s``.
+- **Joint position limits** are a joint-space damper: ``q_dot <= k (q_max - m - q)`` and
+  ``q_dot >= k (q_min + m - q)`` with gain ``k`` (1/s) and margin ``m``, which a lagging
+  servo (``k * lag < 1``) never overshoots; intersected with ``|q_dot| <= qd_max``.
+- **Tip speed** ``|J q_dot| <= v_max`` is a polytope (linear solvers): 26 directions
+  (axes, face and body diagonals) at ``v_max / 1.128``, so the polytope lies inside the
+  ball of radius ``v_max`` and holds at least 0.886 v_max in every direction.
+- **A** is diagonal: ``arm_weight`` for the arm joints and ``endo_weight`` for the
+  endoscope joints. Per radian an arm joint moves the tip a lever of hundreds of mm and an
+  endoscope joint tens of mm, so a small endoscope weight lets bending take its share.
+"""
+
+from __future__ import annotations
+
+import itertools
+from dataclasses import dataclass, field
+from functools import lru_cache
+from typing import Protocol
+
+import numpy as np
+
+from ctendo_cli import frames
+from ctendo_cli.control.config import QpConfig
+from ctendo_cli.control.qp_backends import INF, QpBackend, make_backend
+
+
+class KinematicModel(Protocol):
+    """What the controller needs of the robot model (``kinematics.system.ScopeSystem``)."""
+
+    n: int
+    q_min: np.ndarray
+    q_max: np.ndarray
+    qd_max: np.ndarray
+    scope_radius_mm: float
+
+    def tip_position_jacobian(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]: ...
+
+    def body_points_jacobians(self, q: np.ndarray, s_from_tip_mm: np.ndarray
+                              ) -> tuple[np.ndarray, np.ndarray]: ...
+
+
+class ClearanceField(Protocol):
+    """Signed distance (mm, + in the cavity) and its gradient at points in the base frame."""
+
+    def distance_and_gradient(self, points_base: np.ndarray) -> tuple[np.ndarray, np.ndarray]: ...
+
+
+class SdfInBase:
+    """A CT-LPS :class:`~ctendo_cli.segmentation.sdf.SignedDistanceField` queried in the base frame.
+
+    Parameters
+    ----------
+    sdf
+        Field in CT-LPS mm.
+    ct_from_base : (4, 4)
+        The controller's estimate (``ct_from_phantom @ inv(base_from_phantom_est)``).
+    """
+
+    def __init__(self, sdf, ct_from_base: np.ndarray):
+        self.sdf = sdf
+        self.ct_from_base = np.asarray(ct_from_base, dtype=float)
+        self._R_base_from_ct = self.ct_from_base[:3, :3].T
+
+    def distance_and_gradient(self, points_base: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        d, g_ct = self.sdf.distance_and_gradient(frames.apply(self.ct_from_base, points_base))
+        return d, g_ct @ self._R_base_from_ct.T
+
+    def distance(self, points_base: np.ndarray) -> np.ndarray:
+        return self.sdf.distance(frames.apply(self.ct_from_base, points_base))
+
+
+@dataclass(frozen=True)
+class Entry:
+    """Where the scope enters the body: a body point is constrained once it is past here.
+
+    Points in front of the entry plane are in the air outside the face, where the cavity's
+    SDF is negative and no wall exists; they must not be constrained.
+
+    Attributes
+    ----------
+    point_base : (3,)
+        The nostril (path start), base frame, mm.
+    direction_base : (3,)
+        Unit insertion direction (the path's initial tangent).
+    """
+
+    point_base: np.ndarray
+    direction_base: np.ndarray
+
+    def inserted(self, points_base: np.ndarray) -> np.ndarray:
+        """(M,) bool: points past the entry plane."""
+        return (np.asarray(points_base) - self.point_base) @ self.direction_base >= 0.0
+
+
+@lru_cache(maxsize=1)
+def speed_polytope() -> tuple[np.ndarray, float]:
+    """Unit directions (26, 3) and the circumradius factor of ``{v : N v <= 1}``."""
+    dirs = np.array([v for v in itertools.product((-1, 0, 1), repeat=3) if any(v)], dtype=float)
+    dirs /= np.linalg.norm(dirs, axis=1, keepdims=True)
+    from scipy.spatial import HalfspaceIntersection
+
+    hs = HalfspaceIntersection(np.hstack([dirs, -np.ones((len(dirs), 1))]), np.zeros(3))
+    return dirs, float(np.linalg.norm(hs.intersections, axis=1).max())
+
+
+@dataclass
+class TickResult:
+    """One controller tick.
+
+    Attributes
+    ----------
+    q_dot : (n,) rad/s
+        The command; zeros when ``ok`` is False (a failed solve never moves the robot).
+    ok : bool
+    status : str
+        Solver status text.
+    solve_time_s : float
+        Wall time of the solver call alone.
+    tick_time_s : float
+        Wall time of the whole tick (kinematics + constraints + QP).
+    min_clearance_mm : float
+        Smallest model clearance (SDF minus scope radius) of the constrained body points
+        (inf when none is constrained).
+    n_active_dampers : int
+    slack_norm_mm_s : float
+        |s|: how much of the requested tip velocity the constraints refused.
+    """
+
+    q_dot: np.ndarray
+    ok: bool
+    status: str
+    solve_time_s: float
+    tick_time_s: float
+    min_clearance_mm: float
+    n_active_dampers: int
+    slack_norm_mm_s: float = 0.0
+    body_points_base: np.ndarray | None = field(default=None, repr=False)
+
+
+class QpController:
+    """Builds the QP once for a model, field and entry; :meth:`tick` updates and solves it.
+
+    Parameters
+    ----------
+    model
+        Kinematic model of the controller (possibly uncalibrated).
+    field
+        Clearance of the cavity in the base frame (``None``: no distance constraints).
+    entry
+        The nostril and the insertion direction.
+    config
+        The ``[qp]`` table.
+    d_o_mm
+        Obstacle distance tolerance (paper's d_o; from ``path.json``).
+    s_from_tip_mm : (M,) optional
+        Arc lengths of the body points from the tip (default: ``n_body_points`` evenly over
+        ``[0, body_span_mm]``).
+    """
+
+    def __init__(self, model: KinematicModel, field: ClearanceField | None, entry: Entry | None,
+                 *, config: QpConfig, d_o_mm: float, s_from_tip_mm: np.ndarray | None = None,
+                 body_span_mm: float = 100.0):
+        self.model = model
+        self.field = field
+        self.entry = entry
+        self.cfg = config
+        self.n = int(model.n)
+        self.d_safe_mm = float(d_o_mm) + float(model.scope_radius_mm)
+        self.d_o_mm = float(d_o_mm)
+        span = config.body_span_mm if config.body_span_mm is not None else body_span_mm
+        self.s_from_tip_mm = (np.asarray(s_from_tip_mm, dtype=float) if s_from_tip_mm is not None
+                              else np.linspace(0.0, span, config.n_body_points))
+        self.m_body = len(self.s_from_tip_mm) if field is not None else 0
+        self._dirs, r = speed_polytope()
+        self._v_rows = config.v_max_mm_s / r
+        self.m_in = self.m_body + len(self._dirs)
+        nx = self.n + 3
+        self.backend: QpBackend = make_backend(config.solver, nx, 3, self.m_in)
+        w = np.full(self.n, config.arm_weight)
+        w[7:] = config.endo_weight
+        self._H = np.zeros((nx, nx))
+        self._H[: self.n, : self.n] = np.diag(w) + config.smooth_weight * np.eye(self.n)
+        # The slack is solved for scaled, s = c s~ with c = 1/sqrt(w), so its Hessian block is
+        # the identity: same optimum, far better conditioning for first-order solvers (osqp).
+        self._slack_scale = 1.0 / np.sqrt(config.slack_weight)
+        self._H[self.n:, self.n:] = np.eye(3)
+        self._A_eq = np.zeros((3, nx))
+        self._A_eq[:, self.n:] = -self._slack_scale * np.eye(3)
+        self._G = np.zeros((self.m_in, nx))
+        self._h = np.full(self.m_in, INF)
+        self._lb = np.full(nx, -INF)
+        self._ub = np.full(nx, INF)
+        self._q_dot_prev = np.zeros(self.n)
+        self.locked = np.zeros(self.n, dtype=bool)
+
+    # ------------------------------------------------------------------ constraints
+    def joint_bounds(self, q: np.ndarray, speed_scale: float = 1.0) -> tuple[np.ndarray, np.ndarray]:
+        """Velocity bounds (n,) from the velocity limits and the joint-space limit damper."""
+        c = self.cfg
+        m = self.model
+        vmax = c.velocity_scale * np.asarray(m.qd_max) * max(speed_scale, 0.0)
+        k = c.joint_limit_gain_per_s
+        lb = np.maximum(-vmax, k * (np.asarray(m.q_min) + c.joint_limit_margin_rad - q))
+        ub = np.minimum(vmax, k * (np.asarray(m.q_max) - c.joint_limit_margin_rad - q))
+        # Outside the margin already (e.g. started there): allow only motion back inside.
+        lb = np.minimum(lb, np.maximum(ub, 0.0))
+        ub = np.maximum(ub, np.minimum(lb, 0.0))
+        lb[self.locked] = 0.0
+        ub[self.locked] = 0.0
+        return lb, ub
+
+    def tick(self, q: np.ndarray, x_dot_base: np.ndarray, *, speed_scale: float = 1.0,
+             body_offset_base: np.ndarray | None = None) -> TickResult:
+        """Solve one tick.
+
+        Parameters
+        ----------
+        q : (n,) rad
+            Measured joints.
+        x_dot_base : (3,) mm/s
+            Desired tip velocity, base frame.
+        speed_scale
+            Fraction of the joint velocity limits the supervisor allows now (0 holds).
+        body_offset_base : (3,) or (M, 3) optional
+            Correction added to the model's body points before the distance query (the
+            image-measured offset, blended along the scope).
+        """
+        import time
+
+        t0 = time.perf_counter()
+        n = self.n
+        q = np.asarray(q, dtype=float)
+        p_tip, J = self.model.tip_position_jacobian(q)
+        self._A_eq[:, :n] = J
+        b_eq = np.asarray(x_dot_base, dtype=float)
+        G, h = self._G, self._h
+        min_clear = np.inf
+        n_active = 0
+        pts = None
+        if self.m_body:
+            pts, Js = self.model.body_points_jacobians(q, self.s_from_tip_mm)
+            pq = pts if body_offset_base is None else pts + body_offset_base
+            d, grad = self.field.distance_and_gradient(pq)
+            constrained = self.entry.inserted(pq) if self.entry is not None else np.ones(len(d), bool)
+            di = self.cfg.influence_mm
+            active = constrained & (d < self.d_safe_mm + di)
+            # -grad' J q_dot <= xi (d - d_s)/d_i ; inside d_s: a bounded push back.
+            rhs = self.cfg.damper_gain_mm_s * (d - self.d_safe_mm) / di
+            rhs = np.maximum(rhs, -self.cfg.recover_mm_s)
+            rows = -np.einsum("mk,mkj->mj", grad, Js)
+            G[: self.m_body, :n] = np.where(active[:, None], rows, 0.0)
+            h[: self.m_body] = np.where(active, rhs, INF)
+            n_active = int(active.sum())
+            if np.any(constrained):
+                min_clear = float(np.min(d[constrained]) - self.model.scope_radius_mm)
+        G[self.m_body:, :n] = self._dirs @ J
+        h[self.m_body:] = self._v_rows * max(speed_scale, 0.0) + 1e-9
+        lb, ub = self.joint_bounds(q, speed_scale)
+        self._lb[:n], self._ub[:n] = lb, ub
+        f = np.zeros(n + 3)
+        if self.cfg.smooth_weight > 0:
+            f[:n] = -self.cfg.smooth_weight * self._q_dot_prev
+        sol = self.backend.solve(self._H, f, self._A_eq, b_eq, G, h, self._lb, self._ub)
+        if sol.ok:
+            q_dot = sol.x[:n].copy()
+            slack = float(np.linalg.norm(sol.x[n:])) * self._slack_scale
+        else:
+            q_dot = np.zeros(n)
+            slack = float("nan")
+        self._q_dot_prev = q_dot
+        return TickResult(q_dot, sol.ok, sol.status, sol.solve_time_s, time.perf_counter() - t0,
+                          min_clear, n_active, slack, pts)

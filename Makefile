@@ -110,6 +110,66 @@ clean:
 	rm -rf out
 
 # >>> experiment (owned by the evaluation stage: the paper's protocol, 5 trials)
-experiment:
-	@echo "make experiment: not built yet (issue #8)"; exit 1
+# The paper's Experiments section end to end on the default phantom: one phantom, plan,
+# registration and calibration, then EXP_TRIALS closed-loop trials (run-control with noise
+# seeds 1..5), then `ctendo evaluate` over all of them. Every target is a real file with its
+# configs as prerequisites, so a second `make experiment` re-runs nothing and a changed
+# config re-runs only what depends on it.
+#
+# CTENDO_STAGES is the set-up part of the pipeline as a template of the output root ($(1))
+# and the seed of the set-up simulators ($(2)); the demo's phantom .. image_map rules above
+# are the same recipes and could be replaced by $(eval $(call CTENDO_STAGES,$(DEMO),$(SEED))).
+# Config prerequisites go through $(wildcard) so a stage whose config file is optional
+# still builds.
+cfg = $(wildcard $(addprefix configs/,$(addsuffix .toml,$(1))))
+
+define CTENDO_STAGES
+$(1)/phantom/phantom.json $(1)/phantom/landmarks.mrk.json $(1)/phantom/truth.npz &: $$(call cfg,phantom) | $$(STAMP)
+	$$(CTENDO) phantom --seed $(2) --out-dir $(1)/phantom
+
+$(1)/segment/cavity.npz $(1)/segment/segment.json &: $(1)/phantom/phantom.json $(1)/phantom/landmarks.mrk.json $$(call cfg,segment) | $$(STAMP)
+	$$(CTENDO) segment-ct $(1)/phantom/ct --landmarks $(1)/phantom/landmarks.mrk.json --out-dir $(1)/segment
+
+$(1)/plan/path.json: $(1)/segment/cavity.npz $(1)/phantom/landmarks.mrk.json $$(call cfg,plan endoscope) | $$(STAMP)
+	$$(CTENDO) plan $(1)/segment/cavity.npz --landmarks $(1)/phantom/landmarks.mrk.json --seed $(2) --out $$@
+
+$(1)/register/markers.json: $(1)/plan/path.json $$(call cfg,setup) | $$(STAMP)
+	$$(CTENDO) simulate markers --path $(1)/plan/path.json --seed $(2) --out $$@
+
+$(1)/register/frames.json: $(1)/register/markers.json $(1)/plan/path.json $$(call cfg,register) | $$(STAMP)
+	$$(CTENDO) register $(1)/register/markers.json --path $(1)/plan/path.json --out-dir $(1)/register
+
+$(1)/calib/calib-data.npz: $$(call cfg,endoscope rizon4 setup) | $$(STAMP)
+	$$(CTENDO) simulate calib-data --seed $(2) --out $$@
+
+$(1)/calib/calibration.json: $(1)/calib/calib-data.npz $$(call cfg,calibrate) | $$(STAMP)
+	$$(CTENDO) calibrate $(1)/calib/calib-data.npz --out $$@
+
+$(1)/calib/image-points.json: $(1)/plan/path.json $$(call cfg,setup) | $$(STAMP)
+	$$(CTENDO) simulate image-points --path $(1)/plan/path.json --seed $(2) --out $$@
+
+$(1)/calib/image_map.json: $(1)/calib/image-points.json $$(call cfg,calibrate) | $$(STAMP)
+	$$(CTENDO) calibrate image-map $(1)/calib/image-points.json --out $$@
+endef
+
+EXP := out/experiment
+EXP_TRIALS ?= 1 2 3 4 5
+EXP_RUNS := $(foreach i,$(EXP_TRIALS),$(EXP)/run-$(i)/run.npz)
+EXP_REPORT := $(EXP)/report/report.md
+
+$(eval $(call CTENDO_STAGES,$(EXP),0))
+
+# One trial per noise seed: the seed of run-control's simulated C-arm, detector and plant.
+$(EXP)/run-%/run.npz $(EXP)/run-%/run.json &: $(EXP)/plan/path.json $(EXP)/segment/cavity.npz $(EXP)/register/frames.json $(EXP)/calib/calibration.json $(EXP)/calib/image_map.json $(EXP)/phantom/phantom.json $(call cfg,control setup xray detect endoscope rizon4) | $(STAMP)
+	$(CTENDO) run-control --path $(EXP)/plan/path.json --cavity $(EXP)/segment/cavity.npz --ct $(EXP)/phantom/ct \
+	  --frames $(EXP)/register/frames.json --calibration $(EXP)/calib/calibration.json \
+	  --image-map $(EXP)/calib/image_map.json --seed $* --out-dir $(EXP)/run-$*
+
+$(EXP_REPORT): $(EXP_RUNS) $(EXP)/plan/path.json $(EXP)/calib/calibration.json $(EXP)/calib/calib-data.npz $(EXP)/calib/image_map.json $(EXP)/phantom/phantom.json $(call cfg,evaluate setup) | $(STAMP)
+	$(CTENDO) evaluate $(EXP_RUNS) --path $(EXP)/plan/path.json --calibration $(EXP)/calib/calibration.json \
+	  --calib-data $(EXP)/calib/calib-data.npz --image-map $(EXP)/calib/image_map.json --ct $(EXP)/phantom/ct \
+	  --out-dir $(EXP)/report
+
+experiment: $(EXP_REPORT)
+	@echo "experiment done: $(words $(EXP_TRIALS)) trials, report at $(EXP_REPORT) (all outputs in $(EXP)/)"
 # <<< experiment

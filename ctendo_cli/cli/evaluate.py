@@ -76,9 +76,13 @@ def evaluate_cmd(
     planned = inputs.load_path(require_file(path))
     loaded = inputs.with_unique_names([inputs.load_run(require_file(r)) for r in runs])
 
-    scale, scale_source = stage.resolve_mm_per_px(
-        cfg, planned, image_map=None if image_map is None else stage.load_plane_from_image(
-            require_file(image_map)), image_map_source=image_map)
+    imap = None
+    if image_map is not None:
+        from ctendo_cli.calibration.image_map import load_image_map
+
+        imap = load_image_map(require_file(image_map))
+    scale, scale_source = stage.resolve_mm_per_px(cfg, planned, image_map=imap,
+                                                  image_map_source=image_map)
     threshold, threshold_source = stage.resolve_clearance_threshold(cfg, planned)
     limits = stage.joint_limits()
     ev = metrics.evaluate_trials(
@@ -94,6 +98,8 @@ def evaluate_cmd(
         kin_traj = stage.kinematics_trajectories(
             calib_doc, calibration,
             calib_data=None if calib_data is None else require_file(calib_data))
+        if kin_traj is not None:
+            kin.update(kin_traj.summary())
 
     background, background_label = None, "no background (give --ct or --cavity)"
     if ct is not None:

@@ -19,8 +19,7 @@ from ctendo_cli.errors import CtendoError
 from ctendo_cli.evaluation import figures, metrics
 from ctendo_cli.evaluation.inputs import PathForEvaluation
 from ctendo_cli.evaluation.report import render_report
-from ctendo_cli.io.artifacts import IMAGE_MAP, METRICS, Manifest, StagedOutputs, finite_array, \
-    read_json, sha256_file, write_json
+from ctendo_cli.io.artifacts import METRICS, Manifest, StagedOutputs, sha256_file, write_json
 
 
 class EvaluateConfig(StrictModel):
@@ -55,6 +54,21 @@ class KinematicsTrajectories:
     tip_uncompensated: np.ndarray | None
     frame: str
     source: str
+
+    @property
+    def tip_rmse_mm(self) -> float:
+        return metrics.trajectory_rmse(self.tip_measured, self.tip_model)
+
+    @property
+    def wrist_rmse_mm(self) -> float | None:
+        if self.wrist_measured is None or self.wrist_model is None:
+            return None
+        return metrics.trajectory_rmse(self.wrist_measured, self.wrist_model)
+
+    def summary(self) -> dict[str, Any]:
+        """RMSEs of the drawn trajectories, for metrics.json (they should match the calibration's)."""
+        return {"figure_tip_rmse_mm": self.tip_rmse_mm, "figure_wrist_rmse_mm": self.wrist_rmse_mm,
+                "figure_n_poses": int(len(self.tip_measured)), "figure_source": self.source}
 
 
 # A callable that makes the plane background for a window, or None for no background.
@@ -152,15 +166,11 @@ def write_outputs(out_dir: Path, ev: metrics.Evaluation, doc: dict[str, Any], *,
         if kinematics_traj is not None:
             k = kinematics_traj
             name = "fig6_kinematics.png"
-            has_wrist = k.wrist_measured is not None and k.wrist_model is not None
             made.append((name, FIGURE_CAPTIONS[name] + f" Data: {k.source}.",
                          figures.plot_kinematics(
                              target(name), tip_measured=k.tip_measured, tip_model=k.tip_model,
                              wrist_measured=k.wrist_measured, wrist_model=k.wrist_model,
-                             tip_rmse_mm=metrics.trajectory_rmse(k.tip_measured, k.tip_model),
-                             wrist_rmse_mm=(metrics.trajectory_rmse(k.wrist_measured,
-                                                                    k.wrist_model)
-                                            if has_wrist else None),
+                             tip_rmse_mm=k.tip_rmse_mm, wrist_rmse_mm=k.wrist_rmse_mm,
                              paper_tip_rmse_mm=metrics.PAPER["kinematics_tip_rmse_mm"],
                              paper_wrist_rmse_mm=metrics.PAPER["kinematics_wrist_rmse_mm"],
                              tip_uncompensated=k.tip_uncompensated, frame=k.frame)))
@@ -175,28 +185,20 @@ def write_outputs(out_dir: Path, ev: metrics.Evaluation, doc: dict[str, Any], *,
     return [out_dir / "report.md", out_dir / "metrics.json"] + [out_dir / f for f, _, _ in made]
 
 
-def load_plane_from_image(image_map: Path) -> np.ndarray:
-    """The (3, 3) image-to-plane homography of image_map.json (IMAGE_MAP)."""
-    doc = read_json(image_map, IMAGE_MAP)
-    H = finite_array(image_map, "plane_from_image", doc["plane_from_image"], shape=(3, 3))
-    if abs(np.linalg.det(H)) < 1e-12:
-        raise CtendoError("plane_from_image is singular", image_map)
-    return H
-
-
 def resolve_mm_per_px(config: EvaluateConfig, path: PathForEvaluation, *,
-                      image_map: np.ndarray | None, image_map_source: Path | None
-                      ) -> tuple[float, str]:
+                      image_map: Any | None, image_map_source: Path | None) -> tuple[float, str]:
     """The image scale on gamma_p (mm/px) and where it came from.
 
     Order: ``config.mm_per_px`` (flag or config file); the image map's local scale averaged
-    over the planned path's pixels; the C-arm's ``pixel_mm_at_iso`` (configs/setup.toml).
+    over the planned path's pixels (``image_map``: an
+    :class:`~ctendo_cli.calibration.image_map.ImageMap`); the C-arm's ``pixel_mm_at_iso``
+    (configs/setup.toml).
     """
     if config.mm_per_px is not None:
         return float(config.mm_per_px), "set by --mm-per-px / [evaluate] mm_per_px"
     if image_map is not None:
-        uv = metrics.image_from_plane_points(image_map, path.waypoints_phantom[:, :2])
-        return (metrics.mm_per_px_from_homography(image_map, uv),
+        uv = image_map.to_image(path.waypoints_phantom[:, :2])
+        return (float(np.mean([image_map.mm_per_pixel(p) for p in uv])),
                 f"the image map {image_map_source}, local scale along the path")
     from ctendo_cli.phantom.setup import load_setup_config
 
@@ -237,3 +239,38 @@ def joint_limits() -> dict[str, np.ndarray]:
     system = load_system()
     return {"q_min": np.asarray(system.q_min, float), "q_max": np.asarray(system.q_max, float),
             "qd_max": np.asarray(system.qd_max, float)}
+
+
+def kinematics_trajectories(calibration: dict[str, Any], calibration_path: Path, *,
+                            calib_data: Path | None) -> KinematicsTrajectories | None:
+    """Measured vs model tip and wrist trajectories of the calibration poses (Fig. 6).
+
+    Recomputed from ``calib-data.npz`` (``--calib-data``) with the compensation of
+    calibration.json: the measured tip and wrist markers expressed in the endoscope marker
+    frame {O_E} (as ``ctendo calibrate`` does), against the endoscope model with and without
+    the compensation terms. None without calib-data.
+    """
+    if calib_data is None:
+        return None
+    from ctendo_cli.calibration import kinematic
+    from ctendo_cli.io.artifacts import CALIB_DATA, read_npz
+    from ctendo_cli.kinematics.endoscope import tip_and_wrist
+    from ctendo_cli.kinematics.endoscope_config import EndoscopeConfig
+    from ctendo_cli.kinematics.system import N_ARM, load_compensation, load_system
+
+    art = read_npz(calib_data, CALIB_DATA)
+    data = kinematic.validate_calib_data(calib_data, art.arrays, art.meta)
+    comp = load_compensation(calibration_path)
+    # The scope model the calibration was fitted with (calibration.json keeps it).
+    endo = calibration.get("endoscope")
+    geom = load_system(endoscope_config=EndoscopeConfig(**endo) if isinstance(endo, dict)
+                       else None).geometry
+    tip_m, wrist_m, _ = kinematic._markers_in_endo(data)
+    q_cmd = data.q_cmd[:, N_ARM:]
+    tip_model, wrist_model = tip_and_wrist(geom, comp.geometric(q_cmd), comp.theta_rz)
+    tip_raw, _ = tip_and_wrist(geom, q_cmd, 0.0)
+    return KinematicsTrajectories(
+        tip_measured=tip_m, tip_model=tip_model, wrist_measured=wrist_m,
+        wrist_model=wrist_model, tip_uncompensated=tip_raw,
+        frame="endoscope marker frame {O_E}",
+        source=f"{calib_data} with the compensation of {calibration_path}")

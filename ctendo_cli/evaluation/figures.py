@@ -255,6 +255,18 @@ def plot_error_clearance(out_png: str | Path, *, t_s: Sequence[np.ndarray],
     return _save(fig, out_png)
 
 
+def _with_breaks(points: np.ndarray, *, factor: float = 4.0) -> np.ndarray:
+    """Points (P, d) with a NaN row wherever a step is over ``factor`` x the median step, so a
+    line plot joins consecutive poses of one sweep and not the jumps between sweeps."""
+    p = np.asarray(points, dtype=float)
+    if len(p) < 3:
+        return p
+    step = np.linalg.norm(np.diff(p, axis=0), axis=1)
+    med = float(np.median(step[step > 0])) if np.any(step > 0) else 0.0
+    cut = np.flatnonzero(step > factor * med) + 1 if med > 0 else np.zeros(0, int)
+    return np.insert(p, cut, np.nan, axis=0)
+
+
 def plot_kinematics(out_png: str | Path, *, tip_measured: np.ndarray, tip_model: np.ndarray,
                     wrist_measured: np.ndarray | None, wrist_model: np.ndarray | None,
                     tip_rmse_mm: float, wrist_rmse_mm: float | None,
@@ -264,46 +276,46 @@ def plot_kinematics(out_png: str | Path, *, tip_measured: np.ndarray, tip_model:
     """Fig. 6: kinematic (model) vs measured trajectories of the tip and the wrist joints.
 
     Panels: (a) 3-D tip trajectory, (b) 3-D wrist trajectory, (c) tip trajectory on the x-y
-    plane. Points are (P, 3) mm in ``frame``; ``tip_uncompensated`` (P, 3) is the model
-    without compensation, drawn faintly when given.
+    plane. Points are (P, 3) mm in ``frame``, in the order the poses were commanded;
+    ``tip_uncompensated`` (P, 3) is the model without compensation, drawn faintly when given.
     """
     plt = _pyplot()
-    fig = plt.figure(figsize=(14.0, 4.8))
+    fig = plt.figure(figsize=(16.0, 5.4))
     ax_a = fig.add_subplot(1, 3, 1, projection="3d")
     ax_b = fig.add_subplot(1, 3, 2, projection="3d")
     ax_c = fig.add_subplot(1, 3, 3)
+    fig.subplots_adjust(wspace=0.45)
+    styles = {
+        "meas": dict(color="tab:blue", lw=0.0, marker=".", ms=3.5, label="measured (stereo camera)"),
+        "model": dict(color="tab:orange", lw=1.0, label="kinematic model (compensated)"),
+        "raw": dict(color="0.55", lw=0.8, ls="--", label="model without compensation"),
+    }
 
-    def draw3(ax, meas, model, title, unc=None):
-        ax.plot(*meas.T, ".", color="tab:blue", ms=3, label="measured (stereo camera)")
-        ax.plot(*model.T, "-", color="tab:orange", lw=1.2, label="kinematic model (compensated)")
+    def draw(ax, meas, model, unc, dims):
         if unc is not None:
-            ax.plot(*unc.T, "-", color="0.6", lw=0.8, label="model without compensation")
+            ax.plot(*_with_breaks(unc)[:, dims].T, **styles["raw"])
+        ax.plot(*_with_breaks(model)[:, dims].T, **styles["model"])
+        ax.plot(*meas[:, dims].T, **styles["meas"])
+
+    for ax, meas, model, unc, title in (
+            (ax_a, tip_measured, tip_model, tip_uncompensated,
+             f"(a) endoscope tip, 3-D\nRMSE {tip_rmse_mm:.2f} mm (paper {paper_tip_rmse_mm:.2f})"),
+            (ax_b, wrist_measured, wrist_model, None,
+             "(b) wrist joints, 3-D\n" + ("no wrist measurements" if wrist_rmse_mm is None else
+                                          f"RMSE {wrist_rmse_mm:.2f} mm (paper "
+                                          f"{paper_wrist_rmse_mm:.2f})"))):
+        if meas is not None and model is not None:
+            draw(ax, meas, model, unc, [0, 1, 2])
+            ax.legend(fontsize=7, loc="upper left")
         ax.set_xlabel("x (mm)")
         ax.set_ylabel("y (mm)")
         ax.set_zlabel("z (mm)")
         ax.set_title(title, fontsize=10)
-        ax.legend(fontsize=7, loc="upper left")
-
-    draw3(ax_a, tip_measured, tip_model,
-          f"(a) endoscope tip, 3-D\nRMSE {tip_rmse_mm:.2f} mm (paper {paper_tip_rmse_mm:.2f})",
-          tip_uncompensated)
-    if wrist_measured is not None and wrist_model is not None:
-        wr = "n/a" if wrist_rmse_mm is None else f"{wrist_rmse_mm:.2f} mm"
-        draw3(ax_b, wrist_measured, wrist_model,
-              f"(b) wrist joints, 3-D\nRMSE {wr} (paper {paper_wrist_rmse_mm:.2f})")
-    else:
-        ax_b.set_title("(b) wrist joints: no wrist measurements", fontsize=10)
-    ax_c.plot(tip_measured[:, 0], tip_measured[:, 1], ".", color="tab:blue", ms=3,
-              label="measured")
-    ax_c.plot(tip_model[:, 0], tip_model[:, 1], "-", color="tab:orange", lw=1.2,
-              label="kinematic model (compensated)")
-    if tip_uncompensated is not None:
-        ax_c.plot(tip_uncompensated[:, 0], tip_uncompensated[:, 1], "-", color="0.6", lw=0.8,
-                  label="model without compensation")
+    draw(ax_c, tip_measured, tip_model, tip_uncompensated, [0, 1])
     ax_c.set_aspect("equal", adjustable="datalim")
     ax_c.set_xlabel("x (mm)")
     ax_c.set_ylabel("y (mm)")
     ax_c.set_title("(c) endoscope tip, x-y plane", fontsize=10)
-    ax_c.legend(fontsize=7)
-    fig.suptitle(f"Kinematics verification (frame: {frame})")
+    ax_c.legend(fontsize=7, loc="upper right")
+    fig.suptitle(f"Kinematics verification: {len(tip_measured)} poses (frame: {frame})")
     return _save(fig, out_png)

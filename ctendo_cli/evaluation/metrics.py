@@ -356,32 +356,6 @@ def trajectory_rmse(measured: np.ndarray, model: np.ndarray) -> float:
     return _rms(np.linalg.norm(np.asarray(measured) - np.asarray(model), axis=1))
 
 
-def mm_per_px_from_homography(plane_from_image: np.ndarray, uv: np.ndarray) -> float:
-    """Mean local scale (mm per pixel) of an image-to-plane homography at pixels ``uv`` (M, 2).
-
-    The local scale is sqrt(|det J|) of the map's Jacobian (an area-preserving average of the
-    two axes' scales), by central differences of one pixel.
-    """
-    H = np.asarray(plane_from_image, dtype=float)
-
-    def to_plane(p: np.ndarray) -> np.ndarray:
-        h = np.column_stack([p, np.ones(len(p))]) @ H.T
-        return h[:, :2] / h[:, 2:3]
-
-    uv = np.atleast_2d(np.asarray(uv, dtype=float))
-    du = (to_plane(uv + [0.5, 0.0]) - to_plane(uv - [0.5, 0.0]))
-    dv = (to_plane(uv + [0.0, 0.5]) - to_plane(uv - [0.0, 0.5]))
-    det = np.abs(du[:, 0] * dv[:, 1] - du[:, 1] * dv[:, 0])
-    return float(np.mean(np.sqrt(det)))
-
-
-def image_from_plane_points(plane_from_image: np.ndarray, xy: np.ndarray) -> np.ndarray:
-    """Pixels (M, 2) of plane points (M, 2) mm under the inverse of the homography."""
-    Hinv = np.linalg.inv(np.asarray(plane_from_image, dtype=float))
-    h = np.column_stack([xy, np.ones(len(xy))]) @ Hinv.T
-    return h[:, :2] / h[:, 2:3]
-
-
 @dataclass
 class Evaluation:
     """Everything :func:`evaluate_trials` computed, for the report and the figures.

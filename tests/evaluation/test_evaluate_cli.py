@@ -126,3 +126,26 @@ def test_usage_errors_exit_2(tmp_path, capsys, path_json, two_runs):
     code, _, _ = _call(capsys, "evaluate", tmp_path / "run.txt", "--path", path_json,
                        "--out-dir", tmp_path / "r")
     assert code == 2
+
+
+def test_kinematics_section_and_fig6_from_calibration(tmp_path, capsys, path_json, two_runs):
+    calib_data, calibration = tmp_path / "calib-data.npz", tmp_path / "calibration.json"
+    assert _call(capsys, "simulate", "calib-data", "--seed", 0, "--out", calib_data)[0] == 0
+    assert _call(capsys, "calibrate", calib_data, "--out", calibration)[0] == 0
+    calib = json.loads(calibration.read_text())
+    out_dir = tmp_path / "report"
+    code, _, err = _call(capsys, "evaluate", *two_runs, "--path", path_json, "--calibration",
+                         calibration, "--calib-data", calib_data, "--out-dir", out_dir)
+    assert code == 0, err
+    doc = read_json(out_dir / "metrics.json", METRICS)
+    k = doc["kinematics"]
+    assert k["theta_rz"] == pytest.approx(calib["theta_rz"])
+    assert k["tip_rmse_after_mm"] == pytest.approx(calib["rmse_tip_after_mm"])
+    assert k["wrist_rmse_after_mm"] == pytest.approx(calib["rmse_wrist_after_mm"])
+    # Fig. 6 recomputes the trajectories: their RMSEs agree with the calibration's.
+    assert k["figure_tip_rmse_mm"] == pytest.approx(calib["rmse_tip_after_mm"], rel=1e-6)
+    assert k["figure_wrist_rmse_mm"] == pytest.approx(calib["rmse_wrist_after_mm"], rel=1e-6)
+    assert (out_dir / "fig6_kinematics.png").read_bytes()[:8] == PNG_MAGIC
+    report = (out_dir / "report.md").read_text()
+    assert "](fig6_kinematics.png)" in report
+    assert f"{calib['rmse_tip_after_mm']:.2f} mm" in report

@@ -90,15 +90,6 @@ def test_summary_over_trials(path_json, two_runs):
     assert s["joint_limit_violation_ticks"] is None  # no limits given
 
 
-def test_mm_per_px_of_a_homography():
-    # 0.5 mm/px along u, 0.3 along v: the area scale is sqrt(0.15).
-    H = np.array([[0.5, 0.0, -10.0], [0.0, 0.3, 4.0], [0.0, 0.0, 1.0]])
-    uv = np.array([[10.0, 20.0], [300.0, 100.0]])
-    assert metrics.mm_per_px_from_homography(H, uv) == pytest.approx(np.sqrt(0.15))
-    xy = np.column_stack([uv[:, 0] * 0.5 - 10, uv[:, 1] * 0.3 + 4])
-    np.testing.assert_allclose(metrics.image_from_plane_points(H, xy), uv)
-
-
 def test_error_cases(tmp_path, path_json, two_runs, make_run, base_from_phantom):
     with pytest.raises(CtendoError, match="empty"):
         load_run(make_run(tmp_path / "empty", n_samples=0))

@@ -186,34 +186,39 @@ def fit_rigid_robust(body_pts: np.ndarray, measured_pts: np.ndarray, *,
     rejected: list[Rejection] = []
     limit = len(P) if max_drops is None else int(max_drops)
     fit = fit_rigid(P, Q, weights=w)
+    def threshold(others: np.ndarray, i: int) -> float:
+        if fle is None:
+            return threshold_mm
+        tre_sq = np.trace(tre_covariance(P[others], P[i], fle[others], weights=w[others])[0])
+        return max(threshold_mm, fle_factor * float(np.sqrt(fle[i] ** 2 + tre_sq)))
+
     while len(kept) >= 4 and len(rejected) < limit:
         fre_all = fit.fre_rms_mm
         scores = []  # (fre of the others, loo residual, position in kept)
         for j in range(len(kept)):
             others = np.delete(kept, j)
-            if line_rms_mm(P[others]) < collinear_tol_mm:
-                continue
             f = fit_rigid(P[others], Q[others], weights=w[others])
             i = kept[j]
             loo = float(np.linalg.norm(frames.apply(f.ref_from_body, P[i]) - Q[i]))
-            thr = threshold_mm
-            if fle is not None:
-                tre_sq = np.trace(tre_covariance(P[others], P[i], fle[others],
-                                                 weights=w[others])[0])
-                thr = max(thr, fle_factor * float(np.sqrt(fle[i] ** 2 + tre_sq)))
-            scores.append((f.fre_rms_mm, loo, j, thr))
-        if not scores:
-            break
+            scores.append((f.fre_rms_mm, loo, j))
         scores.sort()
-        fre_rest, loo, j, thr = scores[0]
+        # The most rigid remainder that is not collinear (checked lazily: it rarely matters).
+        best = next((c for c in scores
+                     if line_rms_mm(P[np.delete(kept, c[2])]) >= collinear_tol_mm), None)
+        if best is None:
+            break
+        fre_rest, loo, j = best
+        thr = threshold(np.delete(kept, j), int(kept[j]))
         if loo <= thr:
             break
-        ambiguous = (len(scores) > 1 and scores[1][1] > scores[1][3]
-                     and scores[1][0] < ambiguity_ratio * max(fre_rest, 1e-12))
+        rest = [c for c in scores if c[2] != j]
+        ambiguous = bool(rest and rest[0][0] < ambiguity_ratio * max(fre_rest, 1e-12)
+                         and rest[0][1] > threshold(np.delete(kept, rest[0][2]),
+                                                    int(kept[rest[0][2]])))
         i = int(kept[j])
         kept = np.delete(kept, j)
         fit = fit_rigid(P[kept], Q[kept], weights=w[kept])
-        rejected.append(Rejection(i, loo, thr, fre_all, fit.fre_rms_mm, bool(ambiguous)))
+        rejected.append(Rejection(i, loo, thr, fre_all, fit.fre_rms_mm, ambiguous))
     return RobustFit(fit, kept, rejected)
 
 

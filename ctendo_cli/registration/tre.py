@@ -20,8 +20,6 @@ from __future__ import annotations
 
 import numpy as np
 
-from ctendo_cli import frames
-
 
 def fwm_tre_sq(body_pts: np.ndarray, targets: np.ndarray, fle_mm: float) -> np.ndarray:
     """FWM expected squared TRE (mm^2) at targets (M, 3), markers (N, 3), both in the body frame."""
@@ -66,20 +64,31 @@ def tre_covariance(body_pts: np.ndarray, targets: np.ndarray, fle_mm: np.ndarray
     w = np.ones(n) if weights is None else np.asarray(weights, dtype=float)
     var = np.broadcast_to(np.asarray(fle_mm, dtype=float) ** 2 / 3.0, (n,))  # per axis
     c = (w @ P) / w.sum()  # linearise about the weighted centroid (any origin gives the same)
-    J = np.zeros((3 * n, 6))
-    for i, p in enumerate(P - c):
-        J[3 * i:3 * i + 3, :3] = -frames.skew(p)
-        J[3 * i:3 * i + 3, 3:] = np.eye(3)
-    Wd = np.repeat(w, 3)
-    A = J.T @ (J * Wd[:, None])
+    A = _normal_matrix(P - c, w)
     Ainv = np.linalg.inv(A)
-    B = J.T @ (J * (Wd ** 2 * np.repeat(var, 3))[:, None])
-    cov_xi = Ainv @ B @ Ainv  # (6, 6), omega then tau
-    out = np.empty((len(r), 3, 3))
-    for m, x in enumerate(r - c):
-        G = np.hstack([-frames.skew(x), np.eye(3)])  # d(target)/d(omega, tau)
-        out[m] = G @ cov_xi @ G.T
-    return out
+    cov_xi = Ainv @ _normal_matrix(P - c, w ** 2 * var) @ Ainv  # (6, 6), omega then tau
+    S = _skew_stack(r - c)  # d(target)/d(omega) = -skew(x), d/d(tau) = I
+    C_ww, C_wt, C_tt = cov_xi[:3, :3], cov_xi[:3, 3:], cov_xi[3:, 3:]
+    SC = np.einsum("mij,jk->mik", S, C_wt)
+    return (np.einsum("mij,jk,mlk->mil", S, C_ww, S) - SC - np.swapaxes(SC, 1, 2) + C_tt)
+
+
+def _skew_stack(v: np.ndarray) -> np.ndarray:
+    """(M, 3, 3) cross-product matrices of (M, 3) vectors."""
+    S = np.zeros((len(v), 3, 3))
+    S[:, 0, 1], S[:, 0, 2], S[:, 1, 2] = -v[:, 2], v[:, 1], -v[:, 0]
+    return S - np.swapaxes(S, 1, 2)
+
+
+def _normal_matrix(p: np.ndarray, a: np.ndarray) -> np.ndarray:
+    """sum_i a_i J_i^T J_i (6, 6) for J_i = [-skew(p_i), I], points (N, 3), coefficients (N,)."""
+    S = _skew_stack(p)
+    M = np.zeros((6, 6))
+    M[:3, :3] = np.einsum("n,nji,njk->ik", a, S, S)  # sum a S^T S
+    M[:3, 3:] = np.einsum("n,nij->ij", a, S)  # sum a (-S)^T = sum a S
+    M[3:, :3] = M[:3, 3:].T
+    M[3:, 3:] = np.eye(3) * a.sum()
+    return M
 
 
 def expected_fre_rms_mm(n_markers: int, fle_mm: float) -> float:

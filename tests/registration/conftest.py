@@ -13,12 +13,6 @@ from ctendo_cli.phantom.setup import Setup, default_setup
 from ctendo_cli.registration.config import MarkerSimConfig, RegisterConfig
 from ctendo_cli.registration.markers import MarkerSet, parse_markers
 
-# A target inside the maxillary sinus and a nostril -> ostium -> target path on gamma_p
-# (phantom frame, mm), shaped like the planner's output for the default phantom.
-TARGET_PHANTOM = np.array([48.0, 22.0, 0.0])
-PATH_PHANTOM = np.column_stack([np.linspace(0.0, 48.0, 25),
-                                22.0 * np.linspace(0.0, 1.0, 25) ** 2, np.zeros(25)])
-
 
 @dataclass(frozen=True)
 class Bench:

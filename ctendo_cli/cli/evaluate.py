@@ -101,7 +101,7 @@ def evaluate_cmd(
         if kin_traj is not None:
             kin.update(kin_traj.summary())
 
-    background, background_label = None, "no background (give --ct or --cavity)"
+    background, background_label = None, "a blank background (no --ct or --cavity given)"
     if ct is not None:
         from ctendo_cli.io.dicom import read_ct
 

@@ -85,8 +85,9 @@ def _rms(x: np.ndarray) -> float:
 
 
 def _stats_ms(seconds: np.ndarray) -> dict[str, Any]:
+    """Stats in ms of the solves that ran (NaN or 0 marks a tick without a QP solve)."""
     s = np.asarray(seconds, dtype=float)
-    s = s[np.isfinite(s)] * 1e3
+    s = s[np.isfinite(s) & (s > 0)] * 1e3
     if s.size == 0:
         return {"n": 0, "mean": None, "median": None, "p95": None, "max": None}
     return {"n": int(s.size), "mean": float(s.mean()), "median": float(np.median(s)),

@@ -247,7 +247,11 @@ def render_report(doc: dict[str, Any], figures: Sequence[tuple[str, str]]) -> st
         _paper_table(doc),
         "",
         "The paper ran LISA on a GPU per C-arm frame; ctendo's detector and simulated C-arm make "
-        "image processing much faster, so that row compares method budgets, not like for like.",
+        "image processing much faster, so that row compares method budgets, not like for like. "
+        "The paper's two accuracy figures disagree with each other: 1.48 mm is "
+        f"{doc['paper']['waypoint_rmse_mm'] / doc['paper']['mm_per_px']:.1f} px at its "
+        f"{doc['paper']['mm_per_px']:.2f} mm/px, above its \"all errors within "
+        f"{doc['paper']['max_error_px']:g} pixels\".",
         "",
         "## Table II: image processing and recognition",
         "",
@@ -281,7 +285,7 @@ def render_report(doc: dict[str, Any], figures: Sequence[tuple[str, str]]) -> st
         "",
     ]
     for i, (name, caption) in enumerate(figures, start=1):
-        parts += [f"![{caption}]({name})", "", f"*Figure {i}. {caption}* (`{name}`)", ""]
+        parts += [f"![Figure {i}]({name})", "", f"*Figure {i}. {caption}* (`{name}`)", ""]
     if not figures:
         parts += ["No figures were made.", ""]
     fmt = {"n": doc["waypoints"]["n"], "mm_per_px": doc["mm_per_px"],

@@ -98,3 +98,15 @@ def monte_carlo(truth: MarkerSet, base_from_endo: np.ndarray, *, base_from_phant
         tre_pc[d] = np.linalg.norm(frames.apply(est_pc, carm_pts) - pts, axis=1)
         fle_est[d] = estimate_fle_mm(residuals)[0]
     return MonteCarloResult(tre_bp, tre_pc, fre, rejected, fle_est)
+
+
+def without_markers(markers: MarkerSet, drop: set[tuple[str, str]]) -> MarkerSet:
+    """A copy of ``markers`` without the markers ``{(frame, id)}`` (the ideal after a drop)."""
+    bodies = {}
+    for f, b in markers.bodies.items():
+        keep = [k for k, i in enumerate(b.ids) if (f, i) not in drop]
+        bodies[f] = replace(b, ids=[b.ids[k] for k in keep], body_mm=b.body_mm[keep],
+                            measured_mm=b.measured_mm[keep], n_frames=b.n_frames[keep],
+                            spread_mm=b.spread_mm[keep], weights=b.weights[keep],
+                            frame_deviations=[b.frame_deviations[k] for k in keep])
+    return replace(markers, bodies=bodies)

@@ -3,16 +3,13 @@ a 5 mm displaced marker found and dropped."""
 
 from __future__ import annotations
 
-from dataclasses import replace
-
 import numpy as np
 import pytest
 
 from ctendo_cli import frames
 from ctendo_cli.registration.bench import register_bench
 from ctendo_cli.registration.config import RegisterConfig
-from ctendo_cli.registration.markers import MarkerSet
-from ctendo_cli.registration.montecarlo import monte_carlo
+from ctendo_cli.registration.montecarlo import monte_carlo, without_markers
 from ctendo_cli.registration.rigid import transform_error
 from ctendo_cli.registration.tre import expected_fre_rms_mm
 
@@ -33,17 +30,6 @@ def _mc(bench, config, *, markers=None, outliers=None, seed=0):
                        base_from_phantom=bench.setup.base_from_phantom,
                        phantom_from_carm=bench.setup.phantom_from_carm, points_phantom=pts,
                        config=config, fle_mm=FLE, n_draws=N_DRAWS, seed=seed, outliers=outliers)
-
-
-def _without(markers: MarkerSet, drop: set[tuple[str, str]]) -> MarkerSet:
-    bodies = {}
-    for f, b in markers.bodies.items():
-        keep = [k for k, i in enumerate(b.ids) if (f, i) not in drop]
-        bodies[f] = replace(b, ids=[b.ids[k] for k in keep], body_mm=b.body_mm[keep],
-                            measured_mm=b.measured_mm[keep], n_frames=b.n_frames[keep],
-                            spread_mm=b.spread_mm[keep], weights=b.weights[keep],
-                            frame_deviations=[b.frame_deviations[k] for k in keep])
-    return replace(markers, bodies=bodies)
 
 
 @pytest.fixture(scope="module")
@@ -103,7 +89,7 @@ def test_displaced_marker_is_dropped_and_result_unharmed(bench, clean_mc):
     for (f, mid) in OUTLIERS:
         rate = np.mean([r == [mid] for r in bad.rejected[f]])
         assert rate >= 0.99, (f, rate)
-    ideal = _mc(bench, cfg, markers=_without(bench.markers, set(OUTLIERS)), seed=1)
+    ideal = _mc(bench, cfg, markers=without_markers(bench.markers, set(OUTLIERS)), seed=1)
     rms = lambda e: float(np.sqrt(np.mean(e[:, 0] ** 2)))  # noqa: E731
     assert abs(rms(bad.tre_base_from_phantom_mm) / rms(ideal.tre_base_from_phantom_mm) - 1) < 0.05
     # ... and close to all markers being good (one fewer marker per body costs a little).

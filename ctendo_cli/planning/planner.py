@@ -47,7 +47,7 @@ class PlanConfig(StrictModel):
     target_label: str = "target"
     planner: PlannerName = "rrtconnect"
     time_budget_s: float = Field(0.5, gt=0.0)
-    max_iterations: int = Field(20000, ge=1)
+    max_iterations: int = Field(1000, ge=1)
     step_mm: float = Field(1.0, gt=0.0)
     d_o_mm: float | None = Field(None, ge=0.0)
     scope_radius_mm: float | None = Field(None, gt=0.0)

@@ -32,7 +32,7 @@ def make_cavity(*, spacing_mm: float = 0.5, blocked: bool = False, polyp: bool =
     sinus = (((X - 26.0) / 13.0) ** 2 + ((Y - 5.0) / 14.0) ** 2 + ((Z - 1.0) / 13.0) ** 2) <= 1.0
     mask = passage | channel | sinus
     if blocked:
-        mask &= ~((X >= 8.0) & (X <= 10.0) & ((Y ** 2 + (Z - 4.0) ** 2) <= 16.0))
+        mask &= ~((X >= 11.0) & (X <= 13.0) & ((Y ** 2 + (Z - 4.0) ** 2) <= 16.0))
     if polyp:
         mask &= ((X - 4.5) ** 2 + (Y + 15.0) ** 2 + (Z - 2.0) ** 2) > 3.0 ** 2
     d_in = ndimage.distance_transform_edt(mask) - 0.5

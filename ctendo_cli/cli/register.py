@@ -122,10 +122,6 @@ def _summary(reg) -> None:
         rej = ", ".join(b.body.ids[r.index] for r in b.rejected)
         console.note(f"{frame}: {len(b.kept)} markers, FRE {b.fre_rms_mm:.3f} mm"
                      + (f", dropped {rej}" if rej else ""))
-        for r in b.rejected:
-            if r.ambiguous:
-                console.warn(f"{frame}: dropping {b.body.ids[r.index]} was ambiguous (another "
-                             "marker explains the data almost as well); add markers or re-measure")
     fle = reg.fle
     console.note(f"FLE {fle['used_mm']:.3f} mm ({fle['source']})")
     tre = reg.tre["base_from_phantom"]
@@ -137,7 +133,10 @@ def _summary(reg) -> None:
     if reg.cross_check and "rotation_deg" in reg.cross_check:
         c = reg.cross_check
         console.note(f"cross-check base_from_camera ({c['frame']} target): "
-                     f"{c['rotation_deg']:.3f} deg, {c['rms_at_markers_mm']:.3f} mm at its markers")
+                     f"{c['rotation_deg']:.3f} deg, {c['rms_at_markers_mm']:.3f} mm at its markers "
+                     f"(expected {c['expected_rms_at_markers_mm']:.3f} mm RMS)")
+    for w in reg.extra["warnings"]:
+        console.warn(w)
 
 
 @simulate_app.command(

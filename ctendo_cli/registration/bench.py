@@ -274,8 +274,35 @@ def register_bench(markers: MarkerSet, base_from_endo: np.ndarray, *, config: Re
 
     cross = _cross_check(bodies, base_camera.matrix, base_from_flange, fle_used)
     truth_error = _truth_error(graph, markers.truth)
-    extra = {"camera_frame": cam, "q_measured": markers.q_measured}
+    extra = {"camera_frame": cam, "q_measured": markers.q_measured,
+             "warnings": _warnings(bodies, fle, cross)}
     return BenchRegistration(graph, bodies, fle, tre, plane, cross, truth_error, extra)
+
+
+def _warnings(bodies: dict[str, BodyRegistration], fle: dict[str, Any],
+              cross: dict[str, Any] | None, *, factor: float = 3.0) -> list[str]:
+    """Findings a user should act on: ambiguous drops, FRE or cross-check far above prediction."""
+    out = []
+    for frame, b in bodies.items():
+        for r in b.rejected:
+            if r.ambiguous:
+                out.append(f"{frame}: dropping {b.body.ids[r.index]} was ambiguous (another marker "
+                           "explains the data almost as well); add markers or re-measure")
+        fle_eff = float(np.sqrt(np.mean(b.fle_eff_mm(fle["used_mm"]) ** 2)))
+        expected = expected_fre_rms_mm(len(b.kept), fle_eff)
+        if expected > 0 and b.fre_rms_mm > factor * expected:
+            out.append(f"{frame}: FRE {b.fre_rms_mm:.3f} mm is {b.fre_rms_mm / expected:.1f} x what "
+                       f"FLE {fle['used_mm']:.3f} mm predicts; check the body model and marker ids")
+    if fle["source"] != "given" and fle["estimated_dof"] < 12:
+        out.append(f"FLE estimated from only {fle['estimated_dof']} degrees of freedom; give "
+                   "--fle-mm for a reliable TRE prediction")
+    if cross and "expected_rms_at_markers_mm" in cross and \
+            cross["rms_at_markers_mm"] > factor * cross["expected_rms_at_markers_mm"]:
+        out.append(f"cross-check: base_from_camera from the {cross['frame']} target differs by "
+                   f"{cross['rms_at_markers_mm']:.2f} mm at its markers, "
+                   f"{cross['rms_at_markers_mm'] / cross['expected_rms_at_markers_mm']:.1f} x the "
+                   "expected; check q_measured, the kinematics or the target's model")
+    return out
 
 
 def _cross_check(bodies: dict[str, BodyRegistration], base_from_camera: np.ndarray,

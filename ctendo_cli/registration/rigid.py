@@ -13,7 +13,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ctendo_cli import frames
-from ctendo_cli.registration.tre import tre_covariance
+from ctendo_cli.registration.tre import expected_fre_rms_mm, tre_covariance
 
 
 @dataclass(frozen=True)
@@ -156,8 +156,10 @@ def fit_rigid_robust(body_pts: np.ndarray, measured_pts: np.ndarray, *,
 
     With only 4 markers a single displaced marker cannot always be told apart: when it moves
     normal to the plane of itself and two others, dropping the fourth explains the data too.
-    Such drops are flagged ``ambiguous`` (the runner-up's FRE is within ``ambiguity_ratio``
-    of the chosen one's); 5 or more non-coplanar markers resolve it.
+    Such drops are flagged ``ambiguous``: the runner-up drop also leaves a set about as rigid
+    (its FRE within ``ambiguity_ratio`` of the chosen one's, or below 3x the FRE that noise
+    alone gives when ``fle_mm`` is known) and also exceeds its threshold. 5 or more
+    non-coplanar markers resolve it.
 
     Parameters
     ----------
@@ -212,9 +214,15 @@ def fit_rigid_robust(body_pts: np.ndarray, measured_pts: np.ndarray, *,
         if loo <= thr:
             break
         rest = [c for c in scores if c[2] != j]
-        ambiguous = bool(rest and rest[0][0] < ambiguity_ratio * max(fre_rest, 1e-12)
-                         and rest[0][1] > threshold(np.delete(kept, rest[0][2]),
-                                                    int(kept[rest[0][2]])))
+        ambiguous = False
+        if rest:
+            fre2, loo2, j2 = rest[0]
+            others2 = np.delete(kept, j2)
+            consistent = ambiguity_ratio * max(fre_rest, 1e-12)
+            if fle is not None:  # or simply as rigid as noise allows
+                fle2 = float(np.sqrt(np.mean(fle[others2] ** 2)))
+                consistent = max(consistent, 3.0 * expected_fre_rms_mm(len(others2), fle2))
+            ambiguous = bool(fre2 < consistent and loo2 > threshold(others2, int(kept[j2])))
         i = int(kept[j])
         kept = np.delete(kept, j)
         fit = fit_rigid(P[kept], Q[kept], weights=w[kept])

@@ -97,3 +97,22 @@ def test_displaced_marker_is_dropped_and_result_unharmed(bench, clean_mc):
     # Without rejection the displaced markers do spoil it.
     kept = _mc(bench, RegisterConfig(fle_mm=FLE, reject_outliers=False), outliers=OUTLIERS, seed=1)
     assert rms(kept.tre_base_from_phantom_mm) > 2 * rms(clean_mc.tre_base_from_phantom_mm)
+
+
+def test_wrong_body_model_and_cross_check_are_warned(bench):
+    from dataclasses import replace
+
+    p = bench.markers.bodies["phantom"]
+    scaled = replace(bench.markers, bodies={**bench.markers.bodies,
+                                            "phantom": replace(p, body_mm=p.body_mm * 1.03)})
+    reg = register_bench(scaled, bench.base_from_endo,
+                         config=RegisterConfig(fle_mm=FLE, reject_outliers=False))
+    assert any(w.startswith("phantom: FRE") for w in reg.extra["warnings"])
+    # A base_from_endo 10 mm off (wrong q or kinematics) shows in the base-target cross-check
+    # (noise alone gives ~1.6 mm RMS there: the endoscope markers are far from the base target).
+    reg = register_bench(bench.markers, frames.trans(10.0, 0, 0) @ bench.base_from_endo,
+                         config=RegisterConfig(fle_mm=FLE))
+    assert abs(reg.cross_check["rms_at_markers_mm"] - 10.0) < 1e-6
+    assert any(w.startswith("cross-check") for w in reg.extra["warnings"])
+    clean = register_bench(bench.markers, bench.base_from_endo, config=RegisterConfig(fle_mm=FLE))
+    assert clean.extra["warnings"] == []

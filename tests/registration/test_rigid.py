@@ -96,3 +96,18 @@ def test_leave_one_out_keeps_clean_markers():
         Q = frames.apply(frames.random_rigid(rng), P) + rng.normal(0, 0.25 / np.sqrt(3), (5, 3))
         dropped += len(fit_rigid_robust(P, Q, threshold_mm=1.0, collinear_tol_mm=1.0, fle_mm=0.25).rejected)
     assert dropped == 0
+
+
+def test_four_markers_displaced_normal_to_a_triangle_is_flagged_ambiguous():
+    P = np.array([[0.0, 0, 0], [80, 0, 0], [0, 70, 0], [30, 30, 60]])
+    Q = P.copy()
+    # Marker 3 moves normal to the plane of markers 0, 1, 3: to first order only its distance
+    # to marker 2 changes, so dropping marker 2 explains the data about as well.
+    n = np.cross(P[1] - P[0], P[3] - P[0])
+    Q[3] += 5.0 * n / np.linalg.norm(n)
+    r = fit_rigid_robust(P, Q, threshold_mm=1.0, collinear_tol_mm=1.0, fle_mm=0.25)
+    assert len(r.rejected) == 1 and r.rejected[0].ambiguous
+    Q = P.copy()
+    Q[3] += [3.0, -3.0, 3.0]  # a generic direction is not ambiguous
+    r = fit_rigid_robust(P, Q, threshold_mm=1.0, collinear_tol_mm=1.0, fle_mm=0.25)
+    assert [x.index for x in r.rejected] == [3] and not r.rejected[0].ambiguous

@@ -45,6 +45,7 @@ from scipy import ndimage
 
 from ctendo_cli import frames
 from ctendo_cli.errors import CtendoError
+from ctendo_cli.segmentation.distance import signed_distance_mm
 
 OUTSIDE, CAVITY, SOFT, BONE, POLYP = 0, 1, 2, 3, 4
 LABEL_NAMES = {OUTSIDE: "outside", CAVITY: "cavity", SOFT: "soft_tissue", BONE: "bone",
@@ -379,21 +380,6 @@ def _index_of(g: Grid, pt: np.ndarray) -> tuple[int, int, int] | None:
 # ----------------------------------------------------------------------------- checks
 
 
-def signed_distance_mm(mask: np.ndarray, spacing_mm) -> np.ndarray:
-    """Signed distance (float32, mm) to the wall of ``mask``: + inside, - outside.
-
-    Convention: the wall lies half a voxel beyond the last voxel centre, so a voxel at
-    Euclidean distance ``e`` (scipy's EDT, centre to the nearest centre of the other side)
-    gets ``e - h/2`` inside and ``-(e - h/2)`` outside, ``h`` the smallest spacing. The
-    result differs from scipy's plain EDT difference by exactly h/2.
-    """
-    mask = mask.astype(bool)
-    h = float(np.min(spacing_mm))
-    d_in = ndimage.distance_transform_edt(mask, sampling=spacing_mm)
-    d_out = ndimage.distance_transform_edt(~mask, sampling=spacing_mm)
-    return np.where(mask, d_in - h / 2.0, -(d_out - h / 2.0)).astype(np.float32)
-
-
 @dataclass
 class RouteCheck:
     ok: bool
@@ -438,7 +424,7 @@ def check_route(labels: np.ndarray, ijk_to_lps: np.ndarray, spacing_mm: float,
     if dt < target_clearance_mm:
         reasons.append(f"target clearance {dt:.2f} mm < {target_clearance_mm}")
     # the shaft's line from the nostril forward (-y) and a ring of radius shaft_radius around it
-    lps_to_ijk = frames.invert(ijk_to_lps)
+    lps_to_ijk = np.linalg.inv(ijk_to_lps)
     steps = np.arange(0.0, 200.0, spacing_mm / 2)
     ring = [np.zeros(3)] + [shaft_radius_mm * np.array([math.cos(a), 0.0, math.sin(a)])
                             for a in np.linspace(0, 2 * math.pi, 8, endpoint=False)]

@@ -1,0 +1,363 @@
+"""The air cavity an endoscope can use, from a CT volume in HU.
+
+Steps (all on boolean masks; heavy work only inside the body's internal-air bounding box):
+
+1. **Air**: ``HU < threshold_hu`` (default -400), excluding padding outside the scanner's
+   field of view (``HU <= fov_padding_hu``).
+2. **Outside the body**, coarse: on a grid subsampled to ~``coarse_voxel_mm``, the tissue is
+   closed morphologically with a ball of ``body_closing_mm`` (dilation and erosion by
+   Euclidean distance), which plugs the nostrils and other openings narrower than twice
+   that radius; air not covered by the closed body and connected to the volume border (or
+   to padding) is outside. Internal air gives the crop box.
+3. **Outside the body**, fine: in the crop, the same closing at full resolution decides
+   exactly where a nostril's plug ends (about at the skin), and open air connected to the
+   coarse outside is removed.
+4. **Cavity**: the connected component (6-connectivity, so a passage must be at least one
+   face wide) that holds the nostril seed (snapped to the nearest air voxel within
+   ``seed_search_mm``), or the largest internal component without a seed. Islands are
+   dropped; enclosed tissue specks smaller than ``min_hole_mm3`` are filled. No opening
+   or erosion is applied, so narrow passages such as the ostium stay open.
+5. **Grid**: the result is cropped to the cavity's bounding box plus ``margin_mm``; the
+   signed distance field is computed there (:func:`~ctendo_cli.segmentation.distance.signed_distance_mm`).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from typing import Any, Callable
+
+import numpy as np
+from scipy import ndimage
+
+from ctendo_cli import frames
+from ctendo_cli.config import StrictModel, load_section
+from ctendo_cli.errors import CtendoError
+from ctendo_cli.segmentation.distance import signed_distance_mm
+
+
+class SegmentConfig(StrictModel):
+    """``configs/segment.toml``."""
+
+    threshold_hu: float = -400.0
+    fov_padding_hu: float = -1500.0
+    body_closing_mm: float = 7.0
+    coarse_voxel_mm: float = 2.0
+    margin_mm: float = 8.0
+    min_hole_mm3: float = 2.0
+    seed_search_mm: float = 3.0
+    ostium_split_radius_mm: float = 4.0
+    wall_max_points: int = 300_000
+    mesh_max_voxels: int = 6_000_000
+
+
+def load_segment_config(overrides: dict | None = None) -> SegmentConfig:
+    """``configs/segment.toml``, the user's ``[segment]`` table, then flag ``overrides``."""
+    return load_section("segment", SegmentConfig, overrides)
+
+
+@dataclass
+class Cavity:
+    """A segmented cavity on its cropped grid.
+
+    Attributes
+    ----------
+    mask : (K, J, I) uint8
+        1 = usable air cavity.
+    sdf_mm : (K, J, I) float32
+        Signed distance to the cavity wall, mm (+ inside).
+    ijk_to_lps : (4, 4)
+        The crop's voxel index to CT-LPS mm.
+    crop_offset_kji : (3,) int
+        Index of the crop's first voxel in the source volume (k, j, i).
+    source_shape_kji : (3,) int
+    volumes_ml : dict
+    timing_s : dict
+    info : dict
+    """
+
+    mask: np.ndarray
+    sdf_mm: np.ndarray
+    ijk_to_lps: np.ndarray
+    crop_offset_kji: np.ndarray
+    source_shape_kji: np.ndarray
+    volumes_ml: dict[str, float] = field(default_factory=dict)
+    timing_s: dict[str, float] = field(default_factory=dict)
+    info: dict[str, Any] = field(default_factory=dict)
+
+    def full_mask(self) -> np.ndarray:
+        """The mask on the source volume's grid (bool, ``source_shape_kji``)."""
+        out = np.zeros(tuple(int(v) for v in self.source_shape_kji), dtype=bool)
+        k, j, i = (int(v) for v in self.crop_offset_kji)
+        K, J, I = self.mask.shape
+        out[k:k + K, j:j + J, i:i + I] = self.mask.astype(bool)
+        return out
+
+
+def _spacing_kji(ijk_to_lps: np.ndarray) -> np.ndarray:
+    return np.linalg.norm(np.asarray(ijk_to_lps)[:3, :3], axis=0)[::-1].copy()
+
+
+def _close(tissue: np.ndarray, radius_mm: float, sampling) -> np.ndarray:
+    """Morphological closing of ``tissue`` with a ball (Euclidean distance, mm)."""
+    dil = ndimage.distance_transform_edt(~tissue, sampling=sampling) <= radius_mm
+    return ndimage.distance_transform_edt(dil, sampling=sampling) > radius_mm
+
+
+def _border_touching(mask: np.ndarray, also: np.ndarray | None = None) -> np.ndarray:
+    """Components of ``mask`` that touch the array border (or any voxel of ``also``)."""
+    lab, n = ndimage.label(mask)
+    if n == 0:
+        return np.zeros_like(mask)
+    ids = set()
+    for ax in range(3):
+        for idx in (0, -1):
+            sl = [slice(None)] * 3
+            sl[ax] = idx
+            ids.update(np.unique(lab[tuple(sl)]).tolist())
+    if also is not None and also.any():
+        ids.update(np.unique(lab[also]).tolist())
+    ids.discard(0)
+    return np.isin(lab, sorted(ids)) if ids else np.zeros_like(mask)
+
+
+def _bbox(mask: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
+    idx = [np.nonzero(np.any(mask, axis=tuple(a for a in range(3) if a != ax)))[0]
+           for ax in range(3)]
+    if any(len(v) == 0 for v in idx):
+        return None
+    return np.array([v[0] for v in idx]), np.array([v[-1] + 1 for v in idx])
+
+
+def segment_cavity(hu: np.ndarray, ijk_to_lps: np.ndarray, *, nostril_lps: np.ndarray | None = None,
+                   landmarks_lps: dict[str, np.ndarray] | None = None,
+                   config: SegmentConfig | None = None,
+                   step: Callable[[str], None] | None = None) -> Cavity:
+    """Segment the usable air cavity of a CT volume.
+
+    Parameters
+    ----------
+    hu : (K, J, I) float
+        Hounsfield units.
+    ijk_to_lps : (4, 4)
+        Voxel index (i, j, k, 1) to CT-LPS mm.
+    nostril_lps : (3,), optional
+        Seed of the cavity (CT-LPS mm); default the largest internal air component.
+    landmarks_lps : dict, optional
+        ``ostium`` / ``target`` (CT-LPS mm): used to report connectivity and split the volume
+        into nasal passage / ostium / sinus.
+    config : SegmentConfig
+    step : callable, optional
+        Called with the name of each step (progress display).
+
+    Raises
+    ------
+    CtendoError
+        No air inside the body, or a seed that is not in the air.
+    """
+    cfg = config or SegmentConfig()
+    tick = step or (lambda name: None)
+    timing: dict[str, float] = {}
+    t0 = time.perf_counter()
+    hu = np.asarray(hu)
+    if hu.ndim != 3 or min(hu.shape) < 3:
+        raise CtendoError(f"expected a 3-D volume of at least 3 voxels per axis, got {hu.shape}")
+    sp = _spacing_kji(ijk_to_lps)
+    vox_ml = float(np.prod(sp)) / 1000.0
+    shape = np.array(hu.shape)
+
+    # --- 1-2: coarse outside-the-body mask and the internal air's box
+    tick("finding the body")
+    f = np.maximum(1, np.rint(cfg.coarse_voxel_mm / sp)).astype(int)
+    sub = hu[::f[0], ::f[1], ::f[2]]
+    air_c = (sub < cfg.threshold_hu) & (sub > cfg.fov_padding_hu)
+    pad_c = sub <= cfg.fov_padding_hu
+    sp_c = sp * f
+    closed_c = _close(~air_c & ~pad_c, cfg.body_closing_mm, sp_c)
+    outside_c = _border_touching(~closed_c, also=pad_c)
+    internal_c = air_c & ~outside_c
+    bb = _bbox(internal_c)
+    if bb is None:
+        raise CtendoError("no air inside the body at threshold "
+                          f"{cfg.threshold_hu:g} HU (is this a CT of the head?)")
+    timing["body_s"] = time.perf_counter() - t0
+
+    # --- 3: crop, full-resolution closing near the skin, the outside removed
+    t1 = time.perf_counter()
+    tick("segmenting the air")
+    pad_vox = np.ceil((cfg.body_closing_mm + cfg.margin_mm) / sp).astype(int) + 2 * f
+    lo = np.maximum(bb[0] * f - pad_vox, 0)
+    hi = np.minimum(bb[1] * f + pad_vox, shape)
+    if nostril_lps is not None:
+        seed_kji = np.rint(frames.apply(np.linalg.inv(ijk_to_lps),
+                                        np.asarray(nostril_lps, float).reshape(1, 3))[0][::-1]
+                           ).astype(int)
+        if np.any(seed_kji < 0) or np.any(seed_kji >= shape):
+            raise CtendoError("the nostril landmark lies outside the CT volume")
+        lo = np.minimum(lo, np.maximum(seed_kji - pad_vox, 0))
+        hi = np.maximum(hi, np.minimum(seed_kji + pad_vox + 1, shape))
+    crop = tuple(slice(int(a), int(b)) for a, b in zip(lo, hi))
+    h = hu[crop]
+    air = (h < cfg.threshold_hu) & (h > cfg.fov_padding_hu)
+    pad = h <= cfg.fov_padding_hu
+    closed = _close(~air & ~pad, cfg.body_closing_mm, sp)
+    # coarse outside, on the crop's voxels (nearest coarse sample)
+    idx = [np.minimum((np.arange(int(a), int(b)) + f[ax] // 2) // f[ax], outside_c.shape[ax] - 1)
+           for ax, (a, b) in enumerate(zip(lo, hi))]
+    out_up = outside_c[np.ix_(*idx)]
+    open_air = air & ~closed
+    outside = _border_touching_seeded(open_air, out_up | pad)
+    cand = air & ~outside
+    timing["air_s"] = time.perf_counter() - t1
+
+    # --- 4: the seeded component, islands out, specks filled
+    t2 = time.perf_counter()
+    tick("keeping the connected cavity")
+    lab, n = ndimage.label(cand)
+    if n == 0:
+        raise CtendoError("no air inside the body after removing the air outside it")
+    info: dict[str, Any] = {"crop_lo_kji": lo.tolist(), "crop_hi_kji": hi.tolist(),
+                            "coarse_factor_kji": f.tolist()}
+    if nostril_lps is not None:
+        s_local = seed_kji - lo
+        comp = int(lab[tuple(s_local)])
+        if comp == 0:
+            comp, moved = _snap_seed(lab, s_local, cfg.seed_search_mm, sp)
+            if comp == 0:
+                hv = float(hu[tuple(seed_kji)])
+                raise CtendoError(f"the nostril landmark is not in the air cavity (HU {hv:.0f} "
+                                  f"there, no air within {cfg.seed_search_mm} mm): check the "
+                                  "landmark or --threshold-hu")
+            info["seed_moved_mm"] = moved
+        info["seed"] = "nostril landmark"
+    else:
+        counts = np.bincount(lab.ravel())
+        counts[0] = 0
+        comp = int(np.argmax(counts))
+        info["seed"] = "largest internal air component"
+    cavity = lab == comp
+    info["islands_dropped"] = int(n - 1)
+    islands_ml = float((cand & ~cavity).sum()) * vox_ml
+    # enclosed tissue specks
+    hole_lab, nh = ndimage.label(~cavity)
+    if nh > 1:
+        sizes = np.bincount(hole_lab.ravel())
+        border = set(np.unique(np.concatenate([
+            hole_lab[0].ravel(), hole_lab[-1].ravel(), hole_lab[:, 0].ravel(),
+            hole_lab[:, -1].ravel(), hole_lab[:, :, 0].ravel(), hole_lab[:, :, -1].ravel()])).tolist())
+        small = [i for i in range(1, nh + 1)
+                 if i not in border and sizes[i] * vox_ml * 1000.0 < cfg.min_hole_mm3]
+        if small:
+            cavity |= np.isin(hole_lab, small)
+        info["specks_filled"] = len(small)
+    timing["components_s"] = time.perf_counter() - t2
+
+    # --- 5: final grid and signed distance
+    t3 = time.perf_counter()
+    tick("signed distance field")
+    bb2 = _bbox(cavity)
+    assert bb2 is not None
+    m_vox = np.ceil(cfg.margin_mm / sp).astype(int) + 1
+    lo2 = np.maximum(bb2[0] - m_vox, 0)
+    hi2 = np.minimum(bb2[1] + m_vox, cavity.shape)
+    sub2 = tuple(slice(int(a), int(b)) for a, b in zip(lo2, hi2))
+    mask = cavity[sub2]
+    sdf = signed_distance_mm(mask, sp)
+    offset = lo + lo2
+    M = np.asarray(ijk_to_lps, dtype=float).copy()
+    M[:3, 3] = frames.apply(ijk_to_lps, offset[::-1].astype(float)[None])[0]
+    timing["sdf_s"] = time.perf_counter() - t3
+
+    volumes = {"cavity": float(mask.sum()) * vox_ml, "islands_dropped": islands_ml,
+               "outside_air_in_crop": float(outside.sum()) * vox_ml}
+    result = Cavity(mask.astype(np.uint8), sdf, M, offset.astype(np.int64),
+                    shape.astype(np.int64), volumes, timing, info)
+    if landmarks_lps:
+        _regions(result, landmarks_lps, cfg)
+    timing["segment_total_s"] = time.perf_counter() - t0
+    return result
+
+
+def _border_touching_seeded(mask: np.ndarray, seeds: np.ndarray) -> np.ndarray:
+    """Components of ``mask`` holding any voxel of ``seeds``."""
+    lab, n = ndimage.label(mask)
+    if n == 0:
+        return np.zeros_like(mask)
+    ids = np.unique(lab[seeds & mask])
+    ids = ids[ids > 0]
+    return np.isin(lab, ids) if len(ids) else np.zeros_like(mask)
+
+
+def _snap_seed(lab: np.ndarray, s: np.ndarray, radius_mm: float, sp: np.ndarray):
+    r = np.ceil(radius_mm / sp).astype(int)
+    lo = np.maximum(s - r, 0)
+    hi = np.minimum(s + r + 1, lab.shape)
+    win = lab[tuple(slice(int(a), int(b)) for a, b in zip(lo, hi))]
+    pts = np.argwhere(win > 0)
+    if len(pts) == 0:
+        return 0, None
+    d = np.linalg.norm((pts + lo - s) * sp, axis=1)
+    best = int(np.argmin(d))
+    if d[best] > radius_mm:
+        return 0, None
+    return int(win[tuple(pts[best])]), float(d[best])
+
+
+def _voxel_of(c: Cavity, p_lps: np.ndarray) -> tuple[int, int, int] | None:
+    kji = np.rint(frames.apply(np.linalg.inv(c.ijk_to_lps),
+                               np.asarray(p_lps, float).reshape(1, 3))[0][::-1])
+    kji = kji.astype(int)
+    if np.any(kji < 0) or np.any(kji >= c.mask.shape):
+        return None
+    return tuple(int(v) for v in kji)  # type: ignore[return-value]
+
+
+def _regions(c: Cavity, landmarks_lps: dict[str, np.ndarray], cfg: SegmentConfig) -> None:
+    """Connectivity of the landmarks and nasal / ostium / sinus volumes (with an ostium)."""
+    sp = _spacing_kji(c.ijk_to_lps)
+    vox_ml = float(np.prod(sp)) / 1000.0
+    mask = c.mask.astype(bool)
+    conn: dict[str, bool] = {}
+    for name in ("nostril", "ostium", "target"):
+        if name in landmarks_lps:
+            v = _voxel_of(c, landmarks_lps[name])
+            conn[name] = bool(v is not None and mask[v])
+    c.info["landmarks_in_cavity"] = conn
+    if "ostium" not in landmarks_lps:
+        return
+    # cut a ball around the ostium: the rest falls into the nasal side and the sinus side
+    o = np.asarray(landmarks_lps["ostium"], float)
+    kk, jj, ii = np.indices(mask.shape, sparse=True)
+    pts_ijk_o = frames.apply(np.linalg.inv(c.ijk_to_lps), o.reshape(1, 3))[0]
+    d2 = (((ii - pts_ijk_o[0]) * sp[2]) ** 2 + ((jj - pts_ijk_o[1]) * sp[1]) ** 2
+          + ((kk - pts_ijk_o[2]) * sp[0]) ** 2)
+    ball = d2 <= cfg.ostium_split_radius_mm ** 2
+    rest = mask & ~ball
+    lab, n = ndimage.label(rest)
+    if n < 2:
+        c.volumes_ml["ostium_region"] = float((mask & ball).sum()) * vox_ml
+        c.info["regions"] = "the ostium ball does not separate the cavity"
+        return
+    counts = np.bincount(lab.ravel())
+    counts[0] = 0
+    nasal_id = None
+    if "nostril" in landmarks_lps:
+        v = _voxel_of(c, landmarks_lps["nostril"])
+        if v is not None and lab[v] > 0:
+            nasal_id = int(lab[v])
+    sinus_id = None
+    if "target" in landmarks_lps:
+        v = _voxel_of(c, landmarks_lps["target"])
+        if v is not None and lab[v] > 0:
+            sinus_id = int(lab[v])
+    order = list(np.argsort(counts)[::-1])
+    if nasal_id is None:
+        nasal_id = int(next(i for i in order if i != sinus_id))
+    if sinus_id is None or sinus_id == nasal_id:
+        sinus_id = int(next(i for i in order if i != nasal_id))
+    c.volumes_ml["nasal_passage"] = float(counts[nasal_id]) * vox_ml
+    c.volumes_ml["sinus"] = float(counts[sinus_id]) * vox_ml
+    c.volumes_ml["ostium_region"] = float((mask & ball).sum()) * vox_ml
+    other = float(rest.sum() - counts[nasal_id] - counts[sinus_id]) * vox_ml
+    if other > 0:
+        c.volumes_ml["other"] = other

@@ -1,0 +1,103 @@
+"""The segment-ct stage: read the CT, segment, write cavity.npz / PLYs / segment.json."""
+
+from __future__ import annotations
+
+import time
+from contextlib import nullcontext
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+
+from ctendo_cli.errors import CtendoError
+from ctendo_cli.io.artifacts import CAVITY, SEGMENT_REPORT, Manifest, StagedOutputs, write_json, write_npz
+from ctendo_cli.io.dicom import read_ct
+from ctendo_cli.segmentation.airway import Cavity, load_segment_config, segment_cavity
+from ctendo_cli.segmentation.surface import cavity_mesh, wall_points
+
+
+def run_segment(ct_path: str | Path, out_dir: str | Path, *, landmarks_path: str | Path | None = None,
+                series_uid: str | None = None, overrides: dict | None = None,
+                progress: Callable | None = None, status: Callable | None = None,
+                note: Callable[[str], None] | None = None,
+                warn: Callable[[str], None] | None = None) -> dict[str, Path]:
+    """Read ``ct_path``, segment it and write the four outputs in ``out_dir`` (all or none)."""
+    from ctendo_cli.io import ply
+    from ctendo_cli.io.slicer import read_labelled_points
+
+    note = note or (lambda s: None)
+    warn = warn or (lambda s: None)
+    status = status or (lambda s: nullcontext())
+    cfg = load_segment_config(overrides)
+    t0 = time.perf_counter()
+    landmarks: dict[str, np.ndarray] = {}
+    if landmarks_path is not None:
+        landmarks = read_labelled_points(landmarks_path)
+        if "nostril" not in landmarks:
+            raise CtendoError("no control point labelled 'nostril' (needed as the seed); labels: "
+                              + ", ".join(sorted(landmarks)), landmarks_path)
+    prog = (lambda it: progress(it, "reading CT")) if progress is not None else None
+    ct = read_ct(ct_path, series_uid=series_uid, progress=prog)
+    t_read = time.perf_counter() - t0
+    with status("segmenting"):
+        cav = segment_cavity(ct.hu, ct.ijk_to_lps,
+                             nostril_lps=landmarks.get("nostril"), landmarks_lps=landmarks or None,
+                             config=cfg)
+    del ct.hu
+    conn = cav.info.get("landmarks_in_cavity", {})
+    for name in ("ostium", "target"):
+        if name in conn and not conn[name]:
+            warn(f"the {name} landmark is not inside the segmented cavity (blocked ostium, or "
+                 "a threshold too low?)")
+    t1 = time.perf_counter()
+    walls = wall_points(cav.mask, cav.ijk_to_lps, max_points=cfg.wall_max_points)
+    verts, faces = cavity_mesh(cav.mask, cav.ijk_to_lps, max_voxels=cfg.mesh_max_voxels)
+    t_surf = time.perf_counter() - t1
+    out = Path(out_dir)
+    targets = {"cavity": out / "cavity.npz", "walls": out / "walls.ply",
+               "mesh": out / "cavity_mesh.ply", "segment_json": out / "segment.json"}
+    inputs = [ct_path] + ([landmarks_path] if landmarks_path else [])
+    m = Manifest.start("segment-ct", inputs=inputs, config=cfg)
+    t2 = time.perf_counter()
+    with StagedOutputs() as st:
+        p = st.path(targets["cavity"])
+        write_npz(p, CAVITY, {"mask": cav.mask, "sdf_mm": cav.sdf_mm, "ijk_to_lps": cav.ijk_to_lps,
+                              "crop_offset_kji": cav.crop_offset_kji,
+                              "source_shape_kji": cav.source_shape_kji},
+                  meta={"frame": "ct-lps", "units": "mm",
+                        "sdf": "+ inside the cavity; wall half a voxel beyond the outermost "
+                               "voxel centre (scipy EDT difference moved toward zero by h/2)",
+                        "crop": "mask/sdf_mm cover the cavity box plus margin_mm; "
+                                "crop_offset_kji locates it in the source CT grid",
+                        "threshold_hu": cfg.threshold_hu, "source": str(ct_path)}, manifest=m)
+        m.add_output(p)
+        p = st.path(targets["walls"])
+        ply.write_point_cloud(p, walls)
+        m.add_output(p)
+        p = st.path(targets["mesh"])
+        ply.write_mesh(p, verts, faces)
+        m.add_output(p)
+        t_write = time.perf_counter() - t2
+        timing = {"read_s": t_read, **cav.timing_s, "surfaces_s": t_surf, "write_s": t_write,
+                  "total_s": time.perf_counter() - t0}
+        m.wall_time_s = timing["total_s"]
+        report: dict[str, Any] = {
+            "volumes_ml": cav.volumes_ml, "timing_s": timing, "frame": "ct-lps", "units": "mm",
+            "source": ct.info, "grid_shape_kji": list(cav.mask.shape),
+            "crop_offset_kji": cav.crop_offset_kji, "n_wall_points": int(len(walls)),
+            "mesh": {"vertices": int(len(verts)), "faces": int(len(faces))},
+            "min_sdf_mm": float(cav.sdf_mm.min()), "max_sdf_mm": float(cav.sdf_mm.max()),
+            **cav.info,
+        }
+        write_json(st.path(targets["segment_json"]), SEGMENT_REPORT, report, manifest=m)
+    note(f"cavity {cav.volumes_ml['cavity']:.1f} mL on a {'x'.join(map(str, cav.mask.shape[::-1]))} "
+         f"grid in {timing['total_s']:.1f} s (reading {t_read:.1f} s)")
+    return targets
+
+
+def read_cavity_full_mask(cavity_npz) -> np.ndarray:
+    """The mask of a cavity.npz artifact on its source CT grid (bool)."""
+    a = cavity_npz
+    c = Cavity(a["mask"], a["sdf_mm"], a["ijk_to_lps"], a["crop_offset_kji"],
+               a["source_shape_kji"])
+    return c.full_mask()

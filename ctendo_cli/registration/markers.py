@@ -111,8 +111,12 @@ class MarkerSet:
 
 
 def _looks_like_metres(pts: np.ndarray) -> bool:
-    """All |coordinates| < 2 and extent < 1: a rigid body measured in metres, not mm."""
-    return bool(np.all(np.abs(pts) < 2.0) and np.linalg.norm(np.ptp(pts, axis=0)) < 1.0)
+    """Extent < 1 and all |coordinates| < 10: a rigid body measured in metres, not mm.
+
+    (A marker body under 1 mm across is no usable body in mm; a camera up to 10 m away
+    keeps metre coordinates below 10.)
+    """
+    return bool(np.all(np.abs(pts) < 10.0) and np.linalg.norm(np.ptp(pts, axis=0)) < 1.0)
 
 
 def _frames_array(path: Path, where: str, value: Any) -> np.ndarray:
@@ -184,8 +188,8 @@ def _parse_body(path: Path, name: str, spec: Any, *, collinear_tol_mm: float) ->
                           + (f" (unmeasured: {unseen})" if unseen else ""), path)
     for what, pts in (("body_mm", body_arr), ("measured positions", meas_arr)):
         if _looks_like_metres(pts):
-            raise CtendoError(f"{where}: {what} coordinates look like metres (all within 2 and "
-                              "spread < 1); ctendo expects mm", path)
+            raise CtendoError(f"{where}: {what} coordinates look like metres (the markers "
+                              "span less than 1 unit); ctendo expects mm", path)
     why = check_marker_geometry(body_arr, collinear_tol_mm=collinear_tol_mm)
     if why:
         raise CtendoError(f"{where}: {why}", path)

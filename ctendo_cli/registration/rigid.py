@@ -151,8 +151,9 @@ def fit_rigid_robust(body_pts: np.ndarray, measured_pts: np.ndarray, *,
     its leave-one-out residual (its distance from where the other markers' fit puts it)
     exceeds the threshold: ``threshold_mm``, or, when ``fle_mm`` is given, the larger of that
     and ``fle_factor`` times the residual's predicted RMS ``sqrt(FLE^2 + TRE_others^2)`` (the
-    others' fit extrapolates to the left-out marker, so its TRE there counts). Rounds repeat while at least 4 markers remain, the remaining
-    set stays non-collinear and ``max_drops`` is not reached.
+    others' fit extrapolates to the left-out marker, so its TRE there counts). Rounds repeat
+    while at least 4 markers remain, the remaining set stays non-collinear and ``max_drops``
+    is not reached.
 
     With only 4 markers a single displaced marker cannot always be told apart: when it moves
     normal to the plane of itself and two others, dropping the fourth explains the data too.
@@ -188,6 +189,7 @@ def fit_rigid_robust(body_pts: np.ndarray, measured_pts: np.ndarray, *,
     rejected: list[Rejection] = []
     limit = len(P) if max_drops is None else int(max_drops)
     fit = fit_rigid(P, Q, weights=w)
+
     def threshold(others: np.ndarray, i: int) -> float:
         if fle is None:
             return threshold_mm

@@ -10,7 +10,7 @@ import pytest
 from typer.testing import CliRunner
 
 sys.path.insert(0, str(Path(__file__).parent))
-from synthetic import make_cavity  # noqa: E402
+from plan_synthetic import make_cavity  # noqa: E402
 
 from ctendo_cli.errors import CtendoError  # noqa: E402
 from ctendo_cli.io.artifacts import CAVITY, write_npz  # noqa: E402

@@ -152,25 +152,6 @@ class Arm:
         T[:3, 3] *= M_TO_MM
         return T
 
-    def flange_and_axes(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Flange pose and the joints' world twists, one pinocchio pass.
-
-        Returns
-        -------
-        base_from_flange : (4, 4), mm
-        omega : (7, 3)
-            Joint rotation axes in the base frame (rad/s per rad/s).
-        v0 : (7, 3)
-            Velocity, mm/s per rad/s, of the base-frame point at the origin moving with
-            each joint (pinocchio's WORLD convention): a point ``p`` downstream of joint
-            ``i`` moves with ``v0[i] + omega[i] x p``.
-        """
-        import pinocchio as pin
-
-        J = pin.computeJointJacobians(self.model, self.data, np.asarray(q, dtype=float))
-        T = self._joint_pose_mm() @ self._joint_from_flange
-        return T, J[3:].T, J[:3].T * M_TO_MM
-
 
 def _arm_from_model(model, source: str, flange_frame: str | None) -> Arm:
     import pinocchio as pin

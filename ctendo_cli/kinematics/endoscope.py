@@ -1,7 +1,6 @@
-"""Closed-form kinematics of the notched flexible endoscope (paper eq. 2-3), vectorised.
+"""Geometry of the notched flexible endoscope (paper eq. 2-3) and a batched tip model.
 
-The scope is described as a chain of straight *segments* along its centreline, each with
-an origin, a unit direction and a length, from the mount to the tip:
+The scope is a chain of straight *segments* along its centreline, mount to tip:
 
 * segment 0: the rigid shaft, from the flange (mount) to the base of the flexible section;
 * segments 1..2N: the flexible section, ``(T_y T_p)^N``. Notch pair k is
@@ -11,15 +10,12 @@ an origin, a unit direction and a length, from the mount to the tip:
   ``Rot_x(theta3) Rot_y(theta4) Trans_z(d_f)`` to the endpoint (tip).
 
 Yaw theta1 bends the tip toward +x of the flexible-section base frame, pitch theta2 toward
--y. A point ``p`` on a segment moves, per unit of endoscope joint ``i``, by
-``A[i] x p + C[i]`` where ``A`` sums the axes (times gains) of the joints before the segment
-and ``C`` their origins crossed with the axes; the cumulative sums make every body-point
-Jacobian one batched product.
+-y. :mod:`ctendo_cli.kinematics.scope_model` builds this chain as pinocchio joints;
+:func:`tip_and_wrist` evaluates tip and wrist for many poses at once (calibration).
 """
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -51,151 +47,10 @@ class EndoGeometry:
         return (self.shaft_length_mm + self.flexible_length_mm + self.d_c_mm + self.d_f_mm)
 
 
-@dataclass(frozen=True)
-class Segments:
-    """The scope's centreline segments in some frame ``ref`` (the base, or the mount).
-
-    Attributes
-    ----------
-    origins, directions : (S, 3)
-        Start point (mm) and unit direction of each segment, mount to tip.
-    A, C : (S, 3, 4)
-        A point ``p`` on segment ``s`` moves by ``C[s, :, i] - skew(p) @ A[s, :, i]``
-        (= ``A x p + C``) per rad of commanded endoscope joint ``i`` (gains ``1 + k_c``
-        included). ``A[s]`` is also the segment's angular-velocity Jacobian.
-    ref_from_tip : (4, 4)
-        Tip frame (z along the distal wrist segment).
-    wrist_point : (3,)
-        Centre of the wrist joints (end of ``d_c``), mm.
-    """
-
-    origins: np.ndarray
-    directions: np.ndarray
-    A: np.ndarray
-    C: np.ndarray
-    ref_from_tip: np.ndarray
-    wrist_point: np.ndarray
-
-
 #: ``(p @ SKEW_BASIS).reshape(-1, 3, 3)`` is the cross-product matrix of each row of ``p``.
 SKEW_BASIS = np.zeros((3, 9))
 SKEW_BASIS[2, 1], SKEW_BASIS[1, 2], SKEW_BASIS[2, 3] = -1.0, 1.0, 1.0
 SKEW_BASIS[0, 5], SKEW_BASIS[1, 6], SKEW_BASIS[0, 7] = -1.0, -1.0, 1.0
-
-
-def cross_rows(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Row-wise cross product of (n, 3) arrays (``np.cross`` costs ~20 us on small inputs)."""
-    out = np.empty_like(a)
-    a0, a1, a2 = a[:, 0], a[:, 1], a[:, 2]
-    b0, b1, b2 = b[:, 0], b[:, 1], b[:, 2]
-    out[:, 0] = a1 * b2 - a2 * b1
-    out[:, 1] = a2 * b0 - a0 * b2
-    out[:, 2] = a0 * b1 - a1 * b0
-    return out
-
-
-def segments(geom: EndoGeometry, ref_from_mount: np.ndarray, q_geo: np.ndarray, *,
-             theta_rz: float = 0.0, gains: np.ndarray | None = None) -> Segments:
-    """Centreline segments and their joint sensitivities, in the frame of ``ref_from_mount``.
-
-    Parameters
-    ----------
-    geom
-        Scope geometry.
-    ref_from_mount : (4, 4)
-        The flange (mount) pose in the output frame (identity: output in the mount frame).
-    q_geo : (4,)
-        Geometric joint angles theta1..theta4, rad (after compensation).
-    theta_rz
-        Roll of the endoscope about its axis between the shaft and the flexible section, rad.
-    gains : (4,), optional
-        d q_geo / d q_commanded (``1 + k_c``); ones by default.
-    """
-    N = geom.n_notch_pairs
-    h2 = 0.5 * geom.flexible_length_mm / N
-    g = np.ones(4) if gains is None else np.asarray(gains, dtype=float)
-    th1, th2, th3, th4 = (float(v) for v in q_geo)
-    ca, sa = math.cos(th1 / N), math.sin(th1 / N)
-    cb, sb = math.cos(th2 / N), math.sin(th2 / N)
-    # P = Rot_y(a) Tz(h/2) Rot_x(b) Tz(h/2) (one notch pair); Q = Rot_y(a) Tz(h/2).
-    P = np.array([[ca, sa * sb, sa * cb, h2 * sa * (1.0 + cb)],
-                  [0.0, cb, -sb, -h2 * sb],
-                  [-sa, ca * sb, ca * cb, h2 * ca * (1.0 + cb)],
-                  [0.0, 0.0, 0.0, 1.0]])
-    Q = np.array([[ca, 0.0, sa, h2 * sa], [0.0, 1.0, 0.0, 0.0], [-sa, 0.0, ca, h2 * ca],
-                  [0.0, 0.0, 0.0, 1.0]])
-    cr, sr = math.cos(theta_rz), math.sin(theta_rz)
-    mount_from_flex = np.array([[cr, -sr, 0.0, 0.0], [sr, cr, 0.0, 0.0],
-                                [0.0, 0.0, 1.0, geom.shaft_length_mm], [0.0, 0.0, 0.0, 1.0]])
-    Y = np.empty((N + 1, 4, 4))  # y-notch frames; Y[N] = distal end of the flexible section
-    np.matmul(ref_from_mount, mount_from_flex, out=Y[0])
-    for k in range(N):
-        np.matmul(Y[k], P, out=Y[k + 1])
-    X = Y[:N] @ Q  # x-notch frames
-    E = Y[N]
-    # Wrist: Trans_z(d_c) Rot_x(theta3) Rot_y(theta4) Trans_z(d_f).
-    c3, s3, c4, s4 = math.cos(th3), math.sin(th3), math.cos(th4), math.sin(th4)
-    R_w1 = E[:3, :3] @ np.array([[1.0, 0.0, 0.0], [0.0, c3, -s3], [0.0, s3, c3]])
-    R_tip = R_w1 @ np.array([[c4, 0.0, s4], [0.0, 1.0, 0.0], [-s4, 0.0, c4]])
-    o_w = E[:3, 3] + geom.d_c_mm * E[:3, 2]
-    # Joints in chain order: 2N notches (y, x alternating), wrist x, wrist y.
-    n_j = 2 * N + 2
-    axes = np.empty((n_j, 3))
-    axes[0:2 * N:2] = Y[:N, :3, 1]
-    axes[1:2 * N:2] = X[:, :3, 0]
-    axes[2 * N] = E[:3, 0]
-    axes[2 * N + 1] = R_w1[:, 1]
-    joint_o = np.empty((n_j, 3))
-    joint_o[0:2 * N:2] = Y[:N, :3, 3]
-    joint_o[1:2 * N:2] = X[:, :3, 3]
-    joint_o[2 * N:] = o_w
-    G = _gain_map(N) * g  # (n_j, 4)
-    # Segment s is preceded by IDX[s] joints (shaft 0, flex n+1, d_c 2N, d_f all); row 0 = none.
-    cum = np.zeros((2, n_j + 1, 3, 4))
-    np.cumsum(axes[:, :, None] * G[:, None, :], axis=0, out=cum[0, 1:])
-    np.cumsum(cross_rows(joint_o, axes)[:, :, None] * G[:, None, :], axis=0, out=cum[1, 1:])
-    idx = _segment_joint_count(N)
-    origins = np.empty((2 * N + 3, 3))
-    origins[0] = ref_from_mount[:3, 3]
-    origins[1:2 * N + 1] = joint_o[:2 * N]
-    origins[2 * N + 1] = E[:3, 3]
-    origins[2 * N + 2] = o_w
-    dirs = np.empty((2 * N + 3, 3))
-    dirs[0] = ref_from_mount[:3, 2]
-    dirs[1:2 * N + 1:2] = X[:, :3, 2]
-    dirs[2:2 * N + 2:2] = Y[1:, :3, 2]
-    dirs[2 * N + 1] = E[:3, 2]
-    dirs[2 * N + 2] = R_tip[:, 2]
-    tip = np.eye(4)
-    tip[:3, :3] = R_tip
-    tip[:3, 3] = o_w + geom.d_f_mm * R_tip[:, 2]
-    AC = cum[:, idx]
-    return Segments(origins, dirs, AC[0], AC[1], tip, o_w)
-
-
-_GAIN_CACHE: dict[int, np.ndarray] = {}
-_IDX_CACHE: dict[int, np.ndarray] = {}
-
-
-def _segment_joint_count(N: int) -> np.ndarray:
-    idx = _IDX_CACHE.get(N)
-    if idx is None:
-        idx = np.concatenate([[0], np.arange(1, 2 * N + 1), [2 * N, 2 * N + 2]])
-        _IDX_CACHE[N] = idx
-    return idx
-
-
-def _gain_map(N: int) -> np.ndarray:
-    """(2N+2, 4): d(joint angle)/d(geometric q_e) for each notch and wrist joint."""
-    base = _GAIN_CACHE.get(N)
-    if base is None:
-        base = np.zeros((2 * N + 2, 4))
-        base[0:2 * N:2, 0] = 1.0 / N
-        base[1:2 * N:2, 1] = 1.0 / N
-        base[2 * N, 2] = 1.0
-        base[2 * N + 1, 3] = 1.0
-        _GAIN_CACHE[N] = base
-    return base
 
 
 def tip_and_wrist(geom: EndoGeometry, q_geo: np.ndarray, theta_rz: float = 0.0

@@ -35,7 +35,8 @@ import numpy as np
 
 from ctendo_cli.errors import CtendoError
 from ctendo_cli.kinematics.arm import Arm, load_arm
-from ctendo_cli.kinematics.endoscope import SKEW_BASIS, EndoGeometry, Segments, segments
+from ctendo_cli.kinematics.endoscope import SKEW_BASIS, EndoGeometry
+from ctendo_cli.kinematics.scope_model import build_scope_model
 from ctendo_cli.kinematics.endoscope_config import EndoscopeConfig, load_endoscope_config
 
 N_ARM = 7
@@ -106,10 +107,11 @@ def load_compensation(calibration_json: str | Path) -> Compensation:
 @dataclass
 class _State:
     q: bytes
-    base_from_flange: np.ndarray
-    seg: Segments
-    A: np.ndarray  # (S, 3, 11): angular Jacobian of each segment
-    C: np.ndarray  # (S, 3, 11): a point p on segment s has J = C[s] - skew(p) @ A[s]
+    base_from_mount: np.ndarray  # (4, 4) = flange
+    origins: np.ndarray  # (S, 3) segment start points
+    dirs: np.ndarray  # (S, 3) segment unit directions
+    arm: np.ndarray  # (6, 7): [v0; omega] of the arm joints (WORLD)
+    endo: np.ndarray  # (S, 6, 4): [sum v0; sum omega] of the endoscope joints before each segment
 
 
 class ScopeSystem:
@@ -140,20 +142,19 @@ class ScopeSystem:
         self.qd_max = np.concatenate([arm.qd_max, endoscope.qd_max])
         self.scope_radius_mm = endoscope.scope_radius_mm
         self.scope_length_mm = self.geometry.length_mm
+        self._pin = build_scope_model(arm, self.geometry, self.compensation.gains,
+                                      self.compensation.theta_rz)
         lengths = self.geometry.segment_lengths
         self._seg_start = np.concatenate([[0.0], np.cumsum(lengths)[:-1]])
         self._seg_end = np.cumsum(lengths)
         self._seg_end[-1] = self.scope_length_mm
         self._state: _State | None = None
+        self._last = np.array([self.geometry.n_segments - 1])
         self._locate_cache: dict[bytes, tuple[np.ndarray, np.ndarray]] = {}
 
     def with_compensation(self, compensation: Compensation) -> "ScopeSystem":
-        """The same arm and scope with other compensation terms (shares the pinocchio model)."""
-        from ctendo_cli.kinematics.arm import Arm as _Arm
-
-        arm = _Arm(self.arm.model, self.arm.model.createData(), self.arm.flange_frame_id,
-                   self.arm.q_min, self.arm.q_max, self.arm.qd_max, self.arm.source)
-        return ScopeSystem(arm, self.endoscope, compensation)
+        """The same arm and scope with other compensation terms."""
+        return ScopeSystem(self.arm, self.endoscope, compensation)
 
     # ------------------------------------------------------------------ evaluation
     def _check_q(self, q: np.ndarray) -> np.ndarray:
@@ -163,23 +164,23 @@ class ScopeSystem:
         return q
 
     def _eval(self, q: np.ndarray) -> _State:
+        """One pinocchio pass (FK + WORLD joint Jacobians) and the per-segment sums; cached."""
+        import pinocchio as pin
+
         q = self._check_q(q)
         key = q.tobytes()
         st = self._state
         if st is not None and st.q == key:
             return st
-        T_flange, omega, v0 = self.arm.flange_and_axes(q[:N_ARM])
-        comp = self.compensation
-        seg = segments(self.geometry, T_flange, q[N_ARM:] * comp.gains,
-                       theta_rz=comp.theta_rz, gains=comp.gains)
-        S = len(seg.origins)
-        A = np.empty((S, 3, N_JOINTS))
-        C = np.empty((S, 3, N_JOINTS))
-        A[:, :, :N_ARM] = omega.T
-        A[:, :, N_ARM:] = seg.A
-        C[:, :, :N_ARM] = v0.T
-        C[:, :, N_ARM:] = seg.C
-        st = _State(key, T_flange, seg, A, C)
+        m = self._pin
+        J = pin.computeJointJacobians(m.model, m.data, m.q_map @ q + m.q_offset)
+        T = m.data.oMi[m.mount_joint].homogeneous
+        dirs = J[:3, m.seg_v].T
+        origins = T[:3, 3] + m.origin_map @ dirs
+        # Cumulative sums of the endoscope joints' twists along the chain, per commanded joint.
+        cum = np.zeros((len(m.endo_v) + 1, 6, N_ENDO))
+        np.cumsum(J[:, m.endo_v].T[:, :, None] * m.endo_gain[:, None, :], axis=0, out=cum[1:])
+        st = _State(key, T, origins, dirs, J[:, :N_ARM], cum[m.endo_count])
         self._state = st
         return st
 
@@ -202,40 +203,53 @@ class ScopeSystem:
 
     def base_from_flange(self, q: np.ndarray) -> np.ndarray:
         """(4, 4) flange pose, mm."""
-        return self._eval(q).base_from_flange.copy()
+        return self._eval(q).base_from_mount.copy()
 
     def base_from_endo(self, q: np.ndarray) -> np.ndarray:
         """(4, 4) frame {O_E} of the endoscope's markers: base of the flexible section, before the roll."""
-        T = self._eval(q).base_from_flange.copy()
+        T = self._eval(q).base_from_mount.copy()
         T[:3, 3] += T[:3, 2] * self.geometry.shaft_length_mm
         return T
 
     def base_from_tip(self, q: np.ndarray) -> np.ndarray:
         """(4, 4) tip (endpoint) frame, z along the distal wrist segment, mm."""
-        return self._eval(q).seg.ref_from_tip.copy()
+        st = self._eval(q)
+        T = self._pin.data.oMi[self._pin.tip_joint].homogeneous  # data hold the cached q
+        T[:3, 3] = st.origins[-1] + self.geometry.d_f_mm * st.dirs[-1]
+        return T
 
     def wrist_point(self, q: np.ndarray) -> np.ndarray:
         """(3,) centre of the wrist joints (end of d_c) in the base frame, mm."""
-        return self._eval(q).seg.wrist_point.copy()
+        return self._eval(q).origins[-1].copy()
+
+    def _jacobians(self, st: _State, j: np.ndarray, p: np.ndarray) -> np.ndarray:
+        """(M, 3, 11) translational Jacobians of points p (M, 3) on segments j (M,)."""
+        K = (p @ SKEW_BASIS).reshape(-1, 3, 3)
+        out = np.empty((len(p), 3, N_JOINTS))
+        # v = v0 + omega x p = v0 - skew(p) omega, for the arm and the summed endoscope joints.
+        out[:, :, :N_ARM] = st.arm[:3] - K @ st.arm[3:]
+        e = st.endo[j]
+        out[:, :, N_ARM:] = e[:, :3] - K @ e[:, 3:]
+        return out
 
     def tip_position_jacobian(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Tip position (3,) mm and its translational Jacobian (3, 11), mm/rad."""
         st = self._eval(q)
-        p = st.seg.ref_from_tip[:3, 3]
-        return p.copy(), st.C[-1] - (p @ SKEW_BASIS).reshape(3, 3) @ st.A[-1]
+        p = st.origins[-1] + self.geometry.d_f_mm * st.dirs[-1]
+        return p, self._jacobians(st, self._last, p[None])[0]
 
     def tip_jacobian(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Tip frame (4, 4), translational (3, 11) and angular (3, 11) Jacobians (base frame)."""
-        st = self._eval(q)
-        T = st.seg.ref_from_tip
-        Jp = st.C[-1] - (T[:3, 3] @ SKEW_BASIS).reshape(3, 3) @ st.A[-1]
-        return T.copy(), Jp, st.A[-1].copy()
+        p, Jp = self.tip_position_jacobian(q)
+        st = self._state
+        Jw = np.concatenate([st.arm[3:], st.endo[-1, 3:]], axis=1)
+        return self.base_from_tip(q), Jp, Jw
 
     def body_points(self, q: np.ndarray, s_from_tip_mm: np.ndarray) -> np.ndarray:
         """Points (M, 3) on the centreline at arc lengths ``s_from_tip_mm`` (M,) back from the tip."""
         st = self._eval(q)
         j, t = self._locate(s_from_tip_mm)
-        return st.seg.origins[j] + st.seg.directions[j] * t
+        return st.origins[j] + st.dirs[j] * t
 
     def body_points_jacobians(self, q: np.ndarray,
                               s_from_tip_mm: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -245,9 +259,8 @@ class ScopeSystem:
         """
         st = self._eval(q)
         j, t = self._locate(s_from_tip_mm)
-        p = st.seg.origins[j] + st.seg.directions[j] * t
-        J = st.C[j] - (p @ SKEW_BASIS).reshape(-1, 3, 3) @ st.A[j]
-        return p, J
+        p = st.origins[j] + st.dirs[j] * t
+        return p, self._jacobians(st, j, p)
 
     def centerline(self, q: np.ndarray, n: int = 64) -> np.ndarray:
         """(n, 3) centreline from the mount (flange) to the tip, mm."""

@@ -17,6 +17,8 @@ optimal in <= 0.5 s; 100 % success over phantom seeds 0-9 x 20 planner seeds.
 
 Run:  .venv/bin/python benchmarks/bench_plan.py            (10 phantoms x 20 seeds, ~10 min)
       .venv/bin/python benchmarks/bench_plan.py --quick    (3 phantoms x 5 seeds)
+      halves in parallel: --first-phantom 0 --phantom-seeds 5 --json a.json (and 5 / b.json),
+      then --merge a.json b.json
 """
 
 from __future__ import annotations
@@ -81,6 +83,9 @@ def first_solution_times(sdf, lm, cfg, required, planner, seeds):
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--phantom-seeds", type=int, default=10)
+    ap.add_argument("--first-phantom", type=int, default=0)
+    ap.add_argument("--json", help="also write the raw figures here (for --merge)")
+    ap.add_argument("--merge", nargs="+", help="print the table of several --json files")
     ap.add_argument("--planner-seeds", type=int, default=20)
     ap.add_argument("--budget", type=float, default=0.5, help="plan_path time budget, s")
     ap.add_argument("--planners", default="rrt,rrtconnect,rrtstar,informedrrtstar,bitstar")
@@ -90,6 +95,17 @@ def main() -> int:
     if args.quick:
         args.phantom_seeds, args.planner_seeds = 3, 5
 
+    if args.merge:
+        import json
+
+        parts = [json.load(open(f)) for f in args.merge]
+        stats = parts[0]["stats"]
+        for part in parts[1:]:
+            for planner, st in part["stats"].items():
+                for k, v in st.items():
+                    stats[planner][k] = stats[planner][k] + v
+        report(stats, parts[0]["budget"])
+        return 0
     from ctendo_cli.errors import CtendoError
     from ctendo_cli.kinematics.endoscope_config import load_endoscope_config
     from ctendo_cli.planning.planner import PlanConfig, plan_path
@@ -105,7 +121,7 @@ def main() -> int:
     print(f"bench_plan: {args.phantom_seeds} phantoms x {len(seeds)} seeds, budget "
           f"{args.budget} s, required clearance {required:.2f} mm, {os.cpu_count()} CPUs, "
           f"load {os.getloadavg()[0]:.1f}", flush=True)
-    for ps in range(args.phantom_seeds):
+    for ps in range(args.first_phantom, args.first_phantom + args.phantom_seeds):
         t0 = time.perf_counter()
         sdf, lm = phantom_cavity(ps, args.spacing)
         ref = reference_path(sdf, lm, required_mm=required, spacing_mm=0.1,
@@ -135,6 +151,19 @@ def main() -> int:
                 st["ratio"].append(p.length_mm / ref.length_mm)
                 st["total_s"].append(p.time_s)
 
+    if args.json:
+        import json
+
+        with open(args.json, "w") as fh:
+            json.dump({"stats": stats, "budget": args.budget}, fh)
+    report(stats, args.budget)
+    return 0
+
+
+def report(stats: dict, budget: float) -> None:
+    from ctendo_cli.planning.planner import PlanConfig
+
+    planners = list(stats)
     default = PlanConfig().planner
     print()
     print(f"{'planner':16s} {'success':>9s} {'first ms':>9s} {'p90 ms':>8s} {'1st len/opt':>11s} "
@@ -156,10 +185,9 @@ def main() -> int:
     f = np.array(st["first_s"])
     print()
     print(f"targets: first solution <= 20 ms median ({default}: {np.nanmedian(f) * 1e3:.2f} ms); "
-          f"default within 1.03 x optimal in <= {args.budget} s: median {np.median(r):.4f}, "
+          f"default within 1.03 x optimal in <= {budget} s: median {np.median(r):.4f}, "
           f"max {np.max(r):.4f}, {np.mean((r <= 1.03) & (t <= 0.5)) * 100:.0f} % of runs "
           f"<= 1.03 and <= 0.5 s; success {st['ok']}/{st['n']}")
-    return 0
 
 
 if __name__ == "__main__":

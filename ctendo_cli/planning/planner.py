@@ -61,6 +61,7 @@ class PlanConfig(StrictModel):
     min_offset_mm: float = Field(2.0, gt=0.0)
     shortcut: bool = True
     smooth_iterations: int = Field(150, ge=0)
+    smooth_rounds: int = Field(2, ge=1, le=5)
     smooth_weight: float = Field(0.4, gt=0.0, le=0.5)
     smooth_spacing_mm: float = Field(0.5, gt=0.0)
     check_step_mm: float = Field(0.02, gt=0.0)
@@ -93,8 +94,13 @@ def _check_landmarks(sdf: SignedDistanceField, image: PlaneClearance, validity: 
         d = min(d3, d2)
         if d >= validity.threshold_mm:
             continue
-        where = ("outside the air cavity (in tissue or bone, or outside the sinus)" if d3 <= 0
-                 else "too close to the cavity wall")
+        if d3 > 0:
+            where = "too close to the cavity wall"
+        elif role == "ostium":
+            where = "not in open air: the ostium is closed there (blocked ostium?) or the point is in its wall"
+        else:
+            where = ("outside the air cavity (in tissue or bone"
+                     + (", or outside the sinus)" if role == "target" else ")"))
         near = nearest_valid_point(image, lm_xy[role], validity.threshold_mm)
         if near is None:
             hint = "no point of the plane gamma_p has that clearance"
@@ -193,9 +199,10 @@ def plan_path(sdf: SignedDistanceField, landmarks_lps: dict[str, np.ndarray], *,
                               source)
         raw.append(r.xy)
         seg_info.append({"segment": f"{a}->{b}", "time_s": r.time_s,
-                         "first_solution_s": r.first_solution_s, "raw_length_mm": r.length_mm,
-                         "first_length_mm": r.first_length_mm, "iterations": r.iterations,
-                         "terminated_by": r.terminated_by, "budget_s": budget})
+                         "first_solution_s": _finite(r.first_solution_s),
+                         "raw_length_mm": r.length_mm, "first_length_mm": _finite(r.first_length_mm),
+                         "iterations": r.iterations, "terminated_by": r.terminated_by,
+                         "budget_s": budget})
     plan_s = time.perf_counter() - t0
 
     # -- post-processing (each candidate validated; the first that passes the 3-D check wins)
@@ -207,10 +214,20 @@ def plan_path(sdf: SignedDistanceField, landmarks_lps: dict[str, np.ndarray], *,
              (1, lm_xy["ostium"], config.ostium_tolerance_mm)]
 
     def smoothed(extra_mm: float):
-        return lambda: relax(joined_cut, validity, fixed=fixed,
-                             spacing_mm=config.smooth_spacing_mm,
+        def run() -> np.ndarray:
+            poly = joined_cut
+            for rnd in range(config.smooth_rounds):
+                if rnd > 0:
+                    # shortcut again, each side of the ostium point: the smoothing has moved
+                    # the contact points onto the walls, so straight runs become exact
+                    k = int(np.argmin(np.linalg.norm(poly - lm_xy["ostium"], axis=1)))
+                    poly = np.vstack([shortcut(poly[:k + 1], validity, densify_mm=1.0),
+                                      shortcut(poly[k:], validity, densify_mm=1.0)[1:]])
+                poly = relax(poly, validity, fixed=fixed, spacing_mm=config.smooth_spacing_mm,
                              iterations=config.smooth_iterations, weight=config.smooth_weight,
                              extra_mm=extra_mm)
+            return poly
+        return run
 
     candidates = []
     if config.smooth_iterations > 0:  # a second, more cautious try if the first fails a check
@@ -244,7 +261,9 @@ def plan_path(sdf: SignedDistanceField, landmarks_lps: dict[str, np.ndarray], *,
     total_s = time.perf_counter() - t_start
     details = {
         "segments": seg_info,
-        "first_solution_s": float(sum(s["first_solution_s"] for s in seg_info)),
+        # None where the planner publishes solutions only when it stops (BIT*)
+        "first_solution_s": (None if any(s["first_solution_s"] is None for s in seg_info)
+                             else float(sum(s["first_solution_s"] for s in seg_info))),
         "raw_length_mm": float(polyline_length(joined_raw)),
         "shortcut_length_mm": float(polyline_length(joined_cut)),
         "postprocess": name,
@@ -264,6 +283,11 @@ def plan_path(sdf: SignedDistanceField, landmarks_lps: dict[str, np.ndarray], *,
         min_clearance_mm=float(min(v_clear.min(), e_min.min())), planner=config.planner,
         seed=int(seed), curvature_per_mm=kappa, time_s=total_s, max_curvature_per_mm=limit,
         curvature_exceeded=exceeded, ostium_index=ostium_index, details=details)
+
+
+def _finite(x: float) -> float | None:
+    """JSON has no NaN: unknown figures are written as null."""
+    return float(x) if np.isfinite(x) else None
 
 
 def _runs(arc: np.ndarray, flags: np.ndarray) -> list[list[float]]:

@@ -75,7 +75,7 @@ def relax(xy: np.ndarray, validity: PlaneValidity, *, fixed: list[tuple[int, np.
 def relax_level(xy: np.ndarray, validity: PlaneValidity, *,
                 fixed: list[tuple[int, np.ndarray, float]], spacing_mm: float = 0.5,
                 iterations: int = 150, weight: float = 0.4, extra_mm: float = 0.05,
-                tol_mm: float = 1e-3) -> np.ndarray:
+                tol_mm: float = 2e-3) -> np.ndarray:
     """Smooth a valid polyline by Laplacian steps projected back onto the clearance constraint.
 
     Each iteration moves interior points toward the mean of their neighbours (this shortens
@@ -92,8 +92,8 @@ def relax_level(xy: np.ndarray, validity: PlaneValidity, *,
     thr = validity.threshold_mm + extra_mm
     p = resample(xy, spacing_mm)
     anchors = _anchor_indices(p, fixed)
+    length = polyline_length(p)
     for it in range(iterations):
-        before = p.copy()
         lap = 0.5 * (p[:-2] + p[2:]) - p[1:-1]
         p[1:-1] += weight * lap
         for _ in range(2):  # two projection passes: one Newton step can undershoot
@@ -112,8 +112,11 @@ def relax_level(xy: np.ndarray, validity: PlaneValidity, *,
         if it % 15 == 14:  # keep the spacing even (points drift along the path)
             p = resample(p, spacing_mm)
             anchors = _anchor_indices(p, fixed)
-        elif np.max(np.abs(p - before)) < tol_mm:
-            break  # converged (a data-dependent, not a clock-dependent, stop)
+        elif it % 5 == 4:
+            now = polyline_length(p)
+            if abs(length - now) < tol_mm:
+                break  # converged (a data-dependent, not a clock-dependent, stop)
+            length = now
     return p
 
 

@@ -108,3 +108,15 @@ def test_missing_label_and_usage_errors(cavity_case, run_cli, tmp_path):
                    "no landmark labelled 'tgt' (target)", "'nostril', 'ostium', 'target'")
     assert _plan(run_cli, cavity, landmarks, out, "--planner", "prm").exit_code == 2
     assert _plan(run_cli, cavity, landmarks, tmp_path / "o" / "path.txt").exit_code == 2
+
+
+@pytest.mark.parametrize("planner", ["bitstar", "informedrrtstar"])
+def test_cli_optimizing_planners_write_valid_json(cavity_case, run_cli, tmp_path, planner):
+    cavity, landmarks, sdf, _ = cavity_case
+    out = tmp_path / "path.json"
+    r = _plan(run_cli, cavity, landmarks, out, "--planner", planner, "--time-budget", "0.3")
+    assert r.exit_code == 0, r.output
+    p = load_path(out)
+    assert p.planner == planner and p.min_clearance_mm >= 2.0
+    assert all(s["terminated_by"] in ("iterations", "time", "solution")
+               for s in p.details["segments"])

@@ -1,9 +1,287 @@
-"""`ctendo detect-tip` (issue #6): not built yet."""
+"""`ctendo detect-tip`, `ctendo train-tip`, `ctendo simulate xray`, `ctendo simulate image-points`
+(issue #6): the endoscope tip in intraoperative C-arm images. Glue only; the maths lives in
+:mod:`ctendo_cli.vision` and :mod:`ctendo_cli.phantom.xray`.
+"""
 
-from ctendo_cli.cli.app import app
-from ctendo_cli.cli.common import not_built
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated, Optional
+
+import typer
+
+from ctendo_cli.cli import console
+from ctendo_cli.cli.app import app, simulate_app
+from ctendo_cli.cli.common import require_suffix
+from ctendo_cli.errors import CtendoError
 
 
-@app.command("detect-tip", help="Not built yet (issue #6).")
-def _cmd() -> None:
-    not_built("detect-tip", 6)
+def _int_list(text: Optional[str], option: str) -> list[int]:
+    if not text:
+        return []
+    try:
+        return [int(x) for x in text.replace(" ", "").split(",") if x]
+    except ValueError:
+        raise typer.BadParameter("must be comma-separated integers, e.g. 1,2,3", param_hint=option)
+
+
+# ----------------------------------------------------------------------------- detect-tip
+@app.command("detect-tip", no_args_is_help=True, help=(
+    "Find the endoscope tip in C-arm frames (the paper's segment -> skeleton -> endpoint).\n\n"
+    "Input: a PNG (8/16-bit), an NPY image or (N, H, W) stack, a folder of them, an X-ray "
+    "frames .npz, or a (multi-frame) DICOM. Writes tips.json (u, v sub-pixel, confidence, "
+    "found, time per frame).\n\n"
+    "Example: ctendo detect-tip out/demo/xray/frames.npz --out out/demo/xray/tips.json "
+    "--overlays out/demo/xray/overlays"))
+def detect_tip_cmd(
+    frames_in: Annotated[Path, typer.Argument(help="Frame file or folder.", metavar="FRAMES")],
+    out: Annotated[Path, typer.Option("--out", help="tips.json to write.",
+                                      rich_help_panel="Outputs")] = Path("tips.json"),
+    overlays: Annotated[Optional[Path], typer.Option(
+        "--overlays", help="Folder for PNG overlays (mask, centerline, tip).",
+        rich_help_panel="Outputs")] = None,
+    method: Annotated[Optional[str], typer.Option(
+        "--method", help="classic | learned | plugin (default from configs/detect.toml).")] = None,
+    segmenter: Annotated[Optional[str], typer.Option(
+        "--segmenter", help="Plug-in segmenter 'module:Class' or entry-point name "
+                            "(group ctendo.segmenters); implies --method plugin.")] = None,
+    segmenter_weights: Annotated[Optional[Path], typer.Option(
+        "--segmenter-weights", help="Local weights for the plug-in or learned segmenter.")] = None,
+    track: Annotated[bool, typer.Option(
+        "--track", help="Video mode: Kalman tracking with gating; hidden tips are predicted.")] = False,
+    fps: Annotated[float, typer.Option("--fps", min=0.1, help="Frame rate for --track.")] = 15.0,
+    invert: Annotated[Optional[bool], typer.Option(
+        "--invert/--no-invert", help="The scope is bright in these images.")] = None,
+) -> None:
+    require_suffix(out, (".json",), "--out")
+    from ctendo_cli.io.artifacts import TIPS, Manifest, StagedOutputs, write_json
+    from ctendo_cli.vision import detect as vd
+    from ctendo_cli.vision.frames_io import load_frames
+
+    if segmenter:
+        method = "plugin"
+    overrides = {"method": method, "invert": invert, "plugin": segmenter}
+    if segmenter_weights is not None:
+        overrides["plugin_weights" if (method or "") == "plugin" else "learned_weights"] = str(segmenter_weights)
+    cfg = vd.load_detect_config(overrides)
+    frames_list = load_frames(frames_in)
+    detector = vd.TipDetector(cfg.method, config=cfg)
+    manifest = Manifest.start("detect-tip", inputs=[frames_in], config=cfg)
+    tracker = vd.TipTracker.from_config(cfg) if track else None
+    rows, overlay_imgs = [], []
+    prior = None
+    for k, (source, img) in enumerate(console.track(frames_list, "detecting tips")):
+        try:
+            det = detector.detect(img, prior_uv=prior)
+        except CtendoError as exc:
+            raise CtendoError(f"{source}: {exc.message}", frames_in) from None
+        row = {"index": k, "source": source, "found": bool(det.found),
+               "u": float(det.uv[0]) if det.found else None,
+               "v": float(det.uv[1]) if det.found else None,
+               "confidence": round(float(det.confidence), 4), "time_s": round(det.time_s, 6),
+               "predicted": False}
+        if not det.found and det.reason:
+            row["reason"] = det.reason
+        if tracker is not None:
+            tr = tracker.update(det, k / fps)
+            row.update(predicted=bool(tr.predicted and tr.valid), gated=bool(tr.gated))
+            if tr.valid:
+                row["u"], row["v"] = float(tr.uv[0]), float(tr.uv[1])
+                row["sigma_px"] = round(tr.sigma_px, 3)
+                prior = tr.uv
+        rows.append(row)
+        if overlays is not None:
+            overlay_imgs.append(vd.overlay(img, det, config=cfg,
+                                           tracked=(row["u"], row["v"]) if tracker else None))
+    times = [r["time_s"] for r in rows]
+    n_found = sum(r["found"] for r in rows)
+    summary = {"n_frames": len(rows), "n_found": n_found,
+               "median_time_s": float(sorted(times)[len(times) // 2]) if times else None,
+               "paper_time_s": 1.16}
+    payload = {"frames": rows, "method": detector.method, "tracking": bool(track),
+               "summary": summary, "frame": "image", "units": "px (u column, v row)"}
+    with StagedOutputs() as staged:
+        if overlays is not None:
+            import cv2
+
+            for k, ov in enumerate(overlay_imgs):
+                p = overlays / f"overlay_{k:04d}.png"
+                tmp = staged.path(p)
+                if not cv2.imwrite(str(tmp) + ".png", ov):
+                    raise CtendoError("could not write overlay", p)
+                Path(str(tmp) + ".png").rename(tmp)
+        write_json(staged.path(out), TIPS, payload, manifest=manifest)
+    console.note(f"tip found in {n_found}/{len(rows)} frames; median {summary['median_time_s'] or 0:.4f} s "
+                 f"per frame ({detector.method}), paper 1.16 s")
+    console.result(str(out))
+
+
+# ----------------------------------------------------------------------------- train-tip
+@app.command("train-tip", help=(
+    "Train the learned tip segmenter (tiny U-Net, CPU) on simulated frames with domain "
+    "randomisation.\n\nExample: ctendo train-tip --n-frames 3000 --epochs 8 --seed 100 "
+    "--out ctendo_cli/vision/weights/tip_unet.pt"))
+def train_tip_cmd(
+    out: Annotated[Path, typer.Option("--out", help="Weights file (.pt).",
+                                      rich_help_panel="Outputs")],
+    n_frames: Annotated[int, typer.Option("--n-frames", min=8, help="Simulated training frames.")] = 3000,
+    epochs: Annotated[int, typer.Option("--epochs", min=1)] = 8,
+    seed: Annotated[int, typer.Option("--seed", help="Frame seed (keep disjoint from evaluation).")] = 100,
+    phantom_seeds: Annotated[str, typer.Option(
+        "--phantom-seeds", help="Anatomy generator seeds, comma-separated.")] = "100,101,102,103,104,105",
+    synthetic_seeds: Annotated[str, typer.Option(
+        "--synthetic-seeds", help="Synthetic head seeds, comma-separated.")] = "200,201,202,203,204,205",
+    threads: Annotated[int, typer.Option("--threads", min=1, help="torch CPU threads.")] = 2,
+    max_steps: Annotated[Optional[int], typer.Option("--max-steps", min=1,
+                                                     help="Stop after this many steps.")] = None,
+) -> None:
+    require_suffix(out, (".pt",), "--out")
+    from ctendo_cli.vision import training, unet
+
+    ps = _int_list(phantom_seeds, "--phantom-seeds")
+    ss = _int_list(synthetic_seeds, "--synthetic-seeds")
+    if not ps and not ss:
+        raise typer.BadParameter("give at least one phantom or synthetic seed", param_hint="--phantom-seeds")
+    pool = training.simulator_pool(ps, synthetic_seeds=ss)
+    if not pool:
+        raise CtendoError("no phantom could be built for the given seeds")
+    X, Y = training.make_training_set(pool, n_frames, seed)
+    console.note(f"simulated {len(X)} frames over {len(pool)} phantoms")
+    model, rep = unet.train_unet(X, Y, epochs=epochs, seed=seed, threads=threads,
+                                 max_steps=max_steps, log=console.note)
+    meta = {"n_frames": n_frames, "epochs": epochs, "seed": seed, "phantom_seeds": ps,
+            "synthetic_seeds": ss, "losses": rep.losses, "train_time_s": round(rep.time_s, 1),
+            "params": rep.params}
+    unet.save_weights(model, out, input_px=128, meta=meta)
+    console.note(f"trained {rep.params} parameters in {rep.time_s:.0f} s; loss {rep.losses[0]:.3f} -> "
+                 f"{rep.losses[-1]:.3f}")
+    console.result(str(out))
+
+
+# ----------------------------------------------------------------------------- simulate xray
+@simulate_app.command("xray", no_args_is_help=True, help=(
+    "C-arm frames of the phantom with the endoscope inside (DRR + radio-opaque tube + noise), "
+    "with ground truth (tip pixel, mask, 3-D shape).\n\n"
+    "Without --batch the scope lies along the planned path (tip at random arc lengths); with "
+    "--batch shapes are random and phantoms are drawn over --phantom-seeds as well.\n\n"
+    "Example: ctendo simulate xray --ct out/demo/phantom/ct --path out/demo/plan/path.json "
+    "--n-frames 8 --seed 0 --out-dir out/demo/xray"))
+def simulate_xray_cmd(
+    ct: Annotated[Path, typer.Option("--ct", help="CT: DICOM folder or NIfTI.")],
+    path: Annotated[Path, typer.Option("--path", help="path.json (gives ct_from_plane).")],
+    out_dir: Annotated[Path, typer.Option("--out-dir", rich_help_panel="Outputs")],
+    n_frames: Annotated[int, typer.Option("--n-frames", min=1)] = 8,
+    seed: Annotated[int, typer.Option("--seed")] = 0,
+    batch: Annotated[bool, typer.Option("--batch", help="Random shapes over several phantoms.")] = False,
+    phantom_seeds: Annotated[Optional[str], typer.Option(
+        "--phantom-seeds", help="With --batch: anatomy generator seeds, comma-separated.")] = None,
+    no_scope_fraction: Annotated[float, typer.Option("--no-scope-fraction", min=0.0, max=1.0)] = 0.0,
+    occlusion: Annotated[str, typer.Option("--occlusion", help="none | random")] = "none",
+    radius_mm: Annotated[Optional[float], typer.Option("--radius-mm", min=0.1,
+                                                       help="Scope radius (default: path.json's).")] = None,
+    no_png: Annotated[bool, typer.Option("--no-png", help="Only frames.npz.")] = False,
+) -> None:
+    if occlusion not in ("none", "random"):
+        raise typer.BadParameter("must be none or random", param_hint="--occlusion")
+    import numpy as np
+
+    from ctendo_cli import frames
+    from ctendo_cli.io.artifacts import XRAY_FRAMES, Manifest, StagedOutputs, read_json, PATH, write_npz
+    from ctendo_cli.io.dicom import read_ct
+    from ctendo_cli.phantom import xray
+    from ctendo_cli.phantom.setup import default_setup
+
+    doc = read_json(path, PATH)
+    from ctendo_cli.io.artifacts import finite_array
+
+    ct_from_plane = finite_array(path, "ct_from_plane", doc["ct_from_plane"], shape=(4, 4))
+    wp = finite_array(path, "waypoints_plane", doc["waypoints_plane"], shape=(None, 2))
+    r_mm = float(radius_mm if radius_mm is not None else doc.get("scope_radius_mm", 1.5))
+    cfg = xray.load_xray_config()
+    setup = default_setup()
+    vol = read_ct(ct)
+    with console.status("ray-casting the DRR"):
+        pool = [("ct", xray.XraySimulator(vol, setup, ct_from_plane, config=cfg))]
+        if batch and phantom_seeds:
+            from ctendo_cli.vision.training import simulator_pool
+
+            pool += simulator_pool(_int_list(phantom_seeds, "--phantom-seeds"), setup=setup, config=cfg)
+    rng = np.random.default_rng(seed)
+    seg = np.linalg.norm(np.diff(wp, axis=0), axis=1)
+    length = float(seg.sum())
+    imgs, tips, has, masks, cls, names = [], [], [], [], [], []
+    for k in console.track(range(n_frames), "rendering frames"):
+        name, sim = pool[int(rng.integers(len(pool)))] if batch else pool[0]
+        scope = bool(rng.random() >= no_scope_fraction)
+        if batch:
+            cl_ph = xray.random_centerline_phantom(rng)
+        else:
+            cl_ph = xray.path_centerline_phantom(wp, rng.uniform(0.25, 1.0) * length)
+        cl_base = frames.apply(setup.base_from_phantom, cl_ph)
+        tip_uv = sim.project_base(cl_base[-1:])[0][0] if scope else None
+        occ = (xray.random_occlusion(rng, cfg, tip_uv, sim.size_wh, setup.carm.pixel_mm_at_iso)
+               if occlusion == "random" else None)
+        fr = sim.render(cl_base, r_mm, rng, occlusion=occ, scope=scope)
+        imgs.append(fr.image)
+        tips.append(fr.tip_uv)
+        has.append(scope)
+        masks.append(fr.mask.astype(np.uint8))
+        cls.append(cl_base)
+        names.append(name)
+    arrays = {"images": np.stack(imgs).astype(np.float32), "tip_uv": np.stack(tips),
+              "has_scope": np.array(has), "masks": np.stack(masks), "centerlines_base": np.stack(cls)}
+    manifest = Manifest.start("simulate xray", inputs=[ct, path], config=cfg, seed=seed)
+    meta = {"frame": "image px (u column, v row); centerlines in base mm", "radius_mm": r_mm,
+            "phantoms": names, "image_convention": "float32 in [0, 1], attenuation dark",
+            "pixel_mm_at_iso": setup.carm.pixel_mm_at_iso}
+    with StagedOutputs() as staged:
+        if not no_png:
+            import cv2
+
+            for k, img in enumerate(arrays["images"]):
+                base = out_dir / f"frame_{k:04d}"
+                tmp = staged.path(base.with_suffix(".png"))
+                ok = cv2.imwrite(str(tmp) + ".png", np.round(img * 65535).astype(np.uint16))
+                if not ok:
+                    raise CtendoError("could not write PNG", base.with_suffix(".png"))
+                Path(str(tmp) + ".png").rename(tmp)
+                with open(staged.path(base.with_suffix(".npy")), "wb") as fh:
+                    np.save(fh, img)
+        write_npz(staged.path(out_dir / "frames.npz"), XRAY_FRAMES, arrays, meta=meta, manifest=manifest)
+    console.note(f"{n_frames} frames ({sum(has)} with the scope); DRR {pool[0][1].drr_time_s:.2f} s")
+    console.result(str(out_dir / "frames.npz"))
+
+
+# ----------------------------------------------------------------------------- image points
+@simulate_app.command("image-points", no_args_is_help=True, help=(
+    "Bead-plate images for the image-map calibration: beads on gamma_p at known (x, y) mm, "
+    "detected in the true C-arm image with noise and a few outliers.\n\n"
+    "Example: ctendo simulate image-points --path out/demo/plan/path.json --seed 0 "
+    "--out out/demo/calib/image-points.json"))
+def simulate_image_points_cmd(
+    path: Annotated[Path, typer.Option("--path", help="path.json: the grid covers the path.")],
+    out: Annotated[Path, typer.Option("--out", rich_help_panel="Outputs")],
+    seed: Annotated[int, typer.Option("--seed")] = 0,
+    noise_px: Annotated[float, typer.Option("--noise-px", min=0.0)] = 0.2,
+    n_outliers: Annotated[int, typer.Option("--n-outliers", min=0)] = 3,
+    pitch_mm: Annotated[float, typer.Option("--pitch-mm", min=1.0)] = 10.0,
+) -> None:
+    require_suffix(out, (".json",), "--out")
+    import numpy as np
+
+    from ctendo_cli.io.artifacts import IMAGE_CORRESPONDENCES, PATH, Manifest, finite_array, read_json, write_json
+    from ctendo_cli.phantom.image_points import simulate_image_points
+    from ctendo_cli.phantom.setup import default_setup
+
+    doc = read_json(path, PATH)
+    wp = finite_array(path, "waypoints_plane", doc["waypoints_plane"], shape=(None, 2))
+    res = simulate_image_points(default_setup(), np.random.default_rng(seed), region_plane_mm=wp,
+                                pitch_mm=pitch_mm, noise_px=noise_px, n_outliers=n_outliers)
+    manifest = Manifest.start("simulate image-points", inputs=[path], seed=seed,
+                              config={"noise_px": noise_px, "n_outliers": n_outliers, "pitch_mm": pitch_mm})
+    payload = {"image_px": res["image_px"], "plane_mm": res["plane_mm"],
+               "outlier_truth": res["outlier"], "true_image_px": res["true_px"],
+               "noise_px": noise_px, "frame": "image px (u, v) <-> plane gamma_p (x, y) mm"}
+    write_json(out, IMAGE_CORRESPONDENCES, payload, manifest=manifest)
+    console.note(f"{len(res['plane_mm'])} beads, {int(res['outlier'].sum())} outliers")
+    console.result(str(out))

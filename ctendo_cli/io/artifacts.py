@@ -62,8 +62,9 @@ CALIBRATION = Schema("ctendo.calibration", 1, "json", (
     "theta_rz", "k_c", "std_error", "condition_number", "rmse_tip_after_mm", "n_poses"))
 IMAGE_MAP = Schema("ctendo.image_map", 1, "json", ("plane_from_image",))
 IMAGE_CORRESPONDENCES = Schema("ctendo.image_correspondences", 1, "json", ("image_px", "plane_mm"))
-XRAY_FRAMES = Schema("ctendo.xray_frames", 1, "npz", ("images",))
-TIPS = Schema("ctendo.tips", 1, "json", ("frames",))
+XRAY_FRAMES = Schema("ctendo.xray_frames", 1, "npz", ("images", "tip_uv", "has_scope", "masks",
+                                                      "centerlines_base"))
+TIPS = Schema("ctendo.tips", 1, "json", ("frames", "method", "summary"))
 RUN = Schema("ctendo.run", 1, "npz", ("t_s", "q", "q_dot", "tip_true_base", "tip_measured_base",
                                       "target_base", "min_clearance_mm", "solve_time_s", "status"))
 RUN_SUMMARY = Schema("ctendo.run_summary", 1, "json", ("success",))

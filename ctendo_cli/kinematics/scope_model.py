@@ -34,10 +34,10 @@ class ScopeModel:
         ``q_model = q_map @ q + q_offset`` (notch shares, gains, the roll, prismatic zeros).
     endo_v : (2N+2,)
         Velocity indices of the endoscope's revolute joints (notches, wrist) in chain order.
-    endo_gain : (2N+2, 4)
-        d(model joint)/d(commanded endoscope joint): 1/N per notch, times ``1 + k_c``.
-    endo_count : (S,)
-        How many of those joints precede each segment.
+    endo_sum : (2N+2, S * 4)
+        ``J[:, endo_v] @ endo_sum`` sums, for each segment and commanded endoscope joint,
+        the twists of the joints before the segment times d(model joint)/d(commanded)
+        (1/N per notch, times ``1 + k_c``).
     seg_v : (S,)
         Velocity index of each segment's prismatic joint.
     origin_map : (S, S)
@@ -51,8 +51,7 @@ class ScopeModel:
     q_map: np.ndarray
     q_offset: np.ndarray
     endo_v: np.ndarray
-    endo_gain: np.ndarray
-    endo_count: np.ndarray
+    endo_sum: np.ndarray
     seg_v: np.ndarray
     origin_map: np.ndarray
     mount_joint: int
@@ -129,8 +128,10 @@ def build_scope_model(arm: Arm, geom: EndoGeometry, gains: np.ndarray, theta_rz:
     # Segment s is preceded by count[s] endoscope joints: shaft none, flexible segment n the
     # notches 0..n, d_c all notches, d_f also the wrist.
     count = np.concatenate([[0], np.arange(1, 2 * N + 1), [2 * N, 2 * N + 2]])
+    before = (np.arange(len(endo_joints))[:, None] < count[None, :]).astype(float)  # (2N+2, S)
+    endo_sum = (before[:, :, None] * G[:, None, :]).reshape(len(endo_joints), S * 4)
     lengths = geom.segment_lengths
     origin_map = np.tril(np.broadcast_to(lengths, (S, S)), k=-1)
-    return ScopeModel(model, data, q_map, q_offset, np.array([iv[j] for j in endo_joints]), G,
-                      count, np.array([iv[j] for j in seg_joints]), origin_map, seg_joints[0],
+    return ScopeModel(model, data, q_map, q_offset, np.array([iv[j] for j in endo_joints]),
+                      endo_sum, np.array([iv[j] for j in seg_joints]), origin_map, seg_joints[0],
                       tip_joint, S, n_arm)

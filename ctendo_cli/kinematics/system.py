@@ -177,10 +177,11 @@ class ScopeSystem:
         T = m.data.oMi[m.mount_joint].homogeneous
         dirs = J[:3, m.seg_v].T
         origins = T[:3, 3] + m.origin_map @ dirs
-        # Cumulative sums of the endoscope joints' twists along the chain, per commanded joint.
-        cum = np.zeros((len(m.endo_v) + 1, 6, N_ENDO))
-        np.cumsum(J[:, m.endo_v].T[:, :, None] * m.endo_gain[:, None, :], axis=0, out=cum[1:])
-        st = _State(key, T, origins, dirs, J[:, :N_ARM], cum[m.endo_count])
+        # Sums of the endoscope joints' twists before each segment, per commanded joint.
+        # Contiguous copies: numpy's batched matmul is several times slower on strided views.
+        endo = np.ascontiguousarray(
+            (J[:, m.endo_v] @ m.endo_sum).reshape(6, m.n_segments, N_ENDO).transpose(1, 0, 2))
+        st = _State(key, T, origins, dirs, np.ascontiguousarray(J[:, :N_ARM]), endo)
         self._state = st
         return st
 

@@ -7,6 +7,11 @@ from ctendo_cli.errors import CtendoError
 from ctendo_cli.io import artifacts as art
 
 
+# Schemas of the tests' own, so that stages adding required keys to theirs do not matter here.
+_JSON = art.Schema("ctendo.testdoc", 1, "json", ("theta_rz", "k_c"))
+_OTHER = art.Schema("ctendo.otherdoc", 1, "json", ())
+
+
 def _cavity_arrays():
     return {"mask": np.ones((2, 3, 4), np.uint8), "sdf_mm": np.zeros((2, 3, 4), np.float32),
             "ijk_to_lps": np.eye(4)}
@@ -37,26 +42,26 @@ def test_deterministic_manifest_gives_same_bytes(tmp_path):
 
 
 def test_json_round_trip_converts_numpy(tmp_path):
-    p = art.write_json(tmp_path / "cal.json", art.CALIBRATION,
+    p = art.write_json(tmp_path / "cal.json", _JSON,
                        {"theta_rz": np.float64(0.05), "k_c": np.arange(4.0)})
-    d = art.read_json(p, art.CALIBRATION)
-    assert d["schema"] == "ctendo.calibration/1" and d["k_c"] == [0.0, 1.0, 2.0, 3.0]
+    d = art.read_json(p, _JSON)
+    assert d["schema"] == "ctendo.testdoc/1" and d["k_c"] == [0.0, 1.0, 2.0, 3.0]
 
 
 def test_reader_rejects_wrong_schema_version_and_missing_keys(tmp_path):
-    p = art.write_json(tmp_path / "cal.json", art.CALIBRATION, {"theta_rz": 0.0, "k_c": [0] * 4})
+    p = art.write_json(tmp_path / "cal.json", _JSON, {"theta_rz": 0.0, "k_c": [0] * 4})
     with pytest.raises(CtendoError, match="wrong kind of file"):
-        art.read_json(p, art.PATH)
+        art.read_json(p, _OTHER)
     doc = json.loads(p.read_text())
-    doc["schema"] = "ctendo.calibration/9"
+    doc["schema"] = "ctendo.testdoc/9"
     p.write_text(json.dumps(doc))
     with pytest.raises(CtendoError, match="not supported"):
-        art.read_json(p, art.CALIBRATION)
-    doc["schema"] = "ctendo.calibration/1"
+        art.read_json(p, _JSON)
+    doc["schema"] = "ctendo.testdoc/1"
     del doc["k_c"]
     p.write_text(json.dumps(doc))
     with pytest.raises(CtendoError, match="lacks keys"):
-        art.read_json(p, art.CALIBRATION)
+        art.read_json(p, _JSON)
     (tmp_path / "bad.npz").write_bytes(b"not a zip")
     with pytest.raises(CtendoError, match="not a readable NPZ"):
         art.read_npz(tmp_path / "bad.npz", art.CAVITY)

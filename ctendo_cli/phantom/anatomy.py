@@ -10,7 +10,7 @@ Parts (adult ranges, drawn from the seed):
 
 * face skin with an external nose; air in front of it is *outside the body* (label 0);
 * a nasal vestibule (elliptic tube, opening straight forward through the skin, so the rigid
-  scope shaft enters along -y) holding the ``nostril`` landmark 4-5 mm inside the skin;
+  scope shaft enters along -y) holding the ``nostril`` landmark 6-7 mm inside the skin;
 * the nasal cavity between the septum (x ~ 0) and the lateral wall, nostril to choana
   70-80 mm, with an inferior and a middle turbinate (bone core, mucosa) attached to the
   lateral wall; the inferior meatus and the clefts beside the turbinates are 2-4 mm wide;
@@ -145,7 +145,7 @@ def draw_params(rng: np.random.Generator, *, ostium_diameter_mm: tuple[float, fl
     ax, ay, az = _u(rng, 11.0, 14.0), _u(rng, 15.0, 19.0), _u(rng, 14.0, 18.0)
     p = AnatomyParams(
         vestibule_rx=rx, vestibule_rz=_u(rng, 5.6, 7.0),
-        nostril_x=rx + _u(rng, 1.2, 2.2), vestibule_depth=_u(rng, 4.0, 5.0),
+        nostril_x=rx + _u(rng, 1.2, 2.2), vestibule_depth=_u(rng, 6.0, 7.0),
         cheek_y=_u(rng, 4.0, 8.0), nose_tip_z=_u(rng, 0.0, 3.0), nose_width_z=_u(rng, 14.0, 18.0),
         nasal_width=width, nasal_front_y=_u(rng, 1.0, 3.0), choana_y=_u(rng, 70.0, 78.0),
         floor_gap=_u(rng, 1.5, 2.5), roof_gap=_u(rng, 2.5, 4.0),

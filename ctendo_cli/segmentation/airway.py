@@ -4,7 +4,8 @@ Steps (all on boolean masks; heavy work only inside the body's internal-air boun
 
 1. **Air**: ``HU < threshold_hu`` (default -400), excluding padding outside the scanner's
    field of view (``HU <= fov_padding_hu``).
-2. **Outside the body**, coarse: on a grid subsampled to ~``coarse_voxel_mm``, the tissue is
+2. **Outside the body**, coarse: on blocks of ~``coarse_voxel_mm`` (a block is air only if
+   all its voxels are, so thin walls never vanish), the tissue is
    closed morphologically with a ball of ``body_closing_mm`` (dilation and erosion by
    Euclidean distance), which plugs the nostrils and other openings narrower than twice
    that radius; air not covered by the closed body and connected to the volume border (or
@@ -42,6 +43,8 @@ class SegmentConfig(StrictModel):
     threshold_hu: float = -400.0
     fov_padding_hu: float = -1500.0
     body_closing_mm: float = 7.0
+    skin_closing_mm: float = 15.0
+    skin_extension_mm: float = 2.0
     coarse_voxel_mm: float = 2.0
     margin_mm: float = 8.0
     min_hole_mm3: float = 2.0
@@ -169,9 +172,11 @@ def segment_cavity(hu: np.ndarray, ijk_to_lps: np.ndarray, *, nostril_lps: np.nd
     # --- 1-2: coarse outside-the-body mask and the internal air's box
     tick("finding the body")
     f = np.maximum(1, np.rint(cfg.coarse_voxel_mm / sp)).astype(int)
-    sub = hu[::f[0], ::f[1], ::f[2]]
-    air_c = (sub < cfg.threshold_hu) & (sub > cfg.fov_padding_hu)
-    pad_c = sub <= cfg.fov_padding_hu
+    air_all = (hu < cfg.threshold_hu) & (hu > cfg.fov_padding_hu)
+    pad_all = hu <= cfg.fov_padding_hu
+    # a coarse voxel is air only if all of its voxels are: thin walls never vanish
+    air_c = _block_all(air_all, f)
+    pad_c = _block_any(pad_all, f) if pad_all.any() else np.zeros_like(air_c)
     sp_c = sp * f
     closed_c = _close(~air_c & ~pad_c, cfg.body_closing_mm, sp_c)
     outside_c = _border_touching(~closed_c, also=pad_c)
@@ -197,12 +202,11 @@ def segment_cavity(hu: np.ndarray, ijk_to_lps: np.ndarray, *, nostril_lps: np.nd
         lo = np.minimum(lo, np.maximum(seed_kji - pad_vox, 0))
         hi = np.maximum(hi, np.minimum(seed_kji + pad_vox + 1, shape))
     crop = tuple(slice(int(a), int(b)) for a, b in zip(lo, hi))
-    h = hu[crop]
-    air = (h < cfg.threshold_hu) & (h > cfg.fov_padding_hu)
-    pad = h <= cfg.fov_padding_hu
+    air = air_all[crop]
+    pad = pad_all[crop]
     closed = _close(~air & ~pad, cfg.body_closing_mm, sp)
     # coarse outside, on the crop's voxels (nearest coarse sample)
-    idx = [np.minimum((np.arange(int(a), int(b)) + f[ax] // 2) // f[ax], outside_c.shape[ax] - 1)
+    idx = [np.minimum(np.arange(int(a), int(b)) // f[ax], outside_c.shape[ax] - 1)
            for ax, (a, b) in enumerate(zip(lo, hi))]
     out_up = outside_c[np.ix_(*idx)]
     open_air = air & ~closed
@@ -236,6 +240,7 @@ def segment_cavity(hu: np.ndarray, ijk_to_lps: np.ndarray, *, nostril_lps: np.nd
         comp = int(np.argmax(counts))
         info["seed"] = "largest internal air component"
     cavity = lab == comp
+    cavity = _extend_to_skin(cavity, air, pad, outside, sp, cfg, info)
     info["islands_dropped"] = int(n - 1)
     islands_ml = float((cand & ~cavity).sum()) * vox_ml
     # enclosed tissue specks
@@ -276,6 +281,60 @@ def segment_cavity(hu: np.ndarray, ijk_to_lps: np.ndarray, *, nostril_lps: np.nd
         _regions(result, landmarks_lps, cfg)
     timing["segment_total_s"] = time.perf_counter() - t0
     return result
+
+
+def _extend_to_skin(cavity: np.ndarray, air: np.ndarray, pad: np.ndarray, outside: np.ndarray,
+                    sp: np.ndarray, cfg: SegmentConfig, info: dict) -> np.ndarray:
+    """Move the cut at an opening (nostril) from the small closing's plug out to the skin.
+
+    The ``body_closing_mm`` plug sits a few mm inside an opening (erosion rounds it in);
+    a closing with the larger ``skin_closing_mm`` ball spans the opening nearly flat at the
+    skin. Air that the large closing covers, that is open air for the small one, and that
+    lies within ``skin_extension_mm`` of the cavity is given back to the cavity. Only a
+    box around where the cavity meets the outside is processed.
+    """
+    if cfg.skin_closing_mm <= 0 or cfg.skin_extension_mm <= 0:
+        return cavity
+    contact = ndimage.binary_dilation(cavity) & outside
+    bb = _bbox(contact)
+    if bb is None:
+        return cavity
+    m = np.ceil((cfg.skin_closing_mm + cfg.skin_extension_mm) / sp).astype(int) + 2
+    lo = np.maximum(bb[0] - m, 0)
+    hi = np.minimum(bb[1] + m, cavity.shape)
+    box = tuple(slice(int(a), int(b)) for a, b in zip(lo, hi))
+    closed_big = _close(~air[box] & ~pad[box], cfg.skin_closing_mm, sp)
+    near = ndimage.distance_transform_edt(~cavity[box], sampling=sp) <= cfg.skin_extension_mm
+    ext = closed_big & outside[box] & near
+    grown = cavity.copy()
+    grown[box] |= ext
+    # keep only what is connected to the cavity
+    lab, _ = ndimage.label(grown[box])
+    ids = np.unique(lab[cavity[box]])
+    grown[box] = np.isin(lab, ids[ids > 0])
+    info["skin_extension_ml"] = float((grown & ~cavity).sum()) * float(np.prod(sp)) / 1000.0
+    return grown
+
+
+def _blocks(mask: np.ndarray, f: np.ndarray) -> np.ndarray:
+    """View of ``mask`` as (K/f, f, J/f, f, I/f, f) blocks, edge-padded to whole blocks."""
+    n = -(-np.array(mask.shape) // f) * f
+    if np.any(n != mask.shape):
+        mask = np.pad(mask, [(0, int(a - b)) for a, b in zip(n, mask.shape)], mode="edge")
+    K, J, I = (int(v) for v in n // f)
+    return mask.reshape(K, int(f[0]), J, int(f[1]), I, int(f[2]))
+
+
+def _block_all(mask: np.ndarray, f: np.ndarray) -> np.ndarray:
+    if np.all(f == 1):
+        return mask.copy()
+    return _blocks(mask, f).all(axis=(1, 3, 5))
+
+
+def _block_any(mask: np.ndarray, f: np.ndarray) -> np.ndarray:
+    if np.all(f == 1):
+        return mask.copy()
+    return _blocks(mask, f).any(axis=(1, 3, 5))
 
 
 def _border_touching_seeded(mask: np.ndarray, seeds: np.ndarray) -> np.ndarray:

@@ -123,7 +123,7 @@ def evaluate_cmd(
                                   background_label=background_label, kinematics_traj=kin_traj,
                                   manifest=manifest)
     s = ev.summary
-    console.note(f"{s['n_trials']} trial(s): mean waypoint RMSE {s['mean_waypoint_rmse_mm']:.2f} mm "
+    console.note(f"{s['n_trials']} trial(s): waypoint RMSE {s['waypoint_rmse_mm']:.2f} mm "
                  f"(paper 1.48), success {s['n_success']}/{s['n_trials']}; "
                  f"{len(written)} files in {out_dir}")
     console.result(str(written[0]))

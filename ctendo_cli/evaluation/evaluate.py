@@ -80,7 +80,7 @@ FIGURE_CAPTIONS = {
                         "the trace point closest to each waypoint), on the plane gamma_p over "
                         "{background} (paper Fig. 10a).",
     "fig10b_waypoint_rmse.png": "Tip error at each selected waypoint: RMSE over trials (bars), "
-                                "each trial's error (dots), our mean RMSE and the paper's 1.48 mm "
+                                "each trial's error (dots), our RMSE over all and the paper's 1.48 mm "
                                 "and 3 px (paper Fig. 10b).",
     "error_clearance.png": "Distance of the true tip to the planned path (top) and smallest "
                            "clearance of the scope body to the cavity wall with the constraint "

@@ -95,7 +95,8 @@ def sample_on_plane(volume: np.ndarray, ijk_to_lps: np.ndarray, ct_from_plane: n
     ys = y0 + (np.arange(ny) + 0.5) * (y1 - y0) / ny
     gx, gy = np.meshgrid(xs, ys)
     pts_plane = np.column_stack([gx.ravel(), gy.ravel(), np.zeros(gx.size)])
-    ijk = frames.apply(frames.invert(ijk_to_lps) @ ct_from_plane, pts_plane)
+    # ijk_to_lps scales (voxel size), so it needs a general inverse, not frames.invert.
+    ijk = frames.apply(np.linalg.inv(ijk_to_lps) @ ct_from_plane, pts_plane)
     coords = np.vstack([ijk[:, 2], ijk[:, 1], ijk[:, 0]])  # (k, j, i) order of the array
     is_mask = kind == "mask"
     vals = map_coordinates(np.asarray(volume, dtype=np.float32), coords,
@@ -162,7 +163,8 @@ def plot_plane_traces(out_png: str | Path, *, path_plane: np.ndarray, waypoints_
     # Scale bar in image pixels (the paper reports errors in C-arm image pixels), bottom right.
     bar_mm = 20 * mm_per_px
     x1, y0 = hi[0] + pad * 0.8, lo[1] - pad * 0.7
-    ax.plot([x1 - bar_mm, x1], [y0, y0], "-", color="black", lw=3, solid_capstyle="butt")
+    for color, lw in (("black", 5.0), ("white", 3.0)):  # readable on dark and light CT
+        ax.plot([x1 - bar_mm, x1], [y0, y0], "-", color=color, lw=lw, solid_capstyle="butt")
     ax.text(x1 - bar_mm / 2, y0 + pad * 0.12, f"20 px = {bar_mm:.1f} mm", color="black",
             ha="center", va="bottom", fontsize=8,
             bbox=dict(boxstyle="round,pad=0.2", fc="white", ec="none", alpha=0.8))
@@ -200,10 +202,10 @@ def plot_waypoint_rmse(out_png: str | Path, *, errors_mm: np.ndarray, names: Seq
     offsets = np.linspace(-0.2, 0.2, n_trials) if n_trials > 1 else np.zeros(1)
     for k in range(n_trials):
         ax.plot(idx + offsets[k], errors_mm[k], "o", color=colors[k], ms=5, label=names[k])
-    ax.axhline(float(np.mean(rmse)), color="black", lw=1.2,
-               label=f"ours: mean RMSE {np.mean(rmse):.2f} mm")
+    pooled = float(np.sqrt(np.mean(errors_mm ** 2)))
+    ax.axhline(pooled, color="black", lw=1.2, label=f"ours: RMSE over all {pooled:.2f} mm")
     ax.axhline(paper_rmse_mm, color="red", ls="--", lw=1.2,
-               label=f"paper: mean RMSE {paper_rmse_mm:.2f} mm")
+               label=f"paper: average RMSE {paper_rmse_mm:.2f} mm")
     ax.axhline(paper_max_px * mm_per_px, color="red", ls=":", lw=1.2,
                label=f"paper: all errors within {paper_max_px:g} px")
     ax.set_xticks(idx)
@@ -237,7 +239,9 @@ def plot_error_clearance(out_png: str | Path, *, t_s: Sequence[np.ndarray],
     for t, e, tc, c_mm, name, col in zip(t_s, path_error_mm, clearance_t_s, clearance_mm, names,
                                           colors):
         ax1.plot(t - tc[0], e, color=col, lw=1.0, label=name)
-        ax2.plot(tc - tc[0], c_mm, color=col, lw=1.0, label=name)
+        # +inf marks ticks with no body point inside the anatomy yet: nothing to draw.
+        ax2.plot(tc - tc[0], np.where(np.isfinite(c_mm), c_mm, np.nan), color=col, lw=1.0,
+                 label=name)
     ax1.set_ylabel("tip distance to\nplanned path (mm)")
     ax1.set_ylim(bottom=0)
     ax1.set_title("Path-following error and clearance over time")

@@ -9,7 +9,7 @@ import numpy as np
 
 # Closest-point queries are vectorised over (queries x segments); chunk the queries so a
 # 1 kHz run of a few minutes against a dense path stays within a few tens of MB.
-_CHUNK_ELEMENTS = 2_000_000
+_CHUNK_ELEMENTS = 1_000_000
 
 
 def arc_length(points: np.ndarray) -> np.ndarray:

@@ -6,8 +6,10 @@ Definitions (also written into report.md):
   both ends included (the paper's "seven waypoints selected from the feasible path").
 - **Waypoint error**: distance from a selected waypoint to the closest point of the true
   tip trace (the polyline through the recorded tip positions). Per trial: RMSE and max over
-  the waypoints. Over trials: per waypoint, the RMSE over trials (the paper's Fig. 10b); the
-  paper's 1.48 mm is compared with the mean of those per-waypoint RMSEs.
+  the waypoints. Over trials: per waypoint, the RMSE over trials (the paper's Fig. 10b). The
+  paper's 1.48 mm ("average RMSE for five experiments") is compared with the RMSE over every
+  (trial, waypoint) pair, which is both the RMS of the per-trial RMSEs and of the Fig. 10b
+  bars (with one trial: that trial's RMSE).
 - **Path error**: for every recorded tip position, its distance to the closest point of the
   planned path; RMSE and max over the trial from the first tick whose closest path point
   lies beyond the path's start (the approach from outside the nostril, where the tip begins
@@ -227,6 +229,9 @@ def trial_metrics(run: Run, path_phantom: np.ndarray, waypoints_phantom: np.ndar
 
     s = run.summary
     ttt = s.get("time_to_target_s")
+    det = s.get("detection") if isinstance(s.get("detection"), dict) else {}
+    det_counts = {k: int(v) for k, v in det.items()
+                  if isinstance(v, (int, float)) and not isinstance(v, bool) and float(v).is_integer()}
     m: dict[str, Any] = {
         "name": run.name,
         "run": str(run.source),
@@ -251,6 +256,7 @@ def trial_metrics(run: Run, path_phantom: np.ndarray, waypoints_phantom: np.ndar
         "final_error_mm": float(np.linalg.norm(tip[-1] - path_phantom[-1])),
         "n_images": n_img,
         "n_detected": int(detected.sum()),
+        "detection_counts": det_counts,
         "recognition_rate_pct": (100.0 * detected.sum() / n_img) if n_img else None,
         "image_time_mean_s": (float(np.mean(run.image_time_s[has_img])) if n_img else None),
         "tip_localisation_rmse_mm": _rms(loc_err) if loc_err.size else None,
@@ -288,8 +294,9 @@ def summarize(results: list[TrialResult], *, mm_per_px: float) -> dict[str, Any]
     """Statistics over trials.
 
     ``waypoint_rmse_over_trials_mm`` (n,): per selected waypoint, the RMSE of its error over
-    trials (Fig. 10b); ``mean_waypoint_rmse_mm`` is their mean (compared with the paper's
-    1.48 mm); ``pooled_waypoint_rmse_mm`` the RMSE over every (trial, waypoint) pair.
+    trials (Fig. 10b); ``waypoint_rmse_mm`` the RMSE over every (trial, waypoint) pair
+    (compared with the paper's 1.48 mm); ``mean_of_waypoint_rmse_mm`` the plain mean of the
+    per-waypoint RMSEs (another reading of the paper's "average").
     """
     errs = np.vstack([r.waypoint_error_mm for r in results])  # (trials, n)
     per_wp = np.sqrt(np.mean(errs ** 2, axis=0))
@@ -302,9 +309,9 @@ def summarize(results: list[TrialResult], *, mm_per_px: float) -> dict[str, Any]
         "n_trials": len(results),
         "waypoint_rmse_over_trials_mm": per_wp.tolist(),
         "waypoint_rmse_over_trials_px": (per_wp / mm_per_px).tolist(),
-        "mean_waypoint_rmse_mm": float(per_wp.mean()),
-        "mean_waypoint_rmse_px": float(per_wp.mean()) / mm_per_px,
-        "pooled_waypoint_rmse_mm": _rms(errs),
+        "waypoint_rmse_mm": _rms(errs),
+        "waypoint_rmse_px": _rms(errs) / mm_per_px,
+        "mean_of_waypoint_rmse_mm": float(per_wp.mean()),
         "max_waypoint_error_mm": float(errs.max()),
         "max_waypoint_error_px": float(errs.max()) / mm_per_px,
         "success_rate_pct": (100.0 * sum(succ) / len(succ)) if succ else None,

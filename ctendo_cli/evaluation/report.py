@@ -13,8 +13,9 @@ DEFINITIONS = [
      "both ends included (the paper's seven waypoints spread along the feasible path)."),
     ("Waypoint error", "distance from a selected waypoint to the closest point of the true tip "
      "trace (the polyline through every recorded tip position). Per trial: RMSE and max over "
-     "the waypoints. Per waypoint (Fig. 10b): RMSE over trials; the number compared with the "
-     "paper's 1.48 mm is the mean of these per-waypoint RMSEs."),
+     "the waypoints. Per waypoint (Fig. 10b): RMSE over trials. The number compared with the "
+     "paper's 1.48 mm (its \"average RMSE for five experiments\") is the RMSE over every "
+     "(trial, waypoint) pair: the RMS of the per-trial RMSEs and of the Fig. 10b bars alike."),
     ("Path error", "distance of every recorded true tip position to the closest point of the "
      "planned path, from the first tick whose closest path point lies beyond the path's start "
      "(the approach from outside the nostril is left out)."),
@@ -26,8 +27,10 @@ DEFINITIONS = [
      "{mm_per_px_source})."),
     ("Image processing time", "mean over a trial's frames of the tip-detection time per frame "
      "(paper: LISA segmentation on each CT frame, Table II)."),
-    ("Recognition success rate", "frames in which the tip was detected and used, over frames "
-     "taken."),
+    ("Recognition success rate", "frames in which the detector found the tip (run.npz has a "
+     "measured tip at that tick), over frames processed (an image processing time recorded). "
+     "run-control's supervisor may still gate a found tip out as an outlier; its counts are "
+     "listed beside."),
     ("Success, time to target", "as recorded by run-control (run.json): the tip reached the "
      "target within its tolerance; time from the start of the run."),
     ("Min clearance", "smallest distance of the scope body to the cavity wall over a trial "
@@ -68,8 +71,8 @@ def _paper_table(doc: dict) -> str:
     s, p, k = doc["summary"], doc["paper"], doc.get("kinematics")
     n = s["n_trials"]
     rows = [
-        [f"Mean RMSE at the {doc['waypoints']['n']} selected waypoints",
-         f"{_f(s['mean_waypoint_rmse_mm'])} mm ({_f(s['mean_waypoint_rmse_px'], 1)} px)",
+        [f"RMSE at the {doc['waypoints']['n']} selected waypoints (all trials)",
+         f"{_f(s['waypoint_rmse_mm'])} mm ({_f(s['waypoint_rmse_px'], 1)} px)",
          f"{p['waypoint_rmse_mm']:.2f} mm"],
         ["Largest waypoint error",
          f"{_f(s['max_waypoint_error_mm'])} mm ({_f(s['max_waypoint_error_px'], 1)} px)",
@@ -107,16 +110,20 @@ def _table2(doc: dict) -> str:
     paper_t = p["image_time_per_trial_s"]
     rows = []
     for i, m in enumerate(doc["trials"]):
+        c = m.get("detection_counts", {})
+        gate = (f"{c['accepted']} / {c.get('outliers', 0)} / {c.get('not_found', 0)}"
+                if "accepted" in c else "–")
         rows.append([m["name"], _f(m["image_time_mean_s"], 4), _f(m["recognition_rate_pct"], 1),
-                     f"{m['n_detected']}/{m['n_images']}",
+                     f"{m['n_detected']}/{m['n_images']}", gate,
                      _f(paper_t[i], 2) if i < len(paper_t) else "–",
                      _f(p["recognition_rate_pct"], 0) if i < len(paper_t) else "–"])
     s = doc["summary"]
     rows.append(["**mean**", _f(_mean(s, "image_time_mean_s"), 4),
-                 _f(s["recognition_rate_pct"], 1), f"{s['n_detected']}/{s['n_images']}",
+                 _f(s["recognition_rate_pct"], 1), f"{s['n_detected']}/{s['n_images']}", "",
                  _f(p["image_time_s"], 2), _f(p["recognition_rate_pct"], 0)])
     return _table(["Trial", "Image process time (s/frame)", "Recognition success (%)",
-                   "Frames detected/taken", "Paper: time (s)", "Paper: recognition (%)"], rows)
+                   "Frames with the tip found/taken", "Accepted / gated out / not found "
+                   "(run.json)", "Paper: time (s)", "Paper: recognition (%)"], rows)
 
 
 def _accuracy_table(doc: dict) -> str:
@@ -151,8 +158,8 @@ def _waypoint_table(doc: dict) -> str:
                     + [_f(m["waypoint_error_mm"][j]) for m in trials]
                     + [_f(s["waypoint_rmse_over_trials_mm"][j]),
                        _f(s["waypoint_rmse_over_trials_px"][j], 1)])
-    rows.append(["**mean**", ""] + [_f(m["waypoint_rmse_mm"]) + " (RMSE)" for m in trials]
-                + [_f(s["mean_waypoint_rmse_mm"]), _f(s["mean_waypoint_rmse_px"], 1)])
+    rows.append(["**RMSE**", ""] + [_f(m["waypoint_rmse_mm"]) for m in trials]
+                + [_f(s["waypoint_rmse_mm"]), _f(s["waypoint_rmse_px"], 1)])
     return _table(["Waypoint", "Arc length (mm)"] + [f"{m['name']} (mm)" for m in trials]
                   + ["RMSE over trials (mm)", "(px)"], rows)
 

@@ -46,7 +46,7 @@ def test_evaluate_writes_report_metrics_and_figures(tmp_path, capsys, path_json,
     assert out.strip() == str(out_dir / "report.md")
     doc = read_json(out_dir / "metrics.json", METRICS)
     assert [t["name"] for t in doc["trials"]] == ["run-1", "run-2"]
-    assert doc["summary"]["mean_waypoint_rmse_mm"] == pytest.approx(np.sqrt(0.5))
+    assert doc["summary"]["waypoint_rmse_mm"] == pytest.approx(np.sqrt(0.5))
     assert doc["mm_per_px"] == pytest.approx(0.42)
     assert "pixel_mm_at_iso" in doc["mm_per_px_source"]
     assert doc["clearance_threshold_mm"] == pytest.approx(0.5)

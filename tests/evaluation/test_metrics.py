@@ -80,8 +80,8 @@ def test_summary_over_trials(path_json, two_runs):
     s = ev.summary
     assert s["n_trials"] == 2 and s["n_success"] == 2 and s["success_rate_pct"] == 100.0
     np.testing.assert_allclose(s["waypoint_rmse_over_trials_mm"], np.sqrt(0.5), atol=1e-9)
-    assert s["mean_waypoint_rmse_mm"] == pytest.approx(np.sqrt(0.5))
-    assert s["pooled_waypoint_rmse_mm"] == pytest.approx(np.sqrt(0.5))
+    assert s["waypoint_rmse_mm"] == pytest.approx(np.sqrt(0.5))
+    assert s["mean_of_waypoint_rmse_mm"] == pytest.approx(np.sqrt(0.5))
     assert s["max_waypoint_error_mm"] == pytest.approx(0.8)
     assert s["per_metric"]["waypoint_rmse_mm"]["mean"] == pytest.approx(0.7)
     assert s["per_metric"]["out_of_plane_rmse_mm"]["mean"] == pytest.approx(0.24)
@@ -108,3 +108,24 @@ def test_error_cases(tmp_path, path_json, two_runs, make_run, base_from_phantom)
                      @ base_from_phantom)
     ev = _evaluate([two_runs[0], moved], path_json)
     np.testing.assert_allclose(ev.summary["waypoint_rmse_over_trials_mm"], 0.6, atol=1e-9)
+
+
+def test_volume_sampled_on_the_plane_lands_where_the_voxels_are():
+    from ctendo_cli.evaluation.figures import sample_on_plane
+
+    # 0.5 mm voxels from (-10, -10, -10) LPS; the mask is 1 where x > 2 and y < -1 mm.
+    ijk_to_lps = frames.trans(-10.0, -10.0, -10.0) @ np.diag([0.5, 0.5, 0.5, 1.0])
+    k, j, i = np.meshgrid(np.arange(40), np.arange(40), np.arange(40), indexing="ij")
+    x, y = -10.0 + 0.5 * i, -10.0 + 0.5 * j
+    mask = ((x > 2.0) & (y < -1.0)).astype(np.uint8)
+    # Plane frame: rotated 90 deg about z (plane x = LPS y, plane y = -LPS x), origin at 0.
+    ct_from_plane = frames.rot_z(np.pi / 2)
+    img = sample_on_plane(mask, ijk_to_lps, ct_from_plane, x_range_mm=(-5.0, 5.0),
+                          y_range_mm=(-5.0, 5.0), spacing_mm=0.25, kind="mask")
+    xs = -5.0 + (np.arange(img.image.shape[1]) + 0.5) * 0.25
+    ys = -5.0 + (np.arange(img.image.shape[0]) + 0.5) * 0.25
+    px, py = np.meshgrid(xs, ys)
+    lps_x, lps_y = -py, px
+    expect = (lps_x > 2.0 + 0.3) & (lps_y < -1.0 - 0.3)
+    away = (np.abs(lps_x - 2.0) > 0.3) & (np.abs(lps_y + 1.0) > 0.3)
+    np.testing.assert_array_equal(img.image[away] > 0.5, expect[away])

@@ -8,8 +8,10 @@ import shutil
 import tempfile
 from pathlib import Path
 
-from ctendo_cli.io.artifacts import (PHANTOM_REPORT, TRUTH, Manifest, StagedOutputs, write_json,
-                                     write_npz)
+import hashlib
+
+from ctendo_cli.io.artifacts import (PHANTOM_REPORT, TRUTH, Manifest, StagedOutputs, sha256_file,
+                                     write_json, write_npz)
 from ctendo_cli.io.dicom import write_ct_series
 from ctendo_cli.io.slicer import write_fiducials
 from ctendo_cli.phantom.anatomy import LABEL_NAMES
@@ -38,13 +40,16 @@ def save_phantom(out_dir: str | Path, ph: Phantom, *, seed: int, config: Phantom
         with StagedOutputs() as st:
             p_lm = st.path(targets["landmarks"])
             write_fiducials(p_lm, a.landmarks_lps, name="landmarks")
-            m.add_output(p_lm)
+            # outputs under their final names; the DICOM folder by content. truth.npz is
+            # recorded by the hash of its label array (zip members carry a timestamp)
+            m.outputs["ct"] = sha256_file(tmp_ct)
+            m.outputs[targets["landmarks"].name] = sha256_file(p_lm)
+            m.outputs["truth.npz:labels"] = hashlib.sha256(a.labels.tobytes()).hexdigest()
             p_truth = st.path(targets["truth"])
             write_npz(p_truth, TRUTH, {"labels": a.labels, "ijk_to_lps": a.ijk_to_lps},
                       meta={"frame": "ct-lps", "units": "mm",
                             "labels": {str(k): v for k, v in LABEL_NAMES.items()},
                             "landmarks_lps": a.landmarks_lps, "seed": seed}, manifest=m)
-            m.add_output(p_truth)
             p_json = st.path(targets["phantom_json"])
             write_json(p_json, PHANTOM_REPORT, ph.report(seed), manifest=m)
             _swap_dir(tmp_ct, targets["ct"])

@@ -10,7 +10,8 @@ from typing import Any, Callable
 import numpy as np
 
 from ctendo_cli.errors import CtendoError
-from ctendo_cli.io.artifacts import CAVITY, SEGMENT_REPORT, Manifest, StagedOutputs, write_json, write_npz
+from ctendo_cli.io.artifacts import (CAVITY, SEGMENT_REPORT, Manifest, StagedOutputs, sha256_file,
+                                     write_json, write_npz)
 from ctendo_cli.io.dicom import read_ct
 from ctendo_cli.segmentation.airway import Cavity, load_segment_config, segment_cavity
 from ctendo_cli.segmentation.surface import cavity_mesh, wall_points
@@ -70,13 +71,13 @@ def run_segment(ct_path: str | Path, out_dir: str | Path, *, landmarks_path: str
                         "crop": "mask/sdf_mm cover the cavity box plus margin_mm; "
                                 "crop_offset_kji locates it in the source CT grid",
                         "threshold_hu": cfg.threshold_hu, "source": str(ct_path)}, manifest=m)
-        m.add_output(p)
+        m.outputs[targets['cavity'].name] = sha256_file(p)
         p = st.path(targets["walls"])
         ply.write_point_cloud(p, walls)
-        m.add_output(p)
+        m.outputs[targets['walls'].name] = sha256_file(p)
         p = st.path(targets["mesh"])
         ply.write_mesh(p, verts, faces)
-        m.add_output(p)
+        m.outputs[targets['mesh'].name] = sha256_file(p)
         t_write = time.perf_counter() - t2
         timing = {"read_s": t_read, **cav.timing_s, "surfaces_s": t_surf, "write_s": t_write,
                   "total_s": time.perf_counter() - t0}

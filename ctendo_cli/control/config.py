@@ -31,9 +31,15 @@ class QpConfig(StrictModel):
     damper_gain_mm_s: float = Field(2.0, gt=0.0)      # xi: approach speed at the influence distance
     influence_mm: float = Field(2.0, gt=0.0)          # damper active within this of d_safe
     recover_mm_s: float = Field(1.0, ge=0.0)          # max push-back speed requested inside d_safe
+    margin_mm: float = Field(0.0, ge=0.0)             # extra clearance kept beyond d_o (model error)
+    follow_weight: float = Field(50.0, ge=0.0)        # soft task: body points onto the path (0: off)
+    follow_gain_per_s: float = Field(2.0, ge=0.0)     # ... lateral pull gain
+    follow_from_mm: float = Field(3.0, ge=0.0)        # ... for body points this far behind the tip
     joint_limit_gain_per_s: float = Field(2.0, gt=0.0)  # joint-space damper toward the limits
     joint_limit_margin_rad: float = Field(0.02, ge=0.0)
     velocity_scale: float = Field(0.95, gt=0.0, le=1.0)  # fraction of qd_max used
+    arm_accel_rad_s2: float = Field(2.0, gt=0.0)      # joint acceleration limits
+    endo_accel_rad_s2: float = Field(5.0, gt=0.0)
 
 
 class TrackingConfig(StrictModel):

@@ -184,13 +184,13 @@ class QpController:
 
     def __init__(self, model: KinematicModel, field: ClearanceField | None, entry: Entry | None,
                  *, config: QpConfig, d_o_mm: float, s_from_tip_mm: np.ndarray | None = None,
-                 body_span_mm: float = 100.0):
+                 body_span_mm: float = 100.0, path_base: np.ndarray | None = None):
         self.model = model
         self.field = field
         self.entry = entry
         self.cfg = config
         self.n = int(model.n)
-        self.d_safe_mm = float(d_o_mm) + float(model.scope_radius_mm)
+        self.d_safe_mm = float(d_o_mm) + float(model.scope_radius_mm) + config.margin_mm
         self.d_o_mm = float(d_o_mm)
         span = config.body_span_mm if config.body_span_mm is not None else body_span_mm
         self.s_from_tip_mm = (np.asarray(s_from_tip_mm, dtype=float) if s_from_tip_mm is not None
@@ -217,6 +217,25 @@ class QpController:
         self._ub = np.full(nx, INF)
         self._q_dot_prev = np.zeros(self.n)
         self.locked = np.zeros(self.n, dtype=bool)
+        self._path = None
+        if path_base is not None:
+            pb = np.asarray(path_base, dtype=float)
+            # extend the path backward along its start (the shaft outside the nostril)
+            t0 = pb[1] - pb[0]
+            t0 /= np.linalg.norm(t0)
+            self._path = np.vstack([pb[0] - 500.0 * t0, pb])
+
+    def _closest_on_path(self, pts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Closest points (M, 3) on the path polyline and its unit tangents (M, 3) there."""
+        a, b = self._path[:-1], self._path[1:]
+        ab = b - a
+        L2 = np.maximum(np.sum(ab * ab, axis=1), 1e-12)
+        t = np.clip(np.einsum("msk,sk->ms", pts[:, None, :] - a[None], ab) / L2, 0.0, 1.0)
+        proj = a[None] + t[..., None] * ab[None]
+        j = np.argmin(np.sum((pts[:, None, :] - proj) ** 2, axis=2), axis=1)
+        m = np.arange(len(pts))
+        tang = ab[j] / np.sqrt(L2[j])[:, None]
+        return proj[m, j], tang
 
     # ------------------------------------------------------------------ constraints
     def joint_bounds(self, q: np.ndarray, speed_scale: float = 1.0) -> tuple[np.ndarray, np.ndarray]:
@@ -230,6 +249,16 @@ class QpController:
         # Outside the margin already (e.g. started there): allow only motion back inside.
         lb = np.minimum(lb, np.maximum(ub, 0.0))
         ub = np.maximum(ub, np.minimum(lb, 0.0))
+        # Acceleration limit around the previous command, where it leaves the safety bounds
+        # (position and velocity) non-empty; those always win.
+        acc = np.full(self.n, c.arm_accel_rad_s2)
+        acc[7:] = c.endo_accel_rad_s2
+        step = acc * c.dt_s
+        lo_a, hi_a = self._q_dot_prev - step, self._q_dot_prev + step
+        lb2, ub2 = np.maximum(lb, lo_a), np.minimum(ub, hi_a)
+        bad = lb2 > ub2
+        lb2[bad], ub2[bad] = lb[bad], ub[bad]
+        lb, ub = lb2, ub2
         lb[self.locked] = 0.0
         ub[self.locked] = 0.0
         return lb, ub
@@ -262,6 +291,7 @@ class QpController:
         min_clear = np.inf
         n_active = 0
         pts = None
+        H_f = f_f = None
         if self.m_body:
             pts, Js = self.model.body_points_jacobians(q, self.s_from_tip_mm)
             pq = pts if body_offset_base is None else pts + body_offset_base
@@ -278,6 +308,22 @@ class QpController:
             n_active = int(active.sum())
             if np.any(constrained):
                 min_clear = float(np.min(d[constrained]) - self.model.scope_radius_mm)
+            # Follow the leader: a soft task pulling each inserted body point (the tip
+            # excluded: it has its own task) toward the planned path, across the path only
+            # (P = I - t t'), so insertion along the path is free. Without it the minimum-norm
+            # solution pivots the scope about the tip until a damper stops it at a wall.
+            if self._path is not None and self.cfg.follow_weight > 0:
+                k = constrained & (self.s_from_tip_mm >= self.cfg.follow_from_mm)
+                if np.any(k):
+                    foot, tang = self._closest_on_path(pq[k])
+                    e = foot - pq[k]
+                    e -= np.sum(e * tang, axis=1, keepdims=True) * tang
+                    P = np.eye(3)[None] - tang[:, :, None] * tang[:, None, :]   # (k, 3, 3)
+                    PJ = P @ Js[k]                                               # (k, 3, n)
+                    v = self.cfg.follow_gain_per_s * e                           # (k, 3) mm/s
+                    w = self.cfg.follow_weight / int(k.sum())
+                    H_f = w * np.einsum("kai,kaj->ij", PJ, PJ)
+                    f_f = -w * np.einsum("kai,ka->i", PJ, v)
         G[self.m_body:, :n] = self._dirs @ J
         h[self.m_body:] = self._v_rows * max(speed_scale, 0.0) + 1e-9
         lb, ub = self.joint_bounds(q, speed_scale)
@@ -285,7 +331,12 @@ class QpController:
         f = np.zeros(n + 3)
         if self.cfg.smooth_weight > 0:
             f[:n] = -self.cfg.smooth_weight * self._q_dot_prev
-        sol = self.backend.solve(self._H, f, self._A_eq, b_eq, G, h, self._lb, self._ub)
+        H = self._H
+        if H_f is not None:
+            H = H.copy()
+            H[:n, :n] += H_f
+            f[:n] += f_f
+        sol = self.backend.solve(H, f, self._A_eq, b_eq, G, h, self._lb, self._ub)
         if sol.ok:
             q_dot = sol.x[:n].copy()
             slack = float(np.linalg.norm(sol.x[n:])) * self._slack_scale

@@ -52,6 +52,7 @@ class RunLog:
     tick_time_s: list = field(default_factory=list)
     status: list = field(default_factory=list)
     waypoint_index: list = field(default_factory=list)
+    image_acquired_s: list = field(default_factory=list)
     image_time_s: list = field(default_factory=list)
     slack_mm_s: list = field(default_factory=list)
 
@@ -131,13 +132,14 @@ def run_loop(plant: Plant, imager: Imager | None, controller: QpController,
         if not state.ok:
             final, message = Status.STOPPED_WATCHDOG, state.message
             _record(log, state, np.zeros(controller.n), np.full(3, np.nan), np.full(3, np.nan),
-                    tracker, final, np.nan, np.nan, 0.0, 0.0, np.nan)
+                    tracker, final, (np.nan, np.nan), np.nan, 0.0, 0.0, np.nan)
             break
         q = np.asarray(state.q, dtype=float)
         supervisor.record_joints(t, q)
         event: Status | None = None
         tip_meas = np.full(3, np.nan)
         image_t = np.nan
+        det_t = np.nan
         if imager is not None:
             for frame in imager.poll(t):
                 image_t = frame.t_acquired_s
@@ -147,6 +149,7 @@ def run_loop(plant: Plant, imager: Imager | None, controller: QpController,
                 prior_xy = (supervisor.phantom_from_base[:3, :3] @ prior
                             + supervisor.phantom_from_base[:3, 3])[:2]
                 m = perception.measure(frame, prior_plane_xy=prior_xy)
+                det_t = m.time_s if not np.isfinite(det_t) else det_t + m.time_s
                 ev, p_meas = supervisor.on_measurement(m, t)
                 if p_meas is not None:
                     tip_meas = p_meas
@@ -164,13 +167,13 @@ def run_loop(plant: Plant, imager: Imager | None, controller: QpController,
         if steady in _STOPS:
             final = steady
             _record(log, state, np.zeros(controller.n), p_est, tip_meas, tracker, final,
-                    image_t, np.nan, 0.0, 0.0, np.nan)
+                    (image_t, det_t), np.nan, 0.0, 0.0, np.nan)
             break
         v_des = tracker.update(p_est, t, speed_scale=scale)
         if tracker.reached:
             reached, t_reached, final = True, t, Status.REACHED
             _record(log, state, np.zeros(controller.n), p_est, tip_meas, tracker, final,
-                    image_t, np.nan, 0.0, 0.0, np.nan)
+                    (image_t, det_t), np.nan, 0.0, 0.0, np.nan)
             break
         offset = supervisor.bias_base if body_offset == "full" else None
         if scale <= 0.0:
@@ -190,10 +193,10 @@ def run_loop(plant: Plant, imager: Imager | None, controller: QpController,
                 status = ev
                 if ev in _STOPS:
                     final = ev
-                    _record(log, state, q_dot, p_est, tip_meas, tracker, final, image_t,
+                    _record(log, state, q_dot, p_est, tip_meas, tracker, final, (image_t, det_t),
                             model_clear, solve_t, tick_t, slack)
                     break
-        _record(log, state, q_dot, p_est, tip_meas, tracker, status, image_t, model_clear,
+        _record(log, state, q_dot, p_est, tip_meas, tracker, status, (image_t, det_t), model_clear,
                 solve_t, tick_t, slack)
         supervisor.record_command(t, q_dot, dt_s)
     plant.stop()
@@ -221,5 +224,6 @@ def _record(log: RunLog, state, q_dot, p_est, tip_meas, tracker: WaypointTracker
     log.tick_time_s.append(float(tick_t))
     log.status.append(int(status))
     log.waypoint_index.append(int(tracker.index))
-    log.image_time_s.append(float(image_t))
+    log.image_acquired_s.append(float(image_t[0]))
+    log.image_time_s.append(float(image_t[1]))
     log.slack_mm_s.append(float(slack))

@@ -40,10 +40,12 @@ class TipPerception:
         if prior_plane_xy is not None:
             prior_uv = np.asarray(self.image_map.to_image(np.atleast_2d(prior_plane_xy)))[0]
         det = self._detect(frame.image, method=self.method, prior_uv=prior_uv)
-        self.detect_times_s.append(float(getattr(det, "time_s", 0.0)))
+        dt = float(getattr(det, "time_s", 0.0))
+        self.detect_times_s.append(dt)
         digest = image_digest(frame.image)
         if not det.found or not np.all(np.isfinite(det.uv)):
-            return Measurement(frame.t_acquired_s, False, None, None, digest, float(det.confidence))
+            return Measurement(frame.t_acquired_s, False, None, None, digest,
+                               float(det.confidence), dt)
         uv = np.asarray(det.uv, dtype=float)
         xy = np.asarray(self.image_map.to_plane(uv[None]))[0]
-        return Measurement(frame.t_acquired_s, True, xy, uv, digest, float(det.confidence))
+        return Measurement(frame.t_acquired_s, True, xy, uv, digest, float(det.confidence), dt)

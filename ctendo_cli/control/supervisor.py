@@ -59,6 +59,7 @@ class Measurement:
     uv: np.ndarray | None
     image_digest: bytes
     confidence: float = 0.0
+    time_s: float = 0.0  # detection time
 
 
 def image_digest(image: np.ndarray) -> bytes:

@@ -129,3 +129,68 @@ class SimPlant:
 
     def stop(self) -> None:
         self.stopped = True
+
+
+def build_sim_bench(*, setup, waypoints_plane: np.ndarray, ct_from_phantom: np.ndarray, sdf,
+                    config, feedback: str, seed: int, start_direction_phantom: np.ndarray,
+                    s_from_tip_mm: np.ndarray, ct=None, xray=None, true_system=None):
+    """The simulated bench of one run: the true plant and (for image feedback) the C-arm.
+
+    Parameters
+    ----------
+    setup
+        True bench geometry (:func:`~ctendo_cli.phantom.setup.default_setup`).
+    waypoints_plane : (N, 2)
+        The planned path on gamma_p (its start is the entry of the true clearance check).
+    ct_from_phantom : (4, 4)
+    sdf
+        Cavity SDF (CT-LPS), for the true clearance.
+    config
+        :class:`~ctendo_cli.control.config.ControlConfig` (its ``[sim]`` table).
+    feedback
+        ``"image"`` builds the imager; ``"kinematic"`` none.
+    start_direction_phantom : (3,)
+        Insertion direction in the phantom frame (entry plane normal).
+    ct
+        ``CtVolume`` for the X-ray simulator (needed unless ``xray`` is given).
+    xray
+        A ready ``XraySimulator`` (e.g. shared across runs on the same phantom).
+    true_system
+        The true ``ScopeSystem`` (default: the default system with ``Compensation.paper()``).
+
+    Returns
+    -------
+    plant : SimPlant
+    imager : SimImager or None
+    """
+    from ctendo_cli import frames
+    from ctendo_cli.control.controller import SdfInBase
+    from ctendo_cli.kinematics.system import Compensation, load_system
+
+    sim = config.sim
+    if true_system is None:
+        true_system = load_system(compensation=Compensation.paper())
+    bfp = setup.base_from_phantom
+    field = SdfInBase(sdf, np.asarray(ct_from_phantom) @ frames.invert(bfp))
+    p0 = frames.apply(bfp, np.array([[*np.asarray(waypoints_plane)[0], 0.0]]))[0]
+    d0 = bfp[:3, :3] @ np.asarray(start_direction_phantom, dtype=float)
+    stuck = sim.stuck_joint
+    plant = SimPlant(true_system, joint_lag_s=sim.joint_lag_s, hysteresis_rad=sim.hysteresis_rad,
+                     stuck_joint=stuck, stuck_at_s=sim.stuck_at_s, clearance=field.distance,
+                     entry=(p0, d0), s_from_tip_mm=np.linspace(0.0, float(np.max(s_from_tip_mm)),
+                                                              max(40, 2 * len(s_from_tip_mm))))
+    imager = None
+    if feedback == "image":
+        from ctendo_cli.phantom.sim_imager import SimImager
+        from ctendo_cli.phantom.xray import XraySimulator
+
+        if xray is None:
+            if ct is None:
+                raise ValueError("image feedback needs the CT (or a ready X-ray simulator)")
+            xray = XraySimulator(ct, setup, ct_from_phantom)
+        imager = SimImager(xray, plant.true_centerline, radius_mm=true_system.scope_radius_mm,
+                           seed=seed, fps=sim.fps, latency_s=sim.latency_s,
+                           dropout_rate=sim.dropout_rate, outlier_rate=sim.outlier_rate,
+                           frozen_rate=sim.frozen_rate, latency_spike_ms=sim.latency_spike_ms,
+                           latency_spike_rate=sim.latency_spike_rate)
+    return plant, imager

@@ -55,8 +55,9 @@ def corridor_sdf(path_plane: np.ndarray, ct_from_phantom: np.ndarray, *, tube_mm
     p = frames.apply(phantom_from_ijk, ijk)
     d = tube_mm - _dist_to_polyline(p, poly)
     d = np.maximum(d, target_radius_mm - np.linalg.norm(p - poly[-1], axis=1))
-    # walls: in front of the nostril plane there is no cavity (outside the face)
-    d = np.where(p[:, 0] < 0.0, np.minimum(d, p[:, 0]), d)
+    # the face: 4 mm in front of the nostril landmark (the vestibule is open between);
+    # outside the face there is no cavity (air around the head is not the cavity)
+    d = np.where(p[:, 0] < -4.0, np.minimum(d, p[:, 0] + 4.0), d)
     vol = d.reshape(I, J, K).transpose(2, 1, 0)  # (k, j, i)
     return SignedDistanceField(vol.astype(np.float32), ct_from_phantom @ phantom_from_ijk)
 

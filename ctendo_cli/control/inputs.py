@@ -1,0 +1,95 @@
+"""Reading what ``run-control`` consumes, validated, into one object.
+
+path.json (the plan on gamma_p), cavity.npz (the SDF), frames.json (the registered phantom
+pose), calibration.json (optional: compensation terms of the controller's model) and
+image_map.json (K, for image feedback). Every reader raises
+:class:`~ctendo_cli.errors.CtendoError` naming the file.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from ctendo_cli import frames
+from ctendo_cli.errors import CtendoError
+
+
+@dataclass
+class ControlInputs:
+    """Inputs of one run.
+
+    Attributes
+    ----------
+    waypoints_plane : (N, 2) mm
+    ct_from_phantom : (4, 4)
+    d_o_mm : float
+    sdf : SignedDistanceField (CT-LPS)
+    base_from_phantom_est : (4, 4)
+    compensation : Compensation of the controller's model (identity when uncalibrated)
+    calibrated : bool
+    image_map : ImageMap or None
+    sources : list of the files read (for the manifest)
+    """
+
+    waypoints_plane: np.ndarray
+    ct_from_phantom: np.ndarray
+    d_o_mm: float
+    sdf: object
+    base_from_phantom_est: np.ndarray
+    compensation: object
+    calibrated: bool
+    image_map: object | None
+    sources: list[Path]
+
+
+def load_inputs(*, path: Path, cavity: Path, frames_json: Path, calibration: Path | None,
+                image_map: Path | None, uncalibrated: bool = False,
+                default_d_o_mm: float = 0.5) -> ControlInputs:
+    """Read and check the inputs (see the module docstring)."""
+    from ctendo_cli.io.artifacts import CAVITY, read_npz
+    from ctendo_cli.kinematics.system import Compensation, load_compensation
+    from ctendo_cli.planning.path_io import load_path
+    from ctendo_cli.registration.frame_graph import FrameGraph
+    from ctendo_cli.segmentation.sdf import SignedDistanceField
+
+    planned = load_path(path)
+    wp = np.asarray(planned.waypoints_plane, dtype=float)
+    if wp.ndim != 2 or wp.shape[1] != 2 or len(wp) < 2 or not np.all(np.isfinite(wp)):
+        raise CtendoError("waypoints_plane must be N >= 2 finite (x, y) points", path)
+    if float(np.sum(np.linalg.norm(np.diff(wp, axis=0), axis=1))) < 1.0:
+        raise CtendoError("the path is shorter than 1 mm", path)
+    ct_from_phantom = np.asarray(planned.ct_from_plane, dtype=float)
+    if not frames.is_rigid(ct_from_phantom, tol=1e-5):
+        raise CtendoError("ct_from_plane is not a rigid transform", path)
+    d_o = float(planned.d_o_mm) if np.isfinite(planned.d_o_mm) else default_d_o_mm
+    cav = read_npz(cavity, CAVITY)
+    sdf_mm = np.asarray(cav["sdf_mm"])
+    if sdf_mm.ndim != 3 or min(sdf_mm.shape) < 2 or not np.all(np.isfinite(sdf_mm)):
+        raise CtendoError("sdf_mm must be a finite 3-D array", cavity)
+    try:
+        sdf = SignedDistanceField.from_cavity(cav)
+    except (ValueError, np.linalg.LinAlgError) as exc:
+        raise CtendoError(f"bad cavity grid: {exc}", cavity) from None
+    graph = FrameGraph.from_json(frames_json)
+    try:
+        bfp = np.asarray(graph.get("base", "phantom"), dtype=float)
+    except (KeyError, ValueError, CtendoError) as exc:
+        raise CtendoError(f"no base_from_phantom in the frame graph ({exc})", frames_json) from None
+    if not frames.is_rigid(bfp, tol=1e-5):
+        raise CtendoError("base_from_phantom is not a rigid transform", frames_json)
+    sources = [path, cavity, frames_json]
+    if calibration is not None and not uncalibrated:
+        comp, calibrated = load_compensation(calibration), True
+        sources.append(calibration)
+    else:
+        comp, calibrated = Compensation.identity(), False
+    imap = None
+    if image_map is not None:
+        from ctendo_cli.calibration.image_map import load_image_map
+
+        imap = load_image_map(image_map)
+        sources.append(image_map)
+    return ControlInputs(wp, ct_from_phantom, d_o, sdf, bfp, comp, calibrated, imap, sources)

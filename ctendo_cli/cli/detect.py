@@ -119,13 +119,13 @@ def detect_tip_cmd(
 # ----------------------------------------------------------------------------- train-tip
 @app.command("train-tip", help=(
     "Train the learned tip segmenter (tiny U-Net, CPU) on simulated frames with domain "
-    "randomisation.\n\nExample: ctendo train-tip --n-frames 3000 --epochs 8 --seed 100 "
+    "randomisation.\n\nExample: ctendo train-tip --n-frames 2000 --epochs 3 --seed 100 "
     "--out ctendo_cli/vision/weights/tip_unet.pt"))
 def train_tip_cmd(
     out: Annotated[Path, typer.Option("--out", help="Weights file (.pt).",
                                       rich_help_panel="Outputs")],
-    n_frames: Annotated[int, typer.Option("--n-frames", min=8, help="Simulated training frames.")] = 3000,
-    epochs: Annotated[int, typer.Option("--epochs", min=1)] = 8,
+    n_frames: Annotated[int, typer.Option("--n-frames", min=8, help="Simulated training frames.")] = 2000,
+    epochs: Annotated[int, typer.Option("--epochs", min=1)] = 3,
     seed: Annotated[int, typer.Option("--seed", help="Frame seed (keep disjoint from evaluation).")] = 100,
     phantom_seeds: Annotated[str, typer.Option(
         "--phantom-seeds", help="Anatomy generator seeds, comma-separated.")] = "100,101,102,103,104,105",
@@ -134,6 +134,7 @@ def train_tip_cmd(
     threads: Annotated[int, typer.Option("--threads", min=1, help="torch CPU threads.")] = 2,
     max_steps: Annotated[Optional[int], typer.Option("--max-steps", min=1,
                                                      help="Stop after this many steps.")] = None,
+    crop_px: Annotated[int, typer.Option("--crop-px", min=16, help="Training crop size.")] = 48,
 ) -> None:
     require_suffix(out, (".pt",), "--out")
     from ctendo_cli.vision import training, unet
@@ -148,9 +149,9 @@ def train_tip_cmd(
     X, Y = training.make_training_set(pool, n_frames, seed)
     console.note(f"simulated {len(X)} frames over {len(pool)} phantoms")
     model, rep = unet.train_unet(X, Y, epochs=epochs, seed=seed, threads=threads,
-                                 max_steps=max_steps, log=console.note)
+                                 max_steps=max_steps, crop_px=crop_px, log=console.note)
     meta = {"n_frames": n_frames, "epochs": epochs, "seed": seed, "phantom_seeds": ps,
-            "synthetic_seeds": ss, "losses": rep.losses, "train_time_s": round(rep.time_s, 1),
+            "synthetic_seeds": ss, "crop_px": crop_px, "losses": rep.losses, "train_time_s": round(rep.time_s, 1),
             "params": rep.params}
     unet.save_weights(model, out, input_px=128, meta=meta)
     console.note(f"trained {rep.params} parameters in {rep.time_s:.0f} s; loss {rep.losses[0]:.3f} -> "

@@ -135,7 +135,7 @@ class ClassicSegmenter:
     """
 
     name = "classic"
-    core_fraction = 0.45
+    core_fraction = 0.35
 
     def __init__(self, config: DetectConfig | None = None) -> None:
         self.config = config if config is not None else load_detect_config()
@@ -216,15 +216,19 @@ def bar_response(g: np.ndarray, d: int) -> np.ndarray:
 def _block_noise(hp: np.ndarray, block: int) -> np.ndarray:
     """Noise std of high-pass ``hp`` in ``block`` x ``block`` tiles (H // block, W // block).
 
-    Mean absolute value times sqrt(pi / 2) (the Gaussian relation): a line in the tile raises
-    it a little, which only makes the threshold there more conservative.
+    Mean absolute value times sqrt(pi / 2) (the Gaussian relation), in two passes: the second
+    clips ``|hp|`` at twice the first pass's tile value, so the strong edges of a dark scope do
+    not inflate the noise (and the threshold) of the tiles it crosses.
     """
     import cv2
 
     h, w = hp.shape
     hb, wb = max(h // block, 1), max(w // block, 1)
-    t = cv2.resize(np.abs(hp[: hb * block, : wb * block]), (wb, hb), interpolation=cv2.INTER_AREA)
-    return (1.2533 * t).astype(np.float32) + 1e-4
+    a = np.abs(hp[: hb * block, : wb * block])
+    t = cv2.resize(a, (wb, hb), interpolation=cv2.INTER_AREA)
+    cap = cv2.resize(2.0 * t, (wb * block, hb * block), interpolation=cv2.INTER_NEAREST)
+    t = cv2.resize(np.minimum(a, cap), (wb, hb), interpolation=cv2.INTER_AREA)
+    return (1.2533 * 1.1 * t).astype(np.float32) + 1e-4
 
 
 # --------------------------------------------------------------------------- steps 2 and 3
@@ -317,6 +321,7 @@ def _candidates(mask: np.ndarray, scale: float, full_shape: tuple[int, int],
         pieces.append((int(lab), (x0, y0), crop, xx, yy, bool(bdist[crop].min() <= 2), bdist))
     out: list[_Candidate] = []
     border_branches = []
+    unlinked = []
     for lab, (x0, y0), crop, xx, yy, touches, bdist in pieces:
         if not touches:
             continue
@@ -344,12 +349,13 @@ def _candidates(mask: np.ndarray, scale: float, full_shape: tuple[int, int],
             gap_ok = np.linalg.norm(gap) < 6.0 or float(gap @ d_end) > 0.6 * np.linalg.norm(gap) * np.linalg.norm(d_end)
             if cosang > 0.75 and gap_ok:
                 border_branches[k] = np.vstack([bb, br])
+                unlinked.append(bb)  # still a candidate if the joined piece is not the scope
                 break
-    for br in border_branches:
+    for br in border_branches + unlinked:
         length = float(np.linalg.norm(np.diff(br, axis=0), axis=1).sum())
         if length < config.min_length_px:
             continue
-        score = length
+        score = length * (0.8 if any(br is u for u in unlinked) else 1.0)
         if prior_uv is not None and np.all(np.isfinite(prior_uv)):
             score /= 1.0 + float(np.linalg.norm(br[-1] - prior_uv)) / 20.0
         out.append(_Candidate(0, True, length, score, br))
@@ -417,7 +423,7 @@ def refine_tip(image: np.ndarray, branch: np.ndarray, config: DetectConfig
     conf = 0.0
     half_span = 2.2 * r_px + 3.0
     s_lat = np.arange(-half_span, half_span + 0.01, 0.5)
-    for _ in range(2):
+    for _ in range(4):  # re-centre while the tip moves (a coarse tip short of a bend)
         nrm = np.array([-axis[1], axis[0]])
         ts = np.array([-13.0, -10.5, -8.0, -5.5, -3.0]) * (r_px / 3.57)
         centres, widths, depths, bgs = [], [], [], []

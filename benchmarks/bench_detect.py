@@ -1,0 +1,68 @@
+"""Speed of tip detection on 512 x 512 frames, ONE CPU core, beside the paper's 1.16 s (LISA).
+
+    .venv/bin/python benchmarks/bench_detect.py [--n 100]
+
+Targets (issue #6): classic <= 5 ms per frame, learned <= 30 ms. Also times the X-ray
+renderer (the closed loop renders at 15 fps of simulated time) and the DRR set-up.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import time
+
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+
+import numpy as np  # noqa: E402
+
+PAPER_S = 1.16
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--n", type=int, default=100)
+    a = ap.parse_args()
+    import cv2
+    import torch
+
+    cv2.setNumThreads(1)
+    torch.set_num_threads(1)
+    from ctendo_cli import frames
+    from ctendo_cli.phantom import xray
+    from ctendo_cli.phantom.setup import default_setup
+    from ctendo_cli.vision import detect
+    from ctendo_cli.vision.training import anatomy_simulator
+
+    setup = default_setup()
+    t0 = time.perf_counter()
+    sim = anatomy_simulator(301, setup)
+    t_drr = time.perf_counter() - t0
+    rng = np.random.default_rng(3)
+    imgs, t_render = [], []
+    for _ in range(a.n):
+        cl = frames.apply(setup.base_from_phantom, xray.random_centerline_phantom(rng))
+        t = time.perf_counter()
+        imgs.append(sim.render(cl, 1.5, rng).image)
+        t_render.append(time.perf_counter() - t)
+    print(f"one CPU core, {imgs[0].shape[1]} x {imgs[0].shape[0]} frames, {a.n} frames each")
+    print(f"phantom + DRR set-up: {t_drr:.2f} s; render: median {1e3 * np.median(t_render):.2f} ms "
+          f"(target <= 10 ms)")
+    targets = {"classic": 5.0, "learned": 30.0}
+    for method, target in targets.items():
+        det = detect.TipDetector(method)
+        for im in imgs[:3]:
+            det.detect(im)  # warm-up (imports, first-call allocations)
+        ts = []
+        for im in imgs:
+            t = time.perf_counter()
+            det.detect(im)
+            ts.append(time.perf_counter() - t)
+        med = float(np.median(ts))
+        print(f"{method:8s} median {1e3 * med:6.2f} ms  p95 {1e3 * np.percentile(ts, 95):6.2f} ms  "
+              f"(target <= {target:.0f} ms: {'PASS' if 1e3 * med <= target else 'FAIL'})  "
+              f"paper 1.16 s -> {PAPER_S / med:.0f}x faster")
+
+
+if __name__ == "__main__":
+    main()

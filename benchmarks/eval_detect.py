@@ -1,0 +1,80 @@
+"""Acceptance of issue #6 on a held-out simulated set: success, median error, false "found".
+
+The set is drawn from phantoms and frame seeds disjoint from training (``ctendo train-tip``
+uses anatomy seeds 100-105, synthetic heads 200-205, frame seed 100): anatomy seeds 300-305,
+synthetic heads 400-405, frame seed 7, with noise, blur, contrast, gamma and occluders varied
+per frame and a fraction of frames without a scope.
+
+    .venv/bin/python benchmarks/eval_detect.py --n 600 [--methods classic,learned]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+
+import numpy as np
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--n", type=int, default=600, help="frames in the held-out set")
+    ap.add_argument("--methods", default="classic,learned")
+    ap.add_argument("--seed", type=int, default=7)
+    ap.add_argument("--no-scope-fraction", type=float, default=0.15)
+    ap.add_argument("--phantom-seeds", default="300,301,302,303,304,305")
+    ap.add_argument("--synthetic-seeds", default="400,401,402,403,404,405")
+    ap.add_argument("--json", default=None, help="write the figures here too")
+    a = ap.parse_args()
+
+    import cv2
+    import torch
+
+    cv2.setNumThreads(1)
+    torch.set_num_threads(1)
+    from ctendo_cli.vision import detect, training
+
+    t0 = time.perf_counter()
+    pool = training.simulator_pool([int(s) for s in a.phantom_seeds.split(",") if s],
+                                   synthetic_seeds=[int(s) for s in a.synthetic_seeds.split(",") if s])
+    frames = list(training.simulated_frames(pool, a.n, a.seed, no_scope_fraction=a.no_scope_fraction))
+    print(f"held-out set: {len(frames)} frames over {len(pool)} phantoms "
+          f"({sum(f.has_scope for f in frames)} with a scope), simulated in {time.perf_counter() - t0:.0f} s")
+    results = {}
+    for method in a.methods.split(","):
+        det = detect.TipDetector(method)
+        errs, along, false_found, times = [], [], 0, []
+        for f in frames:
+            d = det.detect(f.image)
+            times.append(d.time_s)
+            if f.has_scope:
+                e = float(np.linalg.norm(d.uv - f.tip_uv)) if d.found else float("inf")
+                errs.append(e)
+                if d.found and e <= 3:
+                    along.append(float((d.uv - f.tip_uv) @ d.axis))
+            elif d.found:
+                false_found += 1
+        errs_a = np.array(errs)
+        n_none = sum(not f.has_scope for f in frames)
+        r = {"frames_with_scope": len(errs), "success_rate": float(np.mean(errs_a <= 3.0)),
+             "median_error_px": float(np.median(errs_a)),
+             "p95_error_px": float(np.percentile(errs_a, 95)),
+             "not_found_rate": float(np.mean(~np.isfinite(errs_a))),
+             "frames_without_scope": n_none,
+             "false_found_rate": false_found / max(n_none, 1),
+             "along_axis_bias_px": float(np.median(along)) if along else float("nan"),
+             "median_time_ms": 1e3 * float(np.median(times))}
+        results[method] = r
+        ok = r["success_rate"] >= 0.99 and r["median_error_px"] <= 0.5 and r["false_found_rate"] <= 0.01
+        print(f"{method:8s} success {100 * r['success_rate']:.1f}% (>= 99%)  median {r['median_error_px']:.3f} px "
+              f"(<= 0.5)  p95 {r['p95_error_px']:.2f} px  not found {100 * r['not_found_rate']:.1f}%  "
+              f"false found {100 * r['false_found_rate']:.1f}% (<= 1%)  bias {r['along_axis_bias_px']:+.3f} px  "
+              f"-> {'PASS' if ok else 'FAIL'}")
+    if a.json:
+        with open(a.json, "w") as fh:
+            json.dump(results, fh, indent=2)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,106 @@
+"""Tip detection: accuracy on simulated frames, no-scope frames, bad input, tracking, plug-ins."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from ctendo_cli.errors import CtendoError
+from ctendo_cli.vision import detect
+from tests.vision.conftest import scope_frames
+
+
+def _errors(sim, method: str, n: int, seed: int, occlusion: bool = False):
+    errs = []
+    for fr, _ in scope_frames(sim, n, seed, occlusion=occlusion):
+        d = detect.detect_tip(fr.image, method=method)
+        errs.append(np.linalg.norm(d.uv - fr.tip_uv) if d.found else np.inf)
+    return np.array(errs)
+
+
+def test_classic_finds_the_tip_sub_pixel(sim):
+    errs = _errors(sim, "classic", 16, seed=11)
+    assert np.mean(errs <= 3.0) >= 0.85
+    assert np.median(errs) < 0.8
+
+
+def test_classic_with_occluders(sim):
+    errs = _errors(sim, "classic", 12, seed=12, occlusion=True)
+    assert np.mean(errs <= 3.0) >= 0.75
+
+
+def test_no_scope_frames_are_not_found(sim):
+    rng = np.random.default_rng(13)
+    found = [detect.detect_tip(sim.render(None, 1.5, rng, scope=False).image).found for _ in range(10)]
+    assert sum(found) == 0
+
+
+def test_learned_shipped_weights(sim):
+    errs = _errors(sim, "learned", 8, seed=14)
+    assert np.mean(errs <= 3.0) >= 0.75
+    assert np.median(errs) < 1.0
+
+
+@pytest.mark.parametrize("bad, msg", [
+    (np.zeros((512, 512)), "empty"),
+    (np.ones((4, 64, 64)), "2-D"),
+    (np.full((64, 64), np.nan), "NaN"),
+    (np.ones((8, 8)), "too small"),
+])
+def test_bad_images_raise(bad, msg):
+    with pytest.raises(CtendoError, match=msg):
+        detect.detect_tip(bad)
+
+
+def test_tracker_predicts_hidden_tips_and_gates_jumps():
+    tr = detect.TipTracker(accel_px_s2=50.0, meas_px=0.5)
+    rng = np.random.default_rng(0)
+    v = np.array([30.0, -12.0])  # px/s
+    for k in range(30):
+        t = k / 15
+        truth = np.array([100.0, 200.0]) + v * t
+        det = detect.TipDetection(True, truth + rng.normal(0, 0.3, 2), 1.0, 0.0)
+        if 15 <= k < 20:
+            det = None  # tip hidden: predicted from the velocity
+        if k == 25:
+            det = detect.TipDetection(True, truth + [40.0, 0.0], 1.0, 0.0)  # a false detection
+        out = tr.update(det, t)
+        if 15 <= k < 20:
+            assert out.predicted and np.linalg.norm(out.uv - truth) < 1.5
+        if k == 25:
+            assert out.gated and out.predicted and np.linalg.norm(out.uv - truth) < 1.5
+    assert np.allclose(out.velocity_px_s, v, atol=6.0)
+
+
+def test_tracker_reacquires_after_a_real_jump():
+    tr = detect.TipTracker(accel_px_s2=50.0, meas_px=0.5, reacquire=3)
+    for k in range(10):
+        tr.update(detect.TipDetection(True, np.array([50.0, 50.0]), 1.0, 0.0), k / 15)
+    outs = [tr.update(detect.TipDetection(True, np.array([150.0, 80.0]), 1.0, 0.0), (10 + k) / 15)
+            for k in range(4)]
+    assert outs[0].gated and outs[1].gated
+    assert np.allclose(outs[-1].uv, [150.0, 80.0], atol=1.0)
+
+
+def test_plugin_segmenter_protocol(sim, tmp_path, monkeypatch):
+    import torch
+
+    conv = torch.nn.Conv2d(1, 1, 5, padding=2)
+    with torch.no_grad():
+        k = torch.full((5, 5), 1.0 / 20)
+        k[:, 2] = k[2, :] = 0.0
+        k[2, 2] = -1.0 + 0.0
+        conv.weight[:] = (k - k.mean())[None, None]
+        conv.bias.zero_()
+    w = tmp_path / "stand_in.pt"
+    torch.save(conv.state_dict(), w)
+    cfg = detect.load_detect_config({"method": "plugin", "plugin": "tests.vision.stand_in_segmenter:StandInSegmenter",
+                                     "plugin_weights": str(w)})
+    det = detect.TipDetector("plugin", config=cfg)
+    assert det.method == "stand-in"
+    fr, _ = scope_frames(sim, 1, seed=15)[0]
+    out = det.detect(fr.image)
+    assert out.found and np.linalg.norm(out.uv - fr.tip_uv) < 3.0
+    bad = detect.load_detect_config({"method": "plugin", "plugin": "no_such_module:X"})
+    with pytest.raises(CtendoError, match="cannot import"):
+        detect.TipDetector("plugin", config=bad)

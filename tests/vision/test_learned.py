@@ -1,0 +1,35 @@
+"""The learned segmenter: the training loop learns, weights round-trip, shipped weights load."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from ctendo_cli.errors import CtendoError
+from ctendo_cli.vision import training, unet
+
+
+def test_training_loop_reduces_the_loss(sim, tmp_path):
+    X, Y = training.make_training_set([("t", sim)], 16, seed=1, no_scope_fraction=0.0)
+    assert X.shape == (16, 128, 128) and Y.any()
+    model, rep = unet.train_unet(X, Y, epochs=4, batch=8, seed=0, threads=1, crop_px=32,
+                                 channels=(4, 8, 8, 8))
+    assert len(rep.losses) == 4 and rep.losses[-1] < rep.losses[0]
+    p = unet.save_weights(model, tmp_path / "w.pt", input_px=128)
+    seg = unet.LearnedSegmenter.load(p)
+    prob = seg.probabilities(np.asarray(X[0]))
+    assert prob.shape == (128, 128) and 0.0 <= prob.min() and prob.max() <= 1.0
+
+
+def test_shipped_weights_are_small_and_load():
+    assert unet.DEFAULT_WEIGHTS.is_file()
+    assert unet.DEFAULT_WEIGHTS.stat().st_size <= 5 * 1024 * 1024
+    seg = unet.LearnedSegmenter.load()
+    assert seg.input_px == 128
+
+
+def test_bad_weights_file(tmp_path):
+    bad = tmp_path / "bad.pt"
+    bad.write_bytes(b"garbage")
+    with pytest.raises(CtendoError, match="cannot load"):
+        unet.LearnedSegmenter.load(bad)

@@ -170,6 +170,9 @@ $(EXP_REPORT): $(EXP_RUNS) $(EXP)/plan/path.json $(EXP)/calib/calibration.json $
 	  --calib-data $(EXP)/calib/calib-data.npz --image-map $(EXP)/calib/image_map.json --ct $(EXP)/phantom/ct \
 	  --out-dir $(EXP)/report
 
-experiment: $(EXP_REPORT)
+# The trials are independent: run EXP_JOBS at a time (output kept per target).
+EXP_JOBS ?= 2
+experiment:
+	@$(MAKE) --no-print-directory -j$(EXP_JOBS) --output-sync=target $(EXP_REPORT)
 	@echo "experiment done: $(words $(EXP_TRIALS)) trials, report at $(EXP_REPORT) (all outputs in $(EXP)/)"
 # <<< experiment

@@ -241,6 +241,8 @@ def trial_metrics(run: Run, path_phantom: np.ndarray, waypoints_phantom: np.ndar
         "success": bool(s["success"]) if "success" in s else None,
         "time_to_target_s": None if ttt is None else float(ttt),
         "faults": s.get("faults", []),
+        "final_status": (str(s["final_status"]) if "final_status" in s
+                         else run.status_names.get(int(run.status[-1]), str(int(run.status[-1])))),
         "waypoint_error_mm": wp_err.tolist(),
         "waypoint_error_px": (wp_err / mm_per_px).tolist(),
         "waypoint_rmse_mm": _rms(wp_err),

@@ -169,15 +169,16 @@ def _success_table(doc: dict) -> str:
     for m in doc["trials"]:
         faults = ", ".join(str(f) for f in m["faults"]) if m["faults"] else "none"
         status = ", ".join(f"{k}: {v}" for k, v in sorted(m["status_counts"].items()))
-        rows.append([m["name"], _f(m["success"]), _f(m["time_to_target_s"], 1),
-                     _f(m["duration_s"], 1), m["n_samples"], faults, status])
+        rows.append([m["name"], _f(m["success"]), m.get("final_status", "–"),
+                     _f(m["time_to_target_s"], 1), _f(m["duration_s"], 1), m["n_samples"], faults,
+                     status])
     s = doc["summary"]
-    rows.append(["**all**", f"{s['n_success']}/{s['n_trials']}",
+    rows.append(["**all**", f"{s['n_success']}/{s['n_trials']}", "",
                  _f(_mean(s, "time_to_target_s"), 1), _f(_mean(s, "duration_s"), 1), "", "", ""])
-    rows.append(["paper", f"{doc['paper']['n_trials']}/{doc['paper']['n_trials']}",
+    rows.append(["paper", f"{doc['paper']['n_trials']}/{doc['paper']['n_trials']}", "",
                  f"{doc['paper']['time_to_target_s']:.0f}", "", "", "", ""])
-    return _table(["Trial", "Success", "Time to target (s)", "Duration (s)", "Ticks", "Faults",
-                   "Ticks per status"], rows)
+    return _table(["Trial", "Success", "Final status", "Time to target (s)", "Duration (s)",
+                   "Ticks", "Faults", "Ticks per status"], rows)
 
 
 def _safety_table(doc: dict) -> str:

@@ -69,6 +69,7 @@ def test_one_trial_hand_computed(tmp_path, path_json, make_run, base_from_phanto
     assert m["solve_time_ms"]["mean"] == pytest.approx((330 * 1.0 + 5.0) / 331)
     assert m["status_counts"] == {"hold": 5, "ok": 306, "reached": 20}
     assert m["success"] is True and m["time_to_target_s"] == pytest.approx(33.0)
+    assert m["final_status"] == "reached"  # the last tick's status (run.json has none)
     # The waypoints lie on the plane's x axis; the closest trace points 0.6 mm beside them.
     np.testing.assert_allclose(ev.waypoints_phantom[:, 1:], 0.0, atol=1e-9)
     np.testing.assert_allclose(ev.results[0].waypoint_closest_phantom - ev.waypoints_phantom,

@@ -391,7 +391,9 @@ class RouteCheck:
     required_clearance_mm: float
 
     def to_dict(self) -> dict[str, Any]:
-        return asdict(self)
+        """JSON-ready (a NaN bottleneck, when no route exists at all, becomes None)."""
+        return {k: (None if isinstance(v, float) and not math.isfinite(v) else v)
+                for k, v in asdict(self).items()}
 
 
 def check_route(labels: np.ndarray, ijk_to_lps: np.ndarray, spacing_mm: float,

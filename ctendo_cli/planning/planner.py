@@ -60,7 +60,7 @@ class PlanConfig(StrictModel):
     min_separation_mm: float = Field(3.0, gt=0.0)
     min_offset_mm: float = Field(2.0, gt=0.0)
     shortcut: bool = True
-    smooth_iterations: int = Field(150, ge=0)
+    smooth_iterations: int = Field(60, ge=0)
     smooth_rounds: int = Field(2, ge=1, le=5)
     smooth_weight: float = Field(0.4, gt=0.0, le=0.5)
     smooth_spacing_mm: float = Field(0.5, gt=0.0)

@@ -82,9 +82,10 @@ def relax_level(xy: np.ndarray, validity: PlaneValidity, *,
     the path and rounds its corners) and then pushes any point whose image clearance fell
     below ``threshold + extra_mm`` back along the clearance gradient. The result wraps
     around obstacles at the clearance limit, as a shortest path does, with its corners
-    rounded to the curvature the free space allows. ``fixed`` lists ``(index, centre,
-    radius)``: the point is held within ``radius`` mm of ``centre`` (the ends with radius
-    0, the ostium with its tolerance); indices refer to the resampled path.
+    rounded to the curvature the free space allows. ``fixed`` lists ``(which, centre,
+    radius)``: a point held within ``radius`` mm of ``centre``; ``which`` is 0 (the first
+    point), -1 (the last) or anything else for the interior point nearest to ``centre``
+    (the ostium, held within its tolerance).
 
     Returns the smoothed polyline (resampled at ``spacing_mm``); the caller validates it.
     """

@@ -59,13 +59,3 @@ def run_cli():
         return Result(r.exit_code, r.output)
 
     return run
-
-
-def dense_segment_clearance(sdf: SignedDistanceField, pts_lps: np.ndarray, step_mm: float = 0.01):
-    """Independent check: min 3-D clearance over the polyline's vertices and segments."""
-    out = [sdf.distance(pts_lps).min()]
-    for a, b in zip(pts_lps[:-1], pts_lps[1:]):
-        n = max(2, int(np.ceil(np.linalg.norm(b - a) / step_mm)) + 1)
-        t = np.linspace(0, 1, n)[:, None]
-        out.append(sdf.distance(a + t * (b - a)).min())
-    return float(min(out))

@@ -41,3 +41,13 @@ def make_cavity(*, spacing_mm: float = 0.5, blocked: bool = False, polyp: bool =
     ijk_to_lps = np.diag([spacing_mm, spacing_mm, spacing_mm, 1.0])
     ijk_to_lps[:3, 3] = lo
     return mask.astype(np.uint8), sdf.astype(np.float32), ijk_to_lps, {k: v.copy() for k, v in LANDMARKS.items()}
+
+
+def dense_segment_clearance(sdf, pts_lps: np.ndarray, step_mm: float = 0.01):
+    """Independent check: min 3-D clearance over the polyline's vertices and segments."""
+    out = [sdf.distance(pts_lps).min()]
+    for a, b in zip(pts_lps[:-1], pts_lps[1:]):
+        n = max(2, int(np.ceil(np.linalg.norm(b - a) / step_mm)) + 1)
+        t = np.linspace(0, 1, n)[:, None]
+        out.append(sdf.distance(a + t * (b - a)).min())
+    return float(min(out))

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from conftest import dense_segment_clearance
+from plan_synthetic import dense_segment_clearance
 from ctendo_cli.errors import CtendoError
 from ctendo_cli.phantom.anatomy import CAVITY, build_anatomy, signed_distance_mm
 from ctendo_cli.planning.planner import PlanConfig, plan_path

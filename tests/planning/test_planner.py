@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from conftest import dense_segment_clearance
+from plan_synthetic import dense_segment_clearance
 from ctendo_cli.errors import CtendoError
 from ctendo_cli.planning.plane import PlaneClearance, lps_to_plane
 from ctendo_cli.planning.planner import PlanConfig, plan_path
@@ -36,7 +36,7 @@ def test_path_keeps_clearance_everywhere_and_passes_the_ostium(cavity_case, plan
 
 def test_same_seed_same_path_other_seed_other_search(cavity_case):
     _, _, sdf, lm = cavity_case
-    cfg = PlanConfig(planner="rrt")
+    cfg = PlanConfig(planner="rrt", time_budget_s=5.0)  # the clock never decides here
     a = plan_path(sdf, lm, config=cfg, seed=7, **REQ)
     b = plan_path(sdf, lm, config=cfg, seed=7, **REQ)
     c = plan_path(sdf, lm, config=cfg, seed=8, **REQ)

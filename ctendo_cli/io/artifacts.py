@@ -53,7 +53,8 @@ CAVITY = Schema("ctendo.cavity", 1, "npz", ("mask", "sdf_mm", "ijk_to_lps"))
 TRUTH = Schema("ctendo.truth", 1, "npz", ("labels", "ijk_to_lps"))
 SEGMENT_REPORT = Schema("ctendo.segment", 1, "json", ("volumes_ml",))
 PHANTOM_REPORT = Schema("ctendo.phantom", 1, "json", ("seed",))
-PATH = Schema("ctendo.path", 1, "json", ("waypoints_lps", "waypoints_plane", "ct_from_plane"))
+PATH = Schema("ctendo.path", 1, "json", ("waypoints_lps", "waypoints_plane", "ct_from_plane",
+                                         "landmarks_lps"))
 FRAMES = Schema("ctendo.frames", 1, "json", ("transforms",))
 MARKERS = Schema("ctendo.markers", 1, "json", ("bodies",))
 CALIB_DATA = Schema("ctendo.calib_data", 1, "npz", (

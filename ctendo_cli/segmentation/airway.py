@@ -45,7 +45,7 @@ class SegmentConfig(StrictModel):
     body_closing_mm: float = 7.0
     skin_closing_mm: float = 15.0
     skin_extension_mm: float = 2.0
-    coarse_voxel_mm: float = 2.0
+    coarse_voxel_mm: float = 3.0
     margin_mm: float = 8.0
     min_hole_mm3: float = 2.0
     seed_search_mm: float = 3.0
@@ -316,25 +316,41 @@ def _extend_to_skin(cavity: np.ndarray, air: np.ndarray, pad: np.ndarray, outsid
     return grown
 
 
-def _blocks(mask: np.ndarray, f: np.ndarray) -> np.ndarray:
-    """View of ``mask`` as (K/f, f, J/f, f, I/f, f) blocks, edge-padded to whole blocks."""
-    n = -(-np.array(mask.shape) // f) * f
-    if np.any(n != mask.shape):
-        mask = np.pad(mask, [(0, int(a - b)) for a, b in zip(n, mask.shape)], mode="edge")
-    K, J, I = (int(v) for v in n // f)
-    return mask.reshape(K, int(f[0]), J, int(f[1]), I, int(f[2]))
+def _block_reduce(mask: np.ndarray, f: np.ndarray, op) -> np.ndarray:
+    """``op`` (np.logical_and / np.logical_or) over blocks of ``f`` voxels, axis by axis.
+
+    Reducing one axis at a time over strided views keeps every pass contiguous-ish and
+    cheap; a partial block at the far end is reduced over the voxels it has.
+    """
+    out = mask
+    for ax in range(3):
+        n = int(f[ax])
+        if n == 1:
+            continue
+        m = -(-out.shape[ax] // n)
+        parts = []
+        for r in range(n):
+            sl = [slice(None)] * 3
+            sl[ax] = slice(r, None, n)
+            v = out[tuple(sl)]
+            if v.shape[ax] < m:  # a partial last block: pad with the neutral value
+                shp = list(v.shape)
+                shp[ax] = m - v.shape[ax]
+                v = np.concatenate([v, np.full(shp, op is np.logical_and)], axis=ax)
+            parts.append(v)
+        acc = parts[0].copy()
+        for v in parts[1:]:
+            op(acc, v, out=acc)
+        out = acc
+    return out if out is not mask else mask.copy()
 
 
 def _block_all(mask: np.ndarray, f: np.ndarray) -> np.ndarray:
-    if np.all(f == 1):
-        return mask.copy()
-    return _blocks(mask, f).all(axis=(1, 3, 5))
+    return _block_reduce(mask, f, np.logical_and)
 
 
 def _block_any(mask: np.ndarray, f: np.ndarray) -> np.ndarray:
-    if np.all(f == 1):
-        return mask.copy()
-    return _blocks(mask, f).any(axis=(1, 3, 5))
+    return _block_reduce(mask, f, np.logical_or)
 
 
 def _border_touching_seeded(mask: np.ndarray, seeds: np.ndarray) -> np.ndarray:

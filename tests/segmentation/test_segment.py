@@ -111,3 +111,28 @@ def test_seed_in_tissue_is_an_error(seg_phantom, tmp_path, capsys):
     assert e.value.code == 1
     assert "nostril landmark is not in the air cavity" in capsys.readouterr().err
     assert not out.exists() or not any(out.iterdir())
+
+
+def test_ten_seeds_dice_and_ostium_connected():
+    """Seeds 0-9 at a coarse 1.0 mm grid (the full-resolution figures: bench_segment.py --accuracy)."""
+    from ctendo_cli.phantom.ct_phantom import load_phantom_config, make_phantom
+    cfg = load_phantom_config({"spacing_mm": 1.0, "ostium_diameter_mm": (6.8, 7.0),
+                               "max_attempts": 40})
+    for seed in range(10):
+        ph = make_phantom(seed, cfg)
+        lm = ph.anatomy.landmarks_lps
+        c = segment_cavity(ph.hu, ph.anatomy.ijk_to_lps, nostril_lps=lm["nostril"],
+                           landmarks_lps=lm)
+        assert _dice(c.full_mask(), ph.anatomy.labels == 1) >= 0.95, seed
+        assert c.info["landmarks_in_cavity"] == {"nostril": True, "ostium": True,
+                                                 "target": True}, seed
+
+
+def test_block_reductions_match_a_loop():
+    from ctendo_cli.segmentation.airway import _block_all, _block_any
+    m = np.random.default_rng(0).random((10, 11, 13)) < 0.9
+    f = np.array([3, 4, 5])
+    for fn, red in ((_block_all, np.all), (_block_any, np.any)):
+        ref = np.array([[[red(m[a * 3:a * 3 + 3, b * 4:b * 4 + 4, c * 5:c * 5 + 5])
+                          for c in range(3)] for b in range(3)] for a in range(4)])
+        assert np.array_equal(fn(m, f), ref)

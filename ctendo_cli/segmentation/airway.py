@@ -10,9 +10,9 @@ Steps (all on boolean masks; heavy work only inside the body's internal-air boun
    Euclidean distance), which plugs the nostrils and other openings narrower than twice
    that radius; air not covered by the closed body and connected to the volume border (or
    to padding) is outside. Internal air gives the crop box.
-3. **Outside the body**, fine: in the crop, the same closing at full resolution decides
-   exactly where a nostril's plug ends (about at the skin), and open air connected to the
-   coarse outside is removed.
+3. **Outside the body**, fine: in a box around the openings (where internal air comes
+   within two coarse blocks of the outside), the same closing at full resolution decides
+   where a nostril's plug ends; open air connected to the coarse outside is removed.
 4. **Cavity**: the connected component (6-connectivity, so a passage must be at least one
    face wide) that holds the nostril seed (snapped to the nearest air voxel within
    ``seed_search_mm``), or the largest internal component without a seed. Islands are
@@ -204,12 +204,25 @@ def segment_cavity(hu: np.ndarray, ijk_to_lps: np.ndarray, *, nostril_lps: np.nd
     crop = tuple(slice(int(a), int(b)) for a, b in zip(lo, hi))
     air = air_all[crop]
     pad = pad_all[crop]
-    closed = _close(~air & ~pad, cfg.body_closing_mm, sp)
-    # coarse outside, on the crop's voxels (nearest coarse sample)
+    # coarse outside, on the crop's voxels (the coarse block each voxel belongs to)
     idx = [np.minimum(np.arange(int(a), int(b)) // f[ax], outside_c.shape[ax] - 1)
            for ax, (a, b) in enumerate(zip(lo, hi))]
     out_up = outside_c[np.ix_(*idx)]
-    open_air = air & ~closed
+    # open air: the coarse outside everywhere, and at full resolution (closing) in a box
+    # around the openings, where internal air comes within two blocks of the outside
+    open_air = out_up.copy()
+    contact_c = ndimage.binary_dilation(internal_c, iterations=2) & outside_c
+    cb = _bbox(contact_c)
+    if cb is not None:
+        m_c = np.ceil(cfg.body_closing_mm / sp).astype(int) + 2 * f
+        blo = np.maximum(cb[0] * f - m_c - lo, 0)
+        bhi = np.minimum(cb[1] * f + m_c - lo, hi - lo)
+        box = tuple(slice(int(a), int(b)) for a, b in zip(blo, bhi))
+        closed = _close(~air[box] & ~pad[box], cfg.body_closing_mm, sp)
+        open_air[box] = air[box] & ~closed
+        info_box = [blo.tolist(), bhi.tolist()]
+    else:
+        info_box = None
     outside = _border_touching_seeded(open_air, out_up | pad)
     cand = air & ~outside
     timing["air_s"] = time.perf_counter() - t1
@@ -221,7 +234,7 @@ def segment_cavity(hu: np.ndarray, ijk_to_lps: np.ndarray, *, nostril_lps: np.nd
     if n == 0:
         raise CtendoError("no air inside the body after removing the air outside it")
     info: dict[str, Any] = {"crop_lo_kji": lo.tolist(), "crop_hi_kji": hi.tolist(),
-                            "coarse_factor_kji": f.tolist()}
+                            "coarse_factor_kji": f.tolist(), "opening_box_kji": info_box}
     if nostril_lps is not None:
         s_local = seed_kji - lo
         comp = int(lab[tuple(s_local)])

@@ -6,6 +6,7 @@ resident memory of each (target: segment-ct <= 15 s and <= 6 GiB on the 2-core C
 Each measurement runs in a fresh subprocess so peak RSS is its own.
 
     .venv/bin/python benchmarks/bench_segment.py [--size 512 512 300] [--spacing 0.6]
+    .venv/bin/python benchmarks/bench_segment.py --accuracy   # seeds 0-9 at 0.6 mm vs truth
 """
 
 from __future__ import annotations
@@ -43,13 +44,55 @@ def _child(*args: str) -> dict:
     return json.loads(r.stdout.strip().splitlines()[-1])
 
 
+def accuracy(spacing: float) -> None:
+    """Dice, landmark connectivity, SDF vs scipy EDT of the truth, route after segmentation."""
+    import numpy as np
+    from scipy import ndimage
+
+    from ctendo_cli.io.dicom import read_ct
+    from ctendo_cli.phantom.anatomy import check_route
+    from ctendo_cli.phantom.ct_phantom import load_phantom_config, make_phantom
+    from ctendo_cli.phantom.ct_phantom_io import save_phantom
+    from ctendo_cli.segmentation.airway import segment_cavity
+
+    cfg = load_phantom_config({"spacing_mm": spacing})
+    for seed in range(10):
+        ph = make_phantom(seed, cfg)
+        with tempfile.TemporaryDirectory() as d:
+            save_phantom(d, ph, seed=seed, config=cfg)
+            ct = read_ct(Path(d) / "ct")
+        lm = ph.anatomy.landmarks_lps
+        c = segment_cavity(ct.hu, ct.ijk_to_lps, nostril_lps=lm["nostril"], landmarks_lps=lm)
+        truth = ph.anatomy.labels == 1
+        full = c.full_mask()
+        dice = 2 * (full & truth).sum() / (full.sum() + truth.sum())
+        sl = tuple(slice(int(o), int(o) + n) for o, n in zip(c.crop_offset_kji, c.mask.shape))
+        tm = truth[sl]
+        ref = (ndimage.distance_transform_edt(tm, sampling=spacing)
+               - ndimage.distance_transform_edt(~tm, sampling=spacing))
+        body = ph.anatomy.labels[sl] != 0
+        err = np.abs(c.sdf_mm - ref)
+        chk = check_route(c.mask, c.ijk_to_lps, spacing, lm, required_clearance_mm=2.5,
+                          sdf_mm=c.sdf_mm)
+        conn = c.info["landmarks_in_cavity"]
+        print(f"seed {seed}: dice {dice:.4f}  ostium+target connected "
+              f"{conn['ostium'] and conn['target']}  SDF within 1 voxel: body "
+              f"{(err[body] <= spacing + 1e-6).mean():.4f} (max {err[body].max():.2f} mm), all "
+              f"{(err <= spacing + 1e-6).mean():.4f}  route after segmentation {chk.ok} "
+              f"(bottleneck {chk.bottleneck_clearance_mm:.2f} mm)", flush=True)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--size", type=int, nargs=3, default=[512, 512, 300])
     ap.add_argument("--spacing", type=float, default=0.6)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--work", type=Path, default=None, help="reuse/keep the phantom here")
+    ap.add_argument("--accuracy", action="store_true", help="10-seed accuracy figures instead")
     a = ap.parse_args()
+    if a.accuracy:
+        accuracy(a.spacing)
+        return
     work = a.work or Path(tempfile.mkdtemp(prefix="bench_segment_"))
     ph = work / f"phantom_{a.seed}_{'x'.join(map(str, a.size))}_{a.spacing}"
     if not (ph / "phantom.json").is_file():

@@ -45,7 +45,7 @@ class DetectConfig(StrictModel):
     ridge_high: float = 6.0
     ridge_low: float = 3.0
     min_length_px: float = 40.0
-    width_tolerance: tuple[float, float] = (0.55, 1.8)
+    width_tolerance: tuple[float, float] = (0.78, 1.8)
     min_contrast_snr: float = 4.0
     min_end_ratio: float = 0.35
     min_confidence: float = 0.3
@@ -363,6 +363,49 @@ def _candidates(mask: np.ndarray, scale: float, full_shape: tuple[int, int],
     return out[:max_n]
 
 
+def trim_branch(image: np.ndarray, branch: np.ndarray, config: DetectConfig, *,
+                fraction: float = 0.5) -> np.ndarray:
+    """Cut the tip end of a branch where the tube's contrast falls below ``fraction`` of the shaft's.
+
+    A dark line that continues the scope (a bone wall along the nasal passage, a second
+    instrument) can extend the mask past the real tip. The scope's contrast is constant along
+    it (log domain), so the branch is cut after its last point with at least half the median
+    contrast. Contrast per branch point: min of the two side samples 2.2 radii away along the
+    normal minus the centre, on a lightly smoothed image.
+    """
+    import cv2
+
+    if len(branch) < 8:
+        return branch
+    r_px = config.scope_radius_mm / config.pixel_mm
+    sm = cv2.GaussianBlur(image, (0, 0), 1.5)
+    tang = np.gradient(branch, axis=0)
+    k = max(int(round(r_px)), 2)
+    tang = cv2.blur(tang[:, None, :].astype(np.float32), (1, 2 * k + 1))[:, 0, :].astype(float)
+    tang /= np.maximum(np.linalg.norm(tang, axis=1, keepdims=True), 1e-9)
+    nrm = np.column_stack([-tang[:, 1], tang[:, 0]])
+    off = 2.2 * r_px
+    c = _bilinear(sm, branch[:, 0], branch[:, 1])
+    a = _bilinear(sm, branch[:, 0] + off * nrm[:, 0], branch[:, 1] + off * nrm[:, 1])
+    b = _bilinear(sm, branch[:, 0] - off * nrm[:, 0], branch[:, 1] - off * nrm[:, 1])
+    h, w = image.shape
+    inside = ((branch[:, 0] > off) & (branch[:, 0] < w - 1 - off) & (branch[:, 1] > off)
+              & (branch[:, 1] < h - 1 - off))
+    contrast = np.minimum(a, b) - c
+    if inside.sum() < 8:
+        return branch
+    ref = float(np.median(contrast[inside]))
+    if ref <= 0:
+        return branch
+    # Smooth over a tube diameter so noise does not cut the branch early.
+    cs = np.convolve(contrast, np.ones(2 * k + 1) / (2 * k + 1), mode="same")
+    good = np.flatnonzero((cs >= fraction * ref) & inside)
+    if not len(good):
+        return branch
+    end = int(good[-1]) + 1
+    return branch[: max(end, 8)]
+
+
 def _bilinear(img: np.ndarray, u: np.ndarray, v: np.ndarray) -> np.ndarray:
     """Bilinear samples of img at (u, v) (any shape), edge-clamped."""
     h, w = img.shape
@@ -567,7 +610,8 @@ class TipDetector:
         scale = img.shape[1] / mask.shape[1]
         best: TipDetection | None = None
         for cand in _candidates(mask, scale, img.shape, self.config, prior_uv):
-            uv, conf, width, axis, reason = refine_tip(img, cand.branch, self.config)
+            uv, conf, width, axis, reason = refine_tip(img, trim_branch(img, cand.branch, self.config),
+                                                       self.config)
             found = reason == "" and conf >= self.config.min_confidence
             det = TipDetection(found, uv, conf, 0.0, width, axis, reason)
             if found:

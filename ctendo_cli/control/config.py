@@ -26,12 +26,15 @@ class QpConfig(StrictModel):
     smooth_weight: float = Field(0.0, ge=0.0)         # (q_dot - q_dot_prev)^2 penalty
     slack_weight: float = Field(1.0e4, gt=0.0)        # w in w |s|^2 / 2 (soft task)
     v_max_mm_s: float = Field(5.0, gt=0.0)            # tip speed limit
-    n_body_points: int = Field(20, ge=1, le=200)      # delta in eq. 7
+    n_body_points: int = Field(20, ge=1, le=200)      # delta in eq. 7 (constrained per tick)
+    screen_step_mm: float = Field(0.5, gt=0.0)        # dense clearance screen along the scope
+    lag_compensation_s: float = Field(0.03, ge=0.0)   # constraints at q + this * q_dot_prev
     body_span_mm: float | None = Field(None, gt=0.0)  # arc length covered from the tip (None: path length + 30)
     damper_gain_mm_s: float = Field(2.0, gt=0.0)      # xi: approach speed at the influence distance
     influence_mm: float = Field(2.0, gt=0.0)          # damper active within this of d_safe
     recover_mm_s: float = Field(1.0, ge=0.0)          # max push-back speed requested inside d_safe
     margin_mm: float = Field(0.0, ge=0.0)             # extra clearance kept beyond d_o (model error)
+    body_motion_weight: float = Field(1.0, ge=0.0)    # (mm/s)^-2: mean body-point speed in the cost
     follow_weight: float = Field(50.0, ge=0.0)        # soft task: body points onto the path (0: off)
     follow_gain_per_s: float = Field(2.0, ge=0.0)     # ... lateral pull gain
     follow_from_mm: float = Field(3.0, ge=0.0)        # ... for body points this far behind the tip
@@ -58,6 +61,8 @@ class SupervisorConfig(StrictModel):
     """Measurement fusion, fault handling, hold and stop."""
 
     gate_mm: float = Field(2.5, gt=0.0)               # innovation gate for image measurements
+    init_gate_mm: float = Field(4.0, gt=0.0)          # first offset: this close to the model alone
+    max_bias_mm: float = Field(10.0, gt=0.0)          # an image-model offset beyond this is refused
     bias_alpha: float = Field(0.5, gt=0.0, le=1.0)    # low-pass of the image-model offset
     max_image_age_s: float = Field(0.6, gt=0.0)       # older frames are dropped
     slow_after_s: float = Field(0.5, gt=0.0)          # no measurement: slow down after this
@@ -68,6 +73,7 @@ class SupervisorConfig(StrictModel):
     max_solver_failures: int = Field(50, ge=1)        # consecutive failed solves: stop
     stuck_tol_rad: float = Field(0.02, gt=0.0)        # commanded minus measured motion
     stuck_window_s: float = Field(0.5, gt=0.0)
+    stuck_persist_s: float = Field(0.3, gt=0.0)
 
 
 class SimConfig(StrictModel):

@@ -217,6 +217,9 @@ class QpController:
         self._ub = np.full(nx, INF)
         self._q_dot_prev = np.zeros(self.n)
         self.locked = np.zeros(self.n, dtype=bool)
+        span_max = float(np.max(self.s_from_tip_mm)) if len(self.s_from_tip_mm) else 0.0
+        self._s_dense = np.linspace(0.0, span_max,
+                                    max(2, int(np.ceil(span_max / config.screen_step_mm)) + 1))
         self._path = None
         if path_base is not None:
             pb = np.asarray(path_base, dtype=float)
@@ -224,6 +227,30 @@ class QpController:
             t0 = pb[1] - pb[0]
             t0 /= np.linalg.norm(t0)
             self._path = np.vstack([pb[0] - 500.0 * t0, pb])
+
+    def _select_points(self, d: np.ndarray, inserted: np.ndarray) -> np.ndarray:
+        """Arc lengths (m_body,) of the points to constrain from the dense screen ``d``.
+
+        The local minima of the clearance along the inserted scope, lowest first; then the
+        lowest remaining inserted samples; then (nothing inserted yet) evenly spread ones.
+        """
+        m = self.m_body
+        s = self._s_dense
+        big = np.where(inserted, d, np.inf)
+        left = np.concatenate([[np.inf], big[:-1]])
+        right = np.concatenate([big[1:], [np.inf]])
+        minima = np.flatnonzero(inserted & (big <= left) & (big <= right))
+        order = minima[np.argsort(big[minima])]
+        chosen = list(order[:m])
+        if len(chosen) < m:
+            rest = np.flatnonzero(inserted)
+            rest = rest[~np.isin(rest, chosen)]
+            chosen += list(rest[np.argsort(big[rest])][: m - len(chosen)])
+        if len(chosen) < m:
+            others = np.setdiff1d(np.arange(len(s)), chosen)
+            pick = others[np.linspace(0, len(others) - 1, m - len(chosen)).astype(int)]
+            chosen += list(pick)
+        return np.sort(s[np.asarray(chosen[:m], dtype=int)])
 
     def _closest_on_path(self, pts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Closest points (M, 3) on the path polyline and its unit tangents (M, 3) there."""
@@ -284,17 +311,29 @@ class QpController:
         t0 = time.perf_counter()
         n = self.n
         q = np.asarray(q, dtype=float)
-        p_tip, J = self.model.tip_position_jacobian(q)
+        # Lag compensation: the servo is still executing part of the last command, so the
+        # constraints are set up where the robot is about to be.
+        q_eval = q + self.cfg.lag_compensation_s * self._q_dot_prev
+        p_tip, J = self.model.tip_position_jacobian(q_eval)
         self._A_eq[:, :n] = J
         b_eq = np.asarray(x_dot_base, dtype=float)
         G, h = self._G, self._h
         min_clear = np.inf
         n_active = 0
         pts = None
-        H_f = f_f = None
+        H_f = f_f = H_b = None
         if self.m_body:
-            pts, Js = self.model.body_points_jacobians(q, self.s_from_tip_mm)
-            pq = pts if body_offset_base is None else pts + body_offset_base
+            off = np.zeros(3) if body_offset_base is None else np.asarray(body_offset_base, float)
+            # Screen the whole inserted scope densely, then constrain the m_body local minima
+            # of the clearance along it: between sparse fixed points a wall edge (the ostium
+            # rim) could touch the scope unseen.
+            s_dense = self._s_dense
+            pd = self.model.body_points(q_eval, s_dense) + off
+            dd = self.field.distance(pd)
+            ins = self.entry.inserted(pd) if self.entry is not None else np.ones(len(dd), bool)
+            s_sel = self._select_points(dd, ins)
+            pts, Js = self.model.body_points_jacobians(q_eval, s_sel)
+            pq = pts + off
             d, grad = self.field.distance_and_gradient(pq)
             constrained = self.entry.inserted(pq) if self.entry is not None else np.ones(len(d), bool)
             di = self.cfg.influence_mm
@@ -306,36 +345,47 @@ class QpController:
             G[: self.m_body, :n] = np.where(active[:, None], rows, 0.0)
             h[: self.m_body] = np.where(active, rhs, INF)
             n_active = int(active.sum())
-            if np.any(constrained):
-                min_clear = float(np.min(d[constrained]) - self.model.scope_radius_mm)
-            # Follow the leader: a soft task pulling each inserted body point (the tip
-            # excluded: it has its own task) toward the planned path, across the path only
+            if np.any(ins):
+                min_clear = float(np.min(dd[ins]) - self.model.scope_radius_mm)
+            # Follow the leader: a soft task pulling inserted body points (the tip excluded:
+            # it has its own task) toward the planned path, across the path only
             # (P = I - t t'), so insertion along the path is free. Without it the minimum-norm
             # solution pivots the scope about the tip until a damper stops it at a wall.
+            pf, Jf = self.model.body_points_jacobians(q_eval, self.s_from_tip_mm)
+            pf = pf + off
+            # Minimum body motion: the mean squared velocity of the body points joins the
+            # joint-space cost, so the redundancy is spent moving as little of the scope as
+            # possible (bend the tip rather than sweep the shaft; no rolling a bent scope).
+            if self.cfg.body_motion_weight > 0:
+                H_b = (self.cfg.body_motion_weight / len(Jf)) * np.einsum("mai,maj->ij", Jf, Jf)
             if self._path is not None and self.cfg.follow_weight > 0:
-                k = constrained & (self.s_from_tip_mm >= self.cfg.follow_from_mm)
+                k = (self.entry.inserted(pf) if self.entry is not None else np.ones(len(pf), bool))
+                k &= self.s_from_tip_mm >= self.cfg.follow_from_mm
                 if np.any(k):
-                    foot, tang = self._closest_on_path(pq[k])
-                    e = foot - pq[k]
+                    foot, tang = self._closest_on_path(pf[k])
+                    e = foot - pf[k]
                     e -= np.sum(e * tang, axis=1, keepdims=True) * tang
                     P = np.eye(3)[None] - tang[:, :, None] * tang[:, None, :]   # (k, 3, 3)
-                    PJ = P @ Js[k]                                               # (k, 3, n)
+                    PJ = P @ Jf[k]                                               # (k, 3, n)
                     v = self.cfg.follow_gain_per_s * e                           # (k, 3) mm/s
                     w = self.cfg.follow_weight / int(k.sum())
                     H_f = w * np.einsum("kai,kaj->ij", PJ, PJ)
                     f_f = -w * np.einsum("kai,ka->i", PJ, v)
         G[self.m_body:, :n] = self._dirs @ J
         h[self.m_body:] = self._v_rows * max(speed_scale, 0.0) + 1e-9
-        lb, ub = self.joint_bounds(q, speed_scale)
+        lb, ub = self.joint_bounds(q_eval, speed_scale)
         self._lb[:n], self._ub[:n] = lb, ub
         f = np.zeros(n + 3)
         if self.cfg.smooth_weight > 0:
             f[:n] = -self.cfg.smooth_weight * self._q_dot_prev
         H = self._H
-        if H_f is not None:
+        if H_f is not None or H_b is not None:
             H = H.copy()
-            H[:n, :n] += H_f
-            f[:n] += f_f
+            if H_f is not None:
+                H[:n, :n] += H_f
+                f[:n] += f_f
+            if H_b is not None:
+                H[:n, :n] += H_b
         sol = self.backend.solve(H, f, self._A_eq, b_eq, G, h, self._lb, self._ub)
         if sol.ok:
             q_dot = sol.x[:n].copy()

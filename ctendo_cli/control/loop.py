@@ -151,7 +151,7 @@ def run_loop(plant: Plant, imager: Imager | None, controller: QpController,
                 m = perception.measure(frame, prior_plane_xy=prior_xy)
                 det_t = m.time_s if not np.isfinite(det_t) else det_t + m.time_s
                 ev, p_meas = supervisor.on_measurement(m, t)
-                if p_meas is not None:
+                if p_meas is not None and ev is None:  # fused (not gated, not initialising)
                     tip_meas = p_meas
                 if ev is not None:
                     event = ev

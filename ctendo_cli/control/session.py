@@ -111,7 +111,7 @@ def prepare_run(*, waypoints_plane: np.ndarray, ct_from_phantom: np.ndarray, sdf
     nominal_age = config.sim.latency_s + 1.5 / config.sim.fps
     supervisor = Supervisor(lambda q: model.tip_position_jacobian(q)[0], base_from_phantom_est,
                             config=config.supervisor, feedback=feedback,
-                            nominal_age_s=nominal_age, n_joints=model.n)
+                            nominal_age_s=nominal_age, n_joints=model.n, dt_s=config.qp.dt_s)
     _, r = speed_polytope()
     tracker = WaypointTracker(path_base, config=config.tracking,
                               v_max_mm_s=config.qp.v_max_mm_s / r)
@@ -196,8 +196,19 @@ def summarise_run(prep: PreparedRun, result: LoopResult, *, base_from_phantom_tr
     codes, counts = np.unique(a["status"], return_counts=True)
     sup = prep.supervisor
     meas = np.all(np.isfinite(a["tip_measured_base"]), axis=1) & np.all(np.isfinite(tip_true), 1)
-    loc = np.linalg.norm(a["tip_measured_base"][meas] - tip_true[meas], axis=1)
-    est_err = np.linalg.norm(a["tip_estimate_base"] - tip_true, axis=1) if has_truth else None
+    loc = np.linalg.norm(frames.apply(frames.invert(prep.supervisor.base_from_phantom),
+                                      a["tip_measured_base"][meas])
+                         - frames.apply(frames.invert(base_from_phantom_true), tip_true[meas]),
+                         axis=1)
+    # The estimate lives in the registered frames: compare it with the truth in the phantom
+    # frame (each through its own phantom pose), where the controller's errors cancel.
+    if has_truth:
+        est_ph = frames.apply(frames.invert(prep.supervisor.base_from_phantom),
+                              a["tip_estimate_base"])
+        true_ph = frames.apply(frames.invert(base_from_phantom_true), tip_true)
+        est_err = np.linalg.norm(est_ph - true_ph, axis=1)
+    else:
+        est_err = None
     faults_injected = faults_injected or {}
     faults = [f"{k}: {v}" for k, v in faults_injected.items() if v]
     summary = {
@@ -222,13 +233,13 @@ def summarise_run(prep: PreparedRun, result: LoopResult, *, base_from_phantom_tr
         "joint_limit_violation_ticks": lim_viol,
         "velocity_limit_violation_ticks": vel_viol,
         "measured_velocity_violation_ticks": meas_vel_viol,
-        "tip_estimate_rmse_mm": (float(np.sqrt(np.nanmean(est_err ** 2)))
+        "tip_estimate_rmse_phantom_mm": (float(np.sqrt(np.nanmean(est_err ** 2)))
                                  if est_err is not None else None),
         "faults": faults,
         "faults_injected": faults_injected,
         "events": result.events,
         "detection": {**sup.counts,
-                      "localisation_rmse_mm": float(np.sqrt(np.mean(loc ** 2))) if loc.size else None,
+                      "localisation_rmse_phantom_mm": float(np.sqrt(np.mean(loc ** 2))) if loc.size else None,
                       "detect_time": (_stats(np.asarray(prep.perception.detect_times_s))
                                       if prep.perception is not None else None),
                       "render_time": _stats(np.asarray(render_times_s or []))},

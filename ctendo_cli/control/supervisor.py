@@ -8,11 +8,15 @@ so it comes from the kinematic model. The tip measured at acquisition time ``t_a
 the joint history is kept). Between images the tip is predicted as ``p_model(q) + b``, i.e.
 the image at ``t_a`` plus the model's motion since ``t_a``.
 
-Gating. A new offset that differs from the current one by more than ``gate_mm`` is an
+Gating. A new offset that differs from the current one by more than ``gate_mm``, or is
+larger than ``max_bias_mm`` (more than any plausible model + registration error), is an
 outlier and is dropped. After ``max_consecutive_outliers`` drops in a row the supervisor
-re-acquires: if the last three rejected offsets agree within the gate, their median
-becomes the offset (the world changed, e.g. the scope slipped); otherwise it keeps
-predicting. The first offset is accepted only when two frames agree within the gate.
+re-acquires: if the last three rejected offsets agree within half the gate (and are
+plausible), their median becomes the offset (the world changed, e.g. the scope slipped);
+otherwise it keeps predicting. The first offset is accepted only when two frames agree
+within the gate and both lie within ``init_gate_mm`` of the model alone: at the start the
+scope is straight and outside the nose, where the model is only off by the registration,
+so a detection far from it is a false one (anatomy that looks like a tip).
 Frames repeating the previous image exactly (frozen grabber) and frames older than
 ``max_image_age_s`` are dropped.
 
@@ -21,7 +25,8 @@ Degradation. With no accepted measurement for ``slow_after_s`` the speed is scal
 ``stop_after_s`` the run stops. A failed QP holds the robot for that tick; after
 ``max_solver_failures`` in a row the run stops. A joint whose measured motion stays below a
 quarter of its commanded motion over ``stuck_window_s`` is declared stuck and locked (zero
-velocity bounds) so the QP uses the remaining joints.
+velocity bounds) so the QP uses the remaining joints; the deficit must persist for
+``stuck_persist_s`` (a lagging servo trails its command when the command reverses).
 """
 
 from __future__ import annotations
@@ -116,7 +121,7 @@ class Supervisor:
 
     def __init__(self, tip_position, base_from_phantom_est: np.ndarray, *,
                  config: SupervisorConfig, feedback: str = "image", nominal_age_s: float = 0.25,
-                 n_joints: int = 11):
+                 n_joints: int = 11, dt_s: float = 0.01):
         if feedback not in ("image", "kinematic"):
             raise ValueError("feedback must be 'image' or 'kinematic'")
         self.tip_position = tip_position
@@ -135,6 +140,8 @@ class Supervisor:
         self.consecutive_outliers = 0
         self.consecutive_solver_failures = 0
         self.stuck = np.zeros(n_joints, dtype=bool)
+        self._suspect_ticks = np.zeros(n_joints, dtype=int)
+        self._persist_ticks = max(1, int(round(config.stuck_persist_s / dt_s)))
         self._cmd: deque[tuple[float, np.ndarray]] = deque()
         self.counts = {"frames": 0, "accepted": 0, "not_found": 0, "outliers": 0, "frozen": 0,
                        "stale": 0, "reacquired": 0, "solver_failures": 0, "stuck_joints": 0}
@@ -161,7 +168,11 @@ class Supervisor:
         cmd = np.sum([d for _, d in self._cmd], axis=0)
         moved = np.asarray(q) - self.history.at(t0)
         big = np.abs(cmd) > self.cfg.stuck_tol_rad
-        new = big & (np.abs(moved) < 0.25 * np.abs(cmd)) & ~self.stuck
+        suspect = big & (np.abs(moved) < 0.25 * np.abs(cmd)) & ~self.stuck
+        # A servo lag makes motion trail the command by a few ticks (most when the command
+        # reverses): only a deficit that persists for stuck_persist_s is a stuck joint.
+        self._suspect_ticks = np.where(suspect, self._suspect_ticks + 1, 0)
+        new = self._suspect_ticks >= self._persist_ticks
         if np.any(new):
             self.stuck |= new
             self.counts["stuck_joints"] += int(new.sum())
@@ -195,7 +206,10 @@ class Supervisor:
         p_meas, p_model = self._measured_tip(m)
         b_new = p_meas - p_model
         gate = self.cfg.gate_mm
-        if self.bias_base is None:  # initial acquisition: two agreeing frames
+        if self.bias_base is None:  # initial acquisition: two agreeing frames near the model
+            if np.linalg.norm(b_new) > self.cfg.init_gate_mm:
+                self.counts["outliers"] += 1
+                return Status.GATED_OUTLIER, p_meas
             self._init_candidates.append(b_new)
             if len(self._init_candidates) >= 2 and np.linalg.norm(
                     self._init_candidates[-1] - self._init_candidates[-2]) < gate:
@@ -203,14 +217,16 @@ class Supervisor:
                 self._accept(m)
                 return None, p_meas
             return Status.HOLD_NO_MEASUREMENT, p_meas
-        if np.linalg.norm(b_new - self.bias_base) > gate:
+        if np.linalg.norm(b_new - self.bias_base) > gate or np.linalg.norm(b_new) > self.cfg.max_bias_mm:
             self.counts["outliers"] += 1
             self.consecutive_outliers += 1
             self._rejected.append(b_new)
             self._rejected = self._rejected[-3:]
             if self.consecutive_outliers >= self.cfg.max_consecutive_outliers and len(self._rejected) == 3:
                 r = np.array(self._rejected)
-                if np.max(np.linalg.norm(r - np.median(r, axis=0), axis=1)) < gate:
+                med = np.median(r, axis=0)
+                if (np.max(np.linalg.norm(r - med, axis=1)) < 0.5 * gate
+                        and np.linalg.norm(med) <= self.cfg.max_bias_mm):
                     self.bias_base = np.median(r, axis=0)
                     self.counts["reacquired"] += 1
                     self._accept(m)

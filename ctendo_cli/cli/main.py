@@ -24,27 +24,38 @@ from ctendo_cli.cli import control as _control  # noqa: F401,E402
 from ctendo_cli.cli import evaluate as _evaluate  # noqa: F401,E402
 
 
-def run(argv: list[str] | None = None) -> None:
-    """Run the CLI; turn :class:`CtendoError` and missing files into exit 1 with one line."""
-    code = 0
+def main(argv: list[str] | None = None) -> int:
+    """Run the CLI and return its exit code; :class:`CtendoError` and missing files become 1."""
     try:
         app(args=argv, prog_name="ctendo")
     except SystemExit as exc:
-        code = exc.code if isinstance(exc.code, int) else (0 if exc.code is None else 1)
+        return exc.code if isinstance(exc.code, int) else (0 if exc.code is None else 1)
     except CtendoError as exc:
         print(f"ctendo: error: {exc}", file=sys.stderr)
-        code = 1
+        return 1
     except (FileNotFoundError, IsADirectoryError, PermissionError) as exc:
         print(f"ctendo: error: {exc.filename}: {exc.strerror}", file=sys.stderr)
-        code = 1
+        return 1
+    return 0
+
+
+def run(argv: list[str] | None = None) -> None:
+    """In-process entry (tests, scripts): :func:`main`, then ``SystemExit`` with its code."""
+    sys.exit(main(argv))
+
+
+def console() -> None:
+    """The ``ctendo`` console script: :func:`main`, then a process exit that stays quiet."""
+    code = main()
     sys.stdout.flush()
     sys.stderr.flush()
     if "ompl" in sys.modules:
         # nanobind (OMPL's bindings) prints "leaked instance" warnings during interpreter
-        # teardown; they are noise for users, so skip the teardown once output is flushed.
+        # teardown; they are noise for users, so the process ends without the teardown once
+        # its output is flushed. Only here: in-process callers (pytest) must not be killed.
         os._exit(code)
     sys.exit(code)
 
 
 if __name__ == "__main__":
-    run()
+    console()

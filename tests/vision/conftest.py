@@ -47,6 +47,8 @@ def cli_inputs(tmp_path_factory, head):
     s = np.linspace(0.0, 60.0, 31)
     wp_plane = np.column_stack([s, 8.0 * np.sin(s / 25.0)])
     wp_lps = frames.apply(ct_from_phantom, np.column_stack([wp_plane, np.zeros(len(s))]))
+    landmarks = {"nostril": wp_lps[0], "ostium": wp_lps[20], "target": wp_lps[-1]}
     write_json(d / "path.json", PATH, {"waypoints_lps": wp_lps, "waypoints_plane": wp_plane,
-                                       "ct_from_plane": ct_from_phantom, "scope_radius_mm": 1.5})
+                                       "ct_from_plane": ct_from_phantom, "landmarks_lps": landmarks,
+                                       "scope_radius_mm": 1.5})
     return d / "ct", d / "path.json"

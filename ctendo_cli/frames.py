@@ -18,6 +18,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+_EYE3 = np.eye(3)
+
 #: LPS <-> RAS: negate x and y. Its own inverse.
 RAS_FROM_LPS = np.diag([-1.0, -1.0, 1.0, 1.0])
 
@@ -56,8 +58,15 @@ def make_transform(R: np.ndarray, t: np.ndarray) -> np.ndarray:
 
 
 def invert(T: np.ndarray) -> np.ndarray:
-    """Inverse of a rigid (4, 4) transform, exact for rotations (R^T, -R^T t)."""
+    """Inverse of a rigid (4, 4) transform, exact for rotations (R^T, -R^T t).
+
+    Raises ``ValueError`` for a matrix whose 3x3 block is not orthonormal (a voxel grid's
+    ``ijk_to_lps`` has scaling: invert those with ``numpy.linalg.inv``), since R^T would
+    silently be the wrong answer.
+    """
     R, t = T[:3, :3], T[:3, 3]
+    if np.abs(R @ R.T - _EYE3).max() > 1e-6:
+        raise ValueError("frames.invert needs a rigid transform; use numpy.linalg.inv for affine ones")
     Ti = np.eye(4)
     Ti[:3, :3] = R.T
     Ti[:3, 3] = -R.T @ t

@@ -66,3 +66,8 @@ def test_frame_transform_checks_inner_names():
         b @ a
     np.testing.assert_allclose((ab @ ab.inv()).matrix, np.eye(4), atol=1e-12)
     assert frames.FrameTransform.from_dict(ab.to_dict()).name == ab.name
+
+
+def test_invert_refuses_a_scaled_matrix():
+    with pytest.raises(ValueError, match="rigid"):
+        frames.invert(np.diag([0.5, 0.5, 0.6, 1.0]))

@@ -24,6 +24,7 @@ import platform
 import sys
 import tempfile
 import time
+import zipfile
 from dataclasses import dataclass, field
 from importlib import metadata
 from pathlib import Path
@@ -181,6 +182,13 @@ def to_jsonable(obj: Any) -> Any:
     return _jsonable(obj)
 
 
+def _umask_mode() -> int:
+    """Mode a plain ``open()`` would give a new file (mkstemp's 0600 is too private for outputs)."""
+    mask = os.umask(0)
+    os.umask(mask)
+    return 0o666 & ~mask
+
+
 @contextlib.contextmanager
 def atomic_path(path: str | Path) -> Iterator[Path]:
     """Yield a temporary path beside ``path``; rename it over ``path`` only if the block succeeds."""
@@ -192,6 +200,7 @@ def atomic_path(path: str | Path) -> Iterator[Path]:
     tmp_path = Path(tmp)
     try:
         yield tmp_path
+        os.chmod(tmp_path, _umask_mode())
         os.replace(tmp_path, path)
     except BaseException:
         with contextlib.suppress(FileNotFoundError):
@@ -233,7 +242,10 @@ class StagedOutputs:
             if missing:
                 self._cleanup()
                 raise CtendoError("stage wrote no file for this output", missing[0])
+            mode = _umask_mode()
             for tmp, target in self._pending:
+                if tmp.is_file():
+                    os.chmod(tmp, mode)
                 os.replace(tmp, target)
         else:
             self._cleanup()
@@ -265,9 +277,19 @@ def write_npz(path: str | Path, schema: Schema, arrays: dict[str, np.ndarray], *
             raise ValueError(f"{schema.id}: array {k!r} has dtype object")
     payload["__meta__"] = np.array(json.dumps(header, sort_keys=True))
     with atomic_path(path) as tmp:
-        with open(tmp, "wb") as fh:
-            np.savez_compressed(fh, **payload)
+        _savez_deterministic(tmp, payload)
     return Path(path)
+
+
+def _savez_deterministic(path: Path, arrays: dict[str, np.ndarray]) -> None:
+    """``np.savez_compressed`` with fixed zip timestamps, so the same arrays give the same bytes."""
+    with zipfile.ZipFile(path, "w", compression=zipfile.ZIP_DEFLATED, allowZip64=True) as zf:
+        for name, arr in arrays.items():
+            info = zipfile.ZipInfo(f"{name}.npy", date_time=(1980, 1, 1, 0, 0, 0))
+            info.compress_type = zipfile.ZIP_DEFLATED
+            info.external_attr = 0o644 << 16
+            with zf.open(info, "w", force_zip64=True) as fh:
+                np.lib.format.write_array(fh, np.asanyarray(arr), allow_pickle=False)
 
 
 @dataclass

@@ -98,3 +98,17 @@ def test_finite_array_validates_shape_and_values(tmp_path):
         art.finite_array(f, "pts", [[1, np.nan, 3]])
     with pytest.raises(CtendoError, match="not a numeric"):
         art.finite_array(f, "pts", [["a", "b"]])
+
+
+def test_npz_same_arrays_same_bytes_and_readable_mode(tmp_path):
+    import os
+    import time
+
+    m = art.Manifest.start("phantom", seed=0, deterministic=True)
+    a = art.write_npz(tmp_path / "a.npz", art.CAVITY, _cavity_arrays(), manifest=m)
+    time.sleep(1.1)  # zip entries would carry a different timestamp
+    b = art.write_npz(tmp_path / "b.npz", art.CAVITY, _cavity_arrays(), manifest=m)
+    assert a.read_bytes() == b.read_bytes()
+    with np.load(a) as z:  # still a plain NPZ for numpy users
+        np.testing.assert_array_equal(z["mask"], _cavity_arrays()["mask"])
+    assert os.stat(a).st_mode & 0o044  # group/other may read outputs (mkstemp makes 0600)

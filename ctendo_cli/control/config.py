@@ -28,6 +28,7 @@ class QpConfig(StrictModel):
     v_max_mm_s: float = Field(5.0, gt=0.0)            # tip speed limit
     n_body_points: int = Field(20, ge=1, le=200)      # delta in eq. 7 (constrained per tick)
     screen_step_mm: float = Field(0.5, gt=0.0)        # dense clearance screen along the scope
+    offset_fade_mm: float = Field(28.0, gt=0.0)       # bending part of the image offset fades over this
     lag_compensation_s: float = Field(0.03, ge=0.0)   # constraints at q + this * q_dot_prev
     body_span_mm: float | None = Field(None, gt=0.0)  # arc length covered from the tip (None: path length + 30)
     damper_gain_mm_s: float = Field(2.0, gt=0.0)      # xi: approach speed at the influence distance
@@ -64,11 +65,15 @@ class SupervisorConfig(StrictModel):
     init_gate_mm: float = Field(4.0, gt=0.0)          # first offset: this close to the model alone
     max_bias_mm: float = Field(10.0, gt=0.0)          # an image-model offset beyond this is refused
     bias_alpha: float = Field(0.5, gt=0.0, le=1.0)    # low-pass of the image-model offset
+    straight_tol_rad: float = Field(0.05, gt=0.0)     # endoscope "straight": offset = registration
     max_image_age_s: float = Field(0.6, gt=0.0)       # older frames are dropped
     slow_after_s: float = Field(0.5, gt=0.0)          # no measurement: slow down after this
     slow_scale: float = Field(0.3, gt=0.0, le=1.0)
     hold_after_s: float = Field(2.0, gt=0.0)          # ... hold still after this
     stop_after_s: float = Field(20.0, gt=0.0)         # ... give up after this
+    creep_scale: float = Field(0.15, ge=0.0, le=1.0)  # while holding: creep at this speed ...
+    creep_s: float = Field(0.5, ge=0.0)               # ... for this long ...
+    creep_period_s: float = Field(2.0, gt=0.0)        # ... in every period of this
     max_consecutive_outliers: int = Field(8, ge=1)    # then re-acquire (accept and re-seed)
     max_solver_failures: int = Field(50, ge=1)        # consecutive failed solves: stop
     stuck_tol_rad: float = Field(0.02, gt=0.0)        # commanded minus measured motion

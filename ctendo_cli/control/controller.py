@@ -228,6 +228,17 @@ class QpController:
             t0 /= np.linalg.norm(t0)
             self._path = np.vstack([pb[0] - 500.0 * t0, pb])
 
+    def _offsets(self, body_offset):
+        """``s (M,) -> (M, 3)`` offsets of the body points (see :meth:`tick`)."""
+        if body_offset is None:
+            return lambda s_: np.zeros((len(s_), 3))
+        if isinstance(body_offset, tuple):
+            shaft, tip = (np.asarray(b, dtype=float) for b in body_offset)
+            fade = self.cfg.offset_fade_mm
+            return lambda s_: shaft + np.clip(1.0 - np.asarray(s_) / fade, 0.0, 1.0)[:, None] * (tip - shaft)
+        b = np.asarray(body_offset, dtype=float)
+        return lambda s_: np.broadcast_to(b, (len(s_), 3))
+
     def _select_points(self, d: np.ndarray, inserted: np.ndarray) -> np.ndarray:
         """Arc lengths (m_body,) of the points to constrain from the dense screen ``d``.
 
@@ -302,9 +313,13 @@ class QpController:
             Desired tip velocity, base frame.
         speed_scale
             Fraction of the joint velocity limits the supervisor allows now (0 holds).
-        body_offset_base : (3,) or (M, 3) optional
-            Correction added to the model's body points before the distance query (the
-            image-measured offset, blended along the scope).
+        body_offset_base : (3,) or pair of (3,), optional
+            Correction added to the model's body points before the distance query: one
+            offset for every point, or ``(offset_shaft, offset_tip)``, blended linearly
+            from the tip (``offset_tip``) to ``offset_fade_mm`` behind it and beyond
+            (``offset_shaft``). The image-model offset measured while the scope was straight
+            is registration error, a rigid shift of the whole scope; what it grows by when
+            the scope bends is bending error, which only the distal section has.
         """
         import time
 
@@ -323,17 +338,17 @@ class QpController:
         pts = None
         H_f = f_f = H_b = None
         if self.m_body:
-            off = np.zeros(3) if body_offset_base is None else np.asarray(body_offset_base, float)
+            off = self._offsets(body_offset_base)
             # Screen the whole inserted scope densely, then constrain the m_body local minima
             # of the clearance along it: between sparse fixed points a wall edge (the ostium
             # rim) could touch the scope unseen.
             s_dense = self._s_dense
-            pd = self.model.body_points(q_eval, s_dense) + off
+            pd = self.model.body_points(q_eval, s_dense) + off(s_dense)
             dd = self.field.distance(pd)
             ins = self.entry.inserted(pd) if self.entry is not None else np.ones(len(dd), bool)
             s_sel = self._select_points(dd, ins)
             pts, Js = self.model.body_points_jacobians(q_eval, s_sel)
-            pq = pts + off
+            pq = pts + off(s_sel)
             d, grad = self.field.distance_and_gradient(pq)
             constrained = self.entry.inserted(pq) if self.entry is not None else np.ones(len(d), bool)
             di = self.cfg.influence_mm
@@ -352,7 +367,7 @@ class QpController:
             # (P = I - t t'), so insertion along the path is free. Without it the minimum-norm
             # solution pivots the scope about the tip until a damper stops it at a wall.
             pf, Jf = self.model.body_points_jacobians(q_eval, self.s_from_tip_mm)
-            pf = pf + off
+            pf = pf + off(self.s_from_tip_mm)
             # Minimum body motion: the mean squared velocity of the body points joins the
             # joint-space cost, so the redundancy is spent moving as little of the scope as
             # possible (bend the tip rather than sweep the shaft; no rolling a bent scope).

@@ -85,7 +85,7 @@ def run_loop(plant: Plant, imager: Imager | None, controller: QpController,
              perception: TipPerception | None, *, q0: np.ndarray, dt_s: float,
              max_time_s: float, realtime: bool = False,
              progress: Callable[[Iterable[int]], Iterable[int]] | None = None,
-             body_offset: str = "full") -> LoopResult:
+             body_offset: str = "blend") -> LoopResult:
     """Run the closed loop from ``q0`` until the target, a stop, or ``max_time_s``.
 
     Parameters
@@ -104,8 +104,9 @@ def run_loop(plant: Plant, imager: Imager | None, controller: QpController,
         Wraps the tick iterator (a progress bar); receives ``range(n_ticks)``.
     body_offset
         How the image offset shifts the model's body points before the distance query:
-        ``"full"`` (all points: the offset is mostly registration, a rigid shift),
-        ``"none"``.
+        ``"blend"`` (the offset measured while straight for the shaft, blended to the
+        current one at the tip: see :meth:`QpController.tick`), ``"full"`` (the current
+        offset for every point), ``"none"``.
     """
     log = RunLog()
     events: dict[str, int] = {}
@@ -175,7 +176,8 @@ def run_loop(plant: Plant, imager: Imager | None, controller: QpController,
             _record(log, state, np.zeros(controller.n), p_est, tip_meas, tracker, final,
                     (image_t, det_t), np.nan, 0.0, 0.0, np.nan)
             break
-        offset = supervisor.bias_base if body_offset == "full" else None
+        offset = {"full": supervisor.bias_base, "blend": supervisor.body_offsets(),
+                  "none": None}[body_offset]
         if scale <= 0.0:
             q_dot = np.zeros(controller.n)
             solve_t = tick_t = 0.0

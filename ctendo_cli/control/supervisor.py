@@ -21,8 +21,9 @@ Frames repeating the previous image exactly (frozen grabber) and frames older th
 ``max_image_age_s`` are dropped.
 
 Degradation. With no accepted measurement for ``slow_after_s`` the speed is scaled by
-``slow_scale``; after ``hold_after_s`` the robot holds still (zero velocity); after
-``stop_after_s`` the run stops. A failed QP holds the robot for that tick; after
+``slow_scale``; after ``hold_after_s`` the robot holds still (zero velocity), except that
+it creeps at ``creep_scale`` for ``creep_s`` of every ``creep_period_s`` (recovery: a
+different pose gives the detector a different view); after ``stop_after_s`` the run stops. A failed QP holds the robot for that tick; after
 ``max_solver_failures`` in a row the run stops. A joint whose measured motion stays below a
 quarter of its commanded motion over ``stuck_window_s`` is declared stuck and locked (zero
 velocity bounds) so the QP uses the remaining joints; the deficit must persist for
@@ -132,6 +133,7 @@ class Supervisor:
         self.nominal_age_s = float(nominal_age_s)
         self.history = JointHistory(span_s=max(2.0, 2 * config.max_image_age_s))
         self.bias_base: np.ndarray | None = None if feedback == "image" else np.zeros(3)
+        self.bias_straight: np.ndarray | None = None
         self.t_last_accept: float | None = None
         self._t_start: float | None = None
         self._last_digest: bytes | None = None
@@ -215,6 +217,7 @@ class Supervisor:
                     self._init_candidates[-1] - self._init_candidates[-2]) < gate:
                 self.bias_base = 0.5 * (self._init_candidates[-1] + self._init_candidates[-2])
                 self._accept(m)
+                self._note_straight(m)
                 return None, p_meas
             return Status.HOLD_NO_MEASUREMENT, p_meas
         if np.linalg.norm(b_new - self.bias_base) > gate or np.linalg.norm(b_new) > self.cfg.max_bias_mm:
@@ -234,7 +237,13 @@ class Supervisor:
             return Status.GATED_OUTLIER, p_meas
         self.bias_base = self.bias_base + self.cfg.bias_alpha * (b_new - self.bias_base)
         self._accept(m)
+        self._note_straight(m)
         return None, p_meas
+
+    def _note_straight(self, m: Measurement) -> None:
+        q_a = self.history.at(m.t_acquired_s)
+        if np.all(np.abs(q_a[7:]) < self.cfg.straight_tol_rad):
+            self.bias_straight = self.bias_base.copy()
 
     def _accept(self, m: Measurement) -> None:
         self.counts["accepted"] += 1
@@ -242,6 +251,17 @@ class Supervisor:
         self._rejected = []
         self.t_last_accept = m.t_acquired_s if self.t_last_accept is None else max(
             self.t_last_accept, m.t_acquired_s)
+
+    def body_offsets(self) -> tuple[np.ndarray, np.ndarray] | None:
+        """(shaft offset, tip offset) (3,) each for the body points, or None before any image.
+
+        The shaft offset is the image offset as last measured while the endoscope was
+        straight (registration error: a rigid shift); the tip offset is the current one.
+        """
+        if self.bias_base is None:
+            return None
+        shaft = self.bias_straight if self.bias_straight is not None else self.bias_base
+        return shaft, self.bias_base
 
     def tip_estimate(self, q: np.ndarray) -> np.ndarray:
         """Best estimate of the tip (3,) mm, base: the model plus the image offset."""
@@ -267,6 +287,11 @@ class Supervisor:
         if age <= c.hold_after_s:
             return c.slow_scale, Status.SLOWED
         if age <= c.stop_after_s:
+            # Recover: hold, but creep on the prediction for creep_s of every creep_period_s,
+            # so a view where the detector keeps failing (the tip against bone) changes.
+            phase = (age - c.hold_after_s) % c.creep_period_s
+            if c.creep_scale > 0 and phase >= c.creep_period_s - c.creep_s:
+                return c.creep_scale, Status.SLOWED
             return 0.0, Status.HOLD_NO_MEASUREMENT
         return 0.0, Status.STOPPED_NO_MEASUREMENT
 

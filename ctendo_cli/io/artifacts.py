@@ -342,15 +342,21 @@ def write_json(path: str | Path, schema: Schema, payload: dict[str, Any], *,
     return Path(path)
 
 
-def read_json(path: str | Path, schema: Schema) -> dict[str, Any]:
-    """Read and check a JSON artifact; returns the whole object (with ``schema`` and ``manifest``)."""
+def load_json_file(path: str | Path) -> Any:
+    """Parse a JSON file; :class:`CtendoError` naming it when it is missing or not JSON."""
     path = Path(path)
     if not path.is_file():
         raise CtendoError("file not found", path)
     try:
-        doc = json.loads(path.read_text())
+        return json.loads(path.read_text())
     except (UnicodeDecodeError, json.JSONDecodeError) as exc:
         raise CtendoError(f"not valid JSON ({exc})", path) from None
+
+
+def read_json(path: str | Path, schema: Schema) -> dict[str, Any]:
+    """Read and check a JSON artifact; returns the whole object (with ``schema`` and ``manifest``)."""
+    path = Path(path)
+    doc = load_json_file(path)
     if not isinstance(doc, dict):
         raise CtendoError(f"expected a JSON object of schema {schema.id}", path)
     _check_schema(path, doc.get("schema"), schema)

@@ -35,19 +35,27 @@ def write_point_cloud(path: str | Path, points: np.ndarray, *, normals: np.ndarr
         pc.normals = o3d.utility.Vector3dVector(np.asarray(normals, dtype=np.float64))
     if colors is not None:
         pc.colors = o3d.utility.Vector3dVector(np.asarray(colors, dtype=np.float64))
+    return _write(path, o3d.io.write_point_cloud, pc, "point cloud")
+
+
+def _write(path: str | Path, writer, geometry, what: str) -> Path:
+    """Atomically write ``geometry`` with an open3d ``writer``, whose False return is an error."""
     with atomic_path(path) as tmp:
-        if not o3d.io.write_point_cloud(str(tmp.with_suffix(".ply")), pc):
-            raise CtendoError("open3d could not write the point cloud", path)
-        tmp.with_suffix(".ply").replace(tmp)
+        if not writer(str(tmp), geometry):
+            raise CtendoError(f"open3d could not write the {what}", path)
     return Path(path)
+
+
+def _reader(path: str | Path):
+    """open3d's io module, after checking that ``path`` is a file."""
+    if not Path(path).is_file():
+        raise CtendoError("file not found", path)
+    return _o3d().io
 
 
 def read_point_cloud(path: str | Path) -> np.ndarray:
     """Points (N, 3) float64 of a PLY point cloud."""
-    o3d = _o3d()
-    if not Path(path).is_file():
-        raise CtendoError("file not found", path)
-    pc = o3d.io.read_point_cloud(str(path))
+    pc = _reader(path).read_point_cloud(str(path))
     pts = np.asarray(pc.points)
     if len(pts) == 0:
         raise CtendoError("no points in PLY file", path)
@@ -67,20 +75,12 @@ def write_mesh(path: str | Path, vertices: np.ndarray, faces: np.ndarray, *,
         mesh.vertex_normals = o3d.utility.Vector3dVector(np.asarray(vertex_normals, np.float64))
     else:
         mesh.compute_vertex_normals()
-    with atomic_path(path) as tmp:
-        target = tmp.with_suffix(".ply")
-        if not o3d.io.write_triangle_mesh(str(target), mesh):
-            raise CtendoError("open3d could not write the mesh", path)
-        target.replace(tmp)
-    return Path(path)
+    return _write(path, o3d.io.write_triangle_mesh, mesh, "mesh")
 
 
 def read_mesh(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
     """(vertices (V, 3) float64, faces (F, 3) int) of a PLY triangle mesh."""
-    o3d = _o3d()
-    if not Path(path).is_file():
-        raise CtendoError("file not found", path)
-    mesh = o3d.io.read_triangle_mesh(str(path))
+    mesh = _reader(path).read_triangle_mesh(str(path))
     v, f = np.asarray(mesh.vertices), np.asarray(mesh.triangles)
     if len(v) == 0:
         raise CtendoError("no vertices in PLY file", path)
@@ -97,20 +97,12 @@ def write_line_set(path: str | Path, points: np.ndarray, edges: np.ndarray | Non
         edges = np.column_stack([np.arange(len(pts) - 1), np.arange(1, len(pts))])
     ls = o3d.geometry.LineSet(o3d.utility.Vector3dVector(pts),
                               o3d.utility.Vector2iVector(np.asarray(edges, dtype=np.int32)))
-    with atomic_path(path) as tmp:
-        target = tmp.with_suffix(".ply")
-        if not o3d.io.write_line_set(str(target), ls):
-            raise CtendoError("open3d could not write the line set", path)
-        target.replace(tmp)
-    return Path(path)
+    return _write(path, o3d.io.write_line_set, ls, "line set")
 
 
 def read_line_set(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
     """(points (N, 3) float64, edges (E, 2) int) of a PLY line set."""
-    o3d = _o3d()
-    if not Path(path).is_file():
-        raise CtendoError("file not found", path)
-    ls = o3d.io.read_line_set(str(path))
+    ls = _reader(path).read_line_set(str(path))
     pts, e = np.asarray(ls.points), np.asarray(ls.lines)
     if len(pts) == 0:
         raise CtendoError("no points in PLY line set", path)

@@ -21,7 +21,7 @@ import numpy as np
 
 from ctendo_cli import frames
 from ctendo_cli.errors import CtendoError
-from ctendo_cli.io.artifacts import atomic_path
+from ctendo_cli.io.artifacts import atomic_path, load_json_file
 
 MARKUPS_SCHEMA_URL = ("https://raw.githubusercontent.com/Slicer/Slicer/main/Modules/Loadable/"
                       "Markups/Resources/Schema/markups-schema-v1.0.3.json#")
@@ -104,12 +104,7 @@ def read_markups(path: str | Path) -> list[dict[str, Any]]:
     JSON, unknown coordinate systems or units, and non-finite positions.
     """
     path = Path(path)
-    if not path.is_file():
-        raise CtendoError("file not found", path)
-    try:
-        doc = json.loads(path.read_text())
-    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise CtendoError(f"not valid JSON ({exc})", path) from None
+    doc = load_json_file(path)
     if not isinstance(doc, dict) or not isinstance(doc.get("markups"), list):
         raise CtendoError("not a Slicer Markups JSON file (no 'markups' list)", path)
     out = []

@@ -11,26 +11,20 @@ Accepted files (all converted to CT-LPS mm):
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 import numpy as np
 
 from ctendo_cli import frames
 from ctendo_cli.errors import CtendoError
-from ctendo_cli.io.artifacts import finite_array
+from ctendo_cli.io.artifacts import finite_array, load_json_file
 from ctendo_cli.io.slicer import read_labelled_points
 
 
 def read_landmarks(path: str | Path) -> dict[str, np.ndarray]:
     """{label: (3,) CT-LPS mm} from a landmarks file; raises :class:`CtendoError` naming it."""
     path = Path(path)
-    if not path.is_file():
-        raise CtendoError("file not found", path)
-    try:
-        doc = json.loads(path.read_text())
-    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise CtendoError(f"not valid JSON ({exc})", path) from None
+    doc = load_json_file(path)
     if isinstance(doc, dict) and "markups" in doc:
         return read_labelled_points(path)
     if not isinstance(doc, dict):

@@ -76,7 +76,7 @@ class SupervisorConfig(StrictModel):
     creep_period_s: float = Field(2.0, gt=0.0)        # ... in every period of this
     max_consecutive_outliers: int = Field(8, ge=1)    # then re-acquire (accept and re-seed)
     max_solver_failures: int = Field(50, ge=1)        # consecutive failed solves: stop
-    stuck_tol_rad: float = Field(0.02, gt=0.0)        # commanded minus measured motion
+    stuck_tol_rad: float = Field(0.0005, gt=0.0)      # commanded motion that must show in the encoders
     stuck_window_s: float = Field(0.5, gt=0.0)
     stuck_persist_s: float = Field(0.3, gt=0.0)
 

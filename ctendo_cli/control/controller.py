@@ -276,7 +276,8 @@ class QpController:
         return proj[m, j], tang
 
     # ------------------------------------------------------------------ constraints
-    def joint_bounds(self, q: np.ndarray, speed_scale: float = 1.0) -> tuple[np.ndarray, np.ndarray]:
+    def joint_bounds(self, q: np.ndarray, speed_scale: float = 1.0, *, accel: bool = True
+                     ) -> tuple[np.ndarray, np.ndarray]:
         """Velocity bounds (n,) from the velocity limits and the joint-space limit damper."""
         c = self.cfg
         m = self.model
@@ -289,8 +290,8 @@ class QpController:
         ub = np.maximum(ub, np.minimum(lb, 0.0))
         # Acceleration limit around the previous command, where it leaves the safety bounds
         # (position and velocity) non-empty; those always win.
-        acc = np.full(self.n, c.arm_accel_rad_s2)
-        acc[7:] = c.endo_accel_rad_s2
+        acc = np.full(self.n, c.arm_accel_rad_s2 if accel else np.inf)
+        acc[7:] = c.endo_accel_rad_s2 if accel else np.inf
         step = acc * c.dt_s
         lo_a, hi_a = self._q_dot_prev - step, self._q_dot_prev + step
         lb2, ub2 = np.maximum(lb, lo_a), np.minimum(ub, hi_a)
@@ -352,7 +353,10 @@ class QpController:
             d, grad = self.field.distance_and_gradient(pq)
             constrained = self.entry.inserted(pq) if self.entry is not None else np.ones(len(d), bool)
             di = self.cfg.influence_mm
-            active = constrained & (d < self.d_safe_mm + di)
+            # A point off the CT grid reads as deep in the wall with no gradient: no usable
+            # constraint (its row would be 0 <= negative); the dense screen still counts it.
+            has_grad = np.linalg.norm(grad, axis=1) > 1e-6
+            active = constrained & has_grad & (d < self.d_safe_mm + di)
             # -grad' J q_dot <= xi (d - d_s)/d_i ; inside d_s: a bounded push back.
             rhs = self.cfg.damper_gain_mm_s * (d - self.d_safe_mm) / di
             rhs = np.maximum(rhs, -self.cfg.recover_mm_s)
@@ -402,8 +406,23 @@ class QpController:
             if H_b is not None:
                 H[:n, :n] += H_b
         sol = self.backend.solve(H, f, self._A_eq, b_eq, G, h, self._lb, self._ub)
+        if not sol.ok and self.m_body:
+            # Recover: the acceleration limits or a push-back request can make the problem
+            # infeasible after a model error; retry with the safety bounds only and the
+            # dampers at "no closer" (q_dot = 0 is then feasible from any state).
+            lb, ub = self.joint_bounds(q_eval, speed_scale, accel=False)
+            self._lb[:n], self._ub[:n] = lb, ub
+            h2 = h.copy()
+            h2[: self.m_body] = np.where(h2[: self.m_body] < INF, np.maximum(h2[: self.m_body], 0.0), INF)
+            t_first = sol.solve_time_s
+            sol = self.backend.solve(H, f, self._A_eq, b_eq, G, h2, self._lb, self._ub)
+            sol.solve_time_s += t_first
+            if sol.ok:
+                sol.status = f"recovered ({sol.status})"
+
         if sol.ok:
             q_dot = sol.x[:n].copy()
+            q_dot[self.locked] = 0.0  # exactly: solvers return ~1e-20 on fixed variables
             slack = float(np.linalg.norm(sol.x[n:])) * self._slack_scale
         else:
             q_dot = np.zeros(n)

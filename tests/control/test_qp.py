@@ -1,0 +1,182 @@
+"""QP controller: back ends agree, constraints hold, dampers never let a body point cross d_safe."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from ctendo_cli.control.config import QpConfig
+from ctendo_cli.control.controller import Entry, QpController, speed_polytope
+from ctendo_cli.control.qp_backends import INF, available_solvers, make_backend
+
+
+class LinearScope:
+    """An 11-joint test model: the tip is ``p0 + M q``; body points trail it along -x.
+
+    Body point at arc length s: ``tip - s x``; its Jacobian equals the tip's for the arm
+    part (joints 0..6) and fades with s for the endoscope part (joints 7..10), like a scope
+    whose distal joints move only the distal points.
+    """
+
+    n = 11
+
+    def __init__(self, seed: int = 0):
+        rng = np.random.default_rng(seed)
+        self.M = rng.normal(size=(3, 11)) * np.r_[np.full(7, 50.0), np.full(4, 10.0)]
+        self.p0 = np.zeros(3)
+        self.q_min = np.full(11, -1.0)
+        self.q_max = np.full(11, 1.0)
+        self.qd_max = np.full(11, 0.5)
+        self.scope_radius_mm = 1.5
+        self.scope_length_mm = 200.0
+
+    def tip_position_jacobian(self, q):
+        return self.p0 + self.M @ q, self.M.copy()
+
+    def _jac(self, s):
+        J = np.repeat(self.M[None], len(s), axis=0)
+        fade = np.clip(1.0 - np.asarray(s) / 20.0, 0.0, 1.0)
+        J[:, :, 7:] *= fade[:, None, None]
+        return J
+
+    def body_points(self, q, s):
+        p, _ = self.tip_position_jacobian(q)
+        s = np.asarray(s, dtype=float)
+        return p - s[:, None] * np.array([1.0, 0.0, 0.0])
+
+    def body_points_jacobians(self, q, s):
+        return self.body_points(q, s), self._jac(s)
+
+
+class Slab:
+    """Corridor |y| < half_mm along x (SDF = half - |y|), base frame."""
+
+    def __init__(self, half_mm: float):
+        self.half = half_mm
+
+    def distance(self, p):
+        return self.half - np.abs(np.asarray(p)[:, 1])
+
+    def distance_and_gradient(self, p):
+        p = np.asarray(p)
+        g = np.zeros_like(p)
+        g[:, 1] = -np.sign(p[:, 1])
+        g[p[:, 1] == 0, 1] = -1.0
+        return self.distance(p), g
+
+
+def _random_qp(rng, n=14, m_in=30):
+    H = np.diag(rng.uniform(0.5, 2.0, n))
+    f = rng.normal(size=n)
+    A = rng.normal(size=(3, n))
+    b = rng.normal(size=3)
+    G = rng.normal(size=(m_in, n))
+    h = rng.uniform(0.5, 2.0, m_in)
+    h[::5] = INF  # inactive rows
+    lb, ub = np.full(n, -1.0), np.full(n, 1.0)
+    lb[-2:], ub[-2:] = -INF, INF
+    return H, f, A, b, G, h, lb, ub
+
+
+def test_backends_agree_on_random_qps():
+    rng = np.random.default_rng(3)
+    solvers = available_solvers()
+    assert "clarabel" in solvers and "daqp" in solvers
+    for trial in range(5):
+        prob = _random_qp(rng)
+        xs = {}
+        for name in solvers:
+            be = make_backend(name, 14, 3, 30)
+            sol = be.solve(*prob)
+            assert sol.ok, (name, sol.status)
+            xs[name] = sol.x
+            # a second solve on the same back end (the update path) gives the same answer
+            sol2 = be.solve(*prob)
+            assert sol2.ok and np.allclose(sol2.x, sol.x, atol=1e-5)
+        ref = xs["daqp"]
+        for name, x in xs.items():
+            assert np.allclose(x, ref, atol=2e-4), name
+
+
+def test_infeasible_qp_is_reported_not_returned():
+    H, f, A, b, G, h, lb, ub = _random_qp(np.random.default_rng(0))
+    G[0] = 0.0
+    G[0, 0] = 1.0
+    h[0] = -5.0  # x0 <= -5 with lb[0] = -1: infeasible
+    for name in available_solvers():
+        sol = make_backend(name, 14, 3, 30).solve(H, f, A, b, G, h, lb, ub)
+        assert not sol.ok and sol.x is None, name
+
+
+@pytest.mark.parametrize("solver", ["clarabel", "daqp"])
+def test_task_tracked_and_limits_respected(solver):
+    model = LinearScope()
+    cfg = QpConfig(solver=solver, n_body_points=5)
+    ctrl = QpController(model, None, None, config=cfg, d_o_mm=0.5)
+    q = np.zeros(11)
+    v = np.array([1.0, -0.5, 0.3])
+    res = ctrl.tick(q, v)
+    assert res.ok
+    assert np.allclose(model.M @ res.q_dot, v, atol=1e-3)
+    # a request beyond the speed limit is capped by the polytope, inside the 5 mm/s ball
+    for _ in range(200):
+        res = ctrl.tick(q, np.array([50.0, 0.0, 0.0]))
+    tip_v = model.M @ res.q_dot
+    assert np.linalg.norm(tip_v) <= cfg.v_max_mm_s + 1e-6
+    assert np.linalg.norm(tip_v) >= cfg.v_max_mm_s / speed_polytope()[1] - 1e-3
+    assert np.all(np.abs(res.q_dot) <= cfg.velocity_scale * model.qd_max + 1e-9)
+
+
+def test_joint_limit_damper_never_crosses_a_limit():
+    model = LinearScope()
+    cfg = QpConfig(solver="daqp")
+    ctrl = QpController(model, None, None, config=cfg, d_o_mm=0.5)
+    q = np.zeros(11)
+    direction = model.M[:, 0] / np.linalg.norm(model.M[:, 0])
+    for _ in range(3000):  # push the tip where joint 0 wants to go, for 30 s
+        res = ctrl.tick(q, 5.0 * direction)
+        assert res.ok
+        q = q + res.q_dot * cfg.dt_s
+        assert np.all(q <= model.q_max) and np.all(q >= model.q_min)
+
+
+@pytest.mark.parametrize("solver", ["clarabel", "daqp", "quadprog"])
+def test_dampers_keep_body_points_out_of_the_walls(solver):
+    """Drive the tip into the wall of a slab corridor: no body point ever gets below d_o."""
+    model = LinearScope(seed=1)
+    field = Slab(half_mm=3.0)
+    cfg = QpConfig(solver=solver, n_body_points=8, follow_weight=0.0, body_motion_weight=0.0,
+                   lag_compensation_s=0.0)
+    entry = Entry(np.array([-1000.0, 0.0, 0.0]), np.array([1.0, 0.0, 0.0]))
+    ctrl = QpController(model, field, entry, config=cfg, d_o_mm=0.5, s_from_tip_mm=np.linspace(0, 30, 8))
+    q = np.zeros(11)
+    d_safe = 0.5 + model.scope_radius_mm
+    worst = np.inf
+    slack_seen = 0.0
+    for _ in range(1500):
+        res = ctrl.tick(q, np.array([0.5, 3.0, 0.0]))  # toward the +y wall
+        assert res.ok, res.status
+        q = q + res.q_dot * cfg.dt_s
+        pts = model.body_points(q, np.linspace(0, 30, 61))
+        worst = min(worst, float(np.min(field.distance(pts))))
+        slack_seen = max(slack_seen, res.slack_norm_mm_s)
+    assert worst >= d_safe - 1e-3, worst          # never crossed d_o
+    assert worst < d_safe + 0.3                    # ... and it really went to the wall
+    assert slack_seen > 1.0                        # the task was refused, not the constraint
+
+
+def test_solver_failure_holds_the_robot():
+    model = LinearScope()
+    ctrl = QpController(model, None, None, config=QpConfig(solver="daqp"), d_o_mm=0.5)
+
+    class Broken:
+        name = "broken"
+
+        def solve(self, *a):
+            from ctendo_cli.control.qp_backends import QpSolution
+
+            return QpSolution(False, None, "broken", 0.0)
+
+    ctrl.backend = Broken()
+    res = ctrl.tick(np.zeros(11), np.array([1.0, 0.0, 0.0]))
+    assert not res.ok and np.all(res.q_dot == 0.0)

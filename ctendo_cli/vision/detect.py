@@ -363,15 +363,25 @@ def _candidates(mask: np.ndarray, scale: float, full_shape: tuple[int, int],
     return out[:max_n]
 
 
-def trim_branch(image: np.ndarray, branch: np.ndarray, config: DetectConfig, *,
-                fraction: float = 0.5) -> np.ndarray:
-    """Cut the tip end of a branch where the tube's contrast falls below ``fraction`` of the shaft's.
+def _side_samples(sm: np.ndarray, pts: np.ndarray, nrm: np.ndarray, off: float
+                  ) -> tuple[np.ndarray, np.ndarray]:
+    """Centre values and mean of the two side values ``off`` px along the normals."""
+    c = _bilinear(sm, pts[:, 0], pts[:, 1])
+    a = _bilinear(sm, pts[:, 0] + off * nrm[:, 0], pts[:, 1] + off * nrm[:, 1])
+    b = _bilinear(sm, pts[:, 0] - off * nrm[:, 0], pts[:, 1] - off * nrm[:, 1])
+    return c, 0.5 * (a + b)
 
-    A dark line that continues the scope (a bone wall along the nasal passage, a second
-    instrument) can extend the mask past the real tip. The scope's contrast is constant along
-    it (log domain), so the branch is cut after its last point with at least half the median
-    contrast. Contrast per branch point: min of the two side samples 2.2 radii away along the
-    normal minus the centre, on a lightly smoothed image.
+
+def find_scope_end(image: np.ndarray, branch: np.ndarray, config: DetectConfig, *,
+                   max_extend_px: float = 16.0) -> np.ndarray:
+    """Cut or extend a branch (M, 2) so that it ends where the scope ends (full-res px).
+
+    The scope is the darkest object along its own path: its centre stays at the shaft's level
+    (which changes only slowly, e.g. from air into tissue) while its sides are brighter. The
+    branch is cut at the first stretch (one tube diameter) where the centre rises above half
+    way from the running shaft level to the local background (a fainter line continuing the
+    scope: a bone wall, a second instrument), and extended by following the tube (2 px steps,
+    re-centred on the cross-section's minimum) when the mask stops short of the tip.
     """
     import cv2
 
@@ -379,31 +389,58 @@ def trim_branch(image: np.ndarray, branch: np.ndarray, config: DetectConfig, *,
         return branch
     r_px = config.scope_radius_mm / config.pixel_mm
     sm = cv2.GaussianBlur(image, (0, 0), 1.5)
-    tang = np.gradient(branch, axis=0)
+    h, w = image.shape
     k = max(int(round(r_px)), 2)
+    tang = np.gradient(branch, axis=0)
     tang = cv2.blur(tang[:, None, :].astype(np.float32), (1, 2 * k + 1))[:, 0, :].astype(float)
     tang /= np.maximum(np.linalg.norm(tang, axis=1, keepdims=True), 1e-9)
     nrm = np.column_stack([-tang[:, 1], tang[:, 0]])
     off = 2.2 * r_px
-    c = _bilinear(sm, branch[:, 0], branch[:, 1])
-    a = _bilinear(sm, branch[:, 0] + off * nrm[:, 0], branch[:, 1] + off * nrm[:, 1])
-    b = _bilinear(sm, branch[:, 0] - off * nrm[:, 0], branch[:, 1] - off * nrm[:, 1])
-    h, w = image.shape
-    inside = ((branch[:, 0] > off) & (branch[:, 0] < w - 1 - off) & (branch[:, 1] > off)
-              & (branch[:, 1] < h - 1 - off))
-    contrast = np.minimum(a, b) - c
-    if inside.sum() < 8:
-        return branch
-    ref = float(np.median(contrast[inside]))
-    if ref <= 0:
-        return branch
-    # Smooth over a tube diameter so noise does not cut the branch early.
-    cs = np.convolve(contrast, np.ones(2 * k + 1) / (2 * k + 1), mode="same")
-    good = np.flatnonzero((cs >= fraction * ref) & inside)
-    if not len(good):
-        return branch
-    end = int(good[-1]) + 1
-    return branch[: max(end, 8)]
+    c, bg = _side_samples(sm, branch, nrm, off)
+    margin = off + 1.0
+    inside = ((branch[:, 0] > margin) & (branch[:, 0] < w - 1 - margin) & (branch[:, 1] > margin)
+              & (branch[:, 1] < h - 1 - margin))
+    win = 6 * k
+    first = int(np.argmax(inside))
+    end = len(branch)
+    run = 0
+    for i in range(first + win, len(branch)):
+        level = float(np.median(c[i - win:i]))
+        bad = c[i] > level + 0.5 * (bg[i] - level) or bg[i] - c[i] < 0.25 * (bg[i] - level)
+        run = run + 1 if bad else 0
+        if run >= 2 * k:
+            end = i - run + 1
+            break
+    out = branch[:max(end, 8)]
+    if end < len(branch) or len(out) < win:
+        return out
+    # Follow the tube beyond the mask's end while it stays as dark as the shaft.
+    level = float(np.median(c[max(len(c) - win, 0):]))
+    pts = [p for p in out]
+    d = out[-1] - out[max(len(out) - 1 - 3 * k, 0)]
+    d /= max(np.linalg.norm(d), 1e-9)
+    misses = 0
+    s_lat = np.arange(-(r_px + 2.0), r_px + 2.01, 0.5)
+    for _ in range(int(max_extend_px / 2)):
+        p = pts[-1] + 2.0 * d
+        n = np.array([-d[1], d[0]])
+        prof = _bilinear(sm, p[0] + s_lat * n[0], p[1] + s_lat * n[1])
+        q = p + s_lat[int(np.argmin(prof))] * n
+        if not (margin < q[0] < w - 1 - margin and margin < q[1] < h - 1 - margin):
+            break
+        cq, bq = _side_samples(sm, q[None], n[None], off)
+        if cq[0] > level + 0.3 * (bq[0] - level):
+            misses += 1
+            if misses >= 2:
+                break
+            continue
+        misses = 0
+        nd = q - pts[-1]
+        nd /= max(np.linalg.norm(nd), 1e-9)
+        d = 0.7 * d + 0.3 * nd
+        d /= np.linalg.norm(d)
+        pts.append(q)
+    return np.array(pts)
 
 
 def _bilinear(img: np.ndarray, u: np.ndarray, v: np.ndarray) -> np.ndarray:
@@ -510,7 +547,9 @@ def refine_tip(image: np.ndarray, branch: np.ndarray, config: DetectConfig
             prof += _bilinear(sm, pu, pv)
         prof /= 3.0
         inside = float(np.median(bgs))  # the shaft's darkest level, from the cross-sections
-        outside = float(np.median(prof[ta > ta[-1] - 6.0]))
+        # Background just past the end cap (a darker structure further on must not set it).
+        near_end = (ta > -2.0) & (ta <= 2.0 * r_px + 6.0)
+        outside = float(np.percentile(prof[near_end], 90)) if near_end.any() else float(prof[-1])
         end_depth = outside - inside
         level = inside + 0.5 * end_depth
         t_edge = np.nan
@@ -524,7 +563,10 @@ def refine_tip(image: np.ndarray, branch: np.ndarray, config: DetectConfig
                     break
         if not np.isfinite(t_edge) or end_depth <= 0:
             return tip, 0.0, width, axis, "no end edge along the axis"
-        t_tip = t_edge - END_OFFSET * width
+        # The tube's width is known; a measured width far from it means a neighbour touched the
+        # cross-sections, so the offset uses the measurement only within a plausible band.
+        exp_fwhm = 2.0 * 0.866 * r_px
+        t_tip = t_edge - END_OFFSET * float(np.clip(width, 0.9 * exp_fwhm, 1.35 * exp_fwhm))
         new_tip = tip + t_tip * axis + np.polyval(coef, t_tip) * nrm
         tan = axis + np.polyval(np.polyder(coef), t_tip) * nrm
         moved = float(np.linalg.norm(new_tip - tip))
@@ -610,7 +652,7 @@ class TipDetector:
         scale = img.shape[1] / mask.shape[1]
         best: TipDetection | None = None
         for cand in _candidates(mask, scale, img.shape, self.config, prior_uv):
-            uv, conf, width, axis, reason = refine_tip(img, trim_branch(img, cand.branch, self.config),
+            uv, conf, width, axis, reason = refine_tip(img, find_scope_end(img, cand.branch, self.config),
                                                        self.config)
             found = reason == "" and conf >= self.config.min_confidence
             det = TipDetection(found, uv, conf, 0.0, width, axis, reason)

@@ -134,7 +134,8 @@ def _closest_approach(points: np.ndarray, track: np.ndarray) -> np.ndarray:
     return out
 
 
-def _dist_to_polyline(p: np.ndarray, poly: np.ndarray) -> np.ndarray:
+def distance_to_polyline(p: np.ndarray, poly: np.ndarray) -> np.ndarray:
+    """(N,) distance of points (N, 3) to the polyline (S, 3)."""
     a, b = poly[:-1], poly[1:]
     ab = b - a
     L2 = np.maximum(np.sum(ab * ab, axis=1), 1e-12)
@@ -180,7 +181,7 @@ def summarise_run(prep: PreparedRun, result: LoopResult, *, base_from_phantom_tr
     final_err = float(np.linalg.norm(tip_eval[-1] - target_true)) if T else float("nan")
     wp_err = _closest_approach(path_true if has_truth else prep.path_base_est, tip_eval)
     past = (tip_eval - prep.entry.point_base) @ prep.entry.direction_base > 0
-    path_err = _dist_to_polyline(tip_eval[past & np.all(np.isfinite(tip_eval), 1)],
+    path_err = distance_to_polyline(tip_eval[past & np.all(np.isfinite(tip_eval), 1)],
                                  path_true if has_truth else prep.path_base_est)
     clear = a["min_clearance_mm"]
     viol_clear = int(np.sum(np.isfinite(clear) & (clear < d_o_mm)))

@@ -2,18 +2,14 @@
 
 from __future__ import annotations
 
-import sys
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 import pytest
 
-sys.path.insert(0, str(Path(__file__).parent))
-
-from synthetic import corridor_path, corridor_sdf, default_ct_from_phantom  # noqa: E402
-
-from ctendo_cli import frames  # noqa: E402
+from ctendo_cli import frames
+from ctendo_cli.control.corridor import corridor_path, corridor_sdf, default_ct_from_phantom
 
 
 @dataclass

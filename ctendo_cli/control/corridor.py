@@ -1,8 +1,10 @@
-"""A synthetic corridor for control tests: a tube around a planar path, as an SDF on a CT grid.
+"""A synthetic corridor: a tube around a planar path, as an SDF on a CT grid.
 
-The path lies on the phantom plane (z = 0): straight from the nostril along +x, then a bend
-to a target; the cavity is a tube of radius ``tube_mm`` around it plus a sphere at the
-target. ``ct_from_phantom`` is a rigid map with an offset, so frames matter.
+For tests and benchmarks of the controller without a phantom: the path lies on the phantom
+plane (z = 0), straight from the nostril along +x, then a circular bend to a target; the
+cavity is a tube of radius ``tube_mm`` around it plus a sphere at the target, open 4 mm in
+front of the nostril (the vestibule) and closed beyond (the face). ``ct_from_phantom`` is a
+rigid map with an offset and rotations, so frames matter.
 """
 
 from __future__ import annotations
@@ -10,6 +12,7 @@ from __future__ import annotations
 import numpy as np
 
 from ctendo_cli import frames
+from ctendo_cli.control.session import distance_to_polyline
 from ctendo_cli.segmentation.sdf import SignedDistanceField
 
 
@@ -24,14 +27,6 @@ def corridor_path(*, straight_mm: float = 40.0, bend_mm: float = 15.0, bend_deg:
     a = np.linspace(0.0, ang, n + 1)[1:]
     pts.append(np.column_stack([straight_mm + R * np.sin(a), R * (1 - np.cos(a))]))
     return np.vstack(pts)
-
-
-def _dist_to_polyline(p: np.ndarray, poly: np.ndarray) -> np.ndarray:
-    a, b = poly[:-1], poly[1:]
-    ab = b - a
-    t = np.clip(np.einsum("nsk,sk->ns", p[:, None, :] - a[None], ab) / np.sum(ab * ab, 1), 0, 1)
-    proj = a[None] + t[..., None] * ab[None]
-    return np.min(np.linalg.norm(p[:, None, :] - proj, axis=2), axis=1)
 
 
 def corridor_sdf(path_plane: np.ndarray, ct_from_phantom: np.ndarray, *, tube_mm: float = 3.5,
@@ -53,7 +48,7 @@ def corridor_sdf(path_plane: np.ndarray, ct_from_phantom: np.ndarray, *, tube_mm
     ijk = np.column_stack([gi.ravel(), gj.ravel(), gk.ravel()]).astype(float)
     phantom_from_ijk = frames.trans(*lo) @ np.diag([spacing_mm] * 3 + [1.0])
     p = frames.apply(phantom_from_ijk, ijk)
-    d = tube_mm - _dist_to_polyline(p, poly)
+    d = tube_mm - distance_to_polyline(p, poly)
     d = np.maximum(d, target_radius_mm - np.linalg.norm(p - poly[-1], axis=1))
     # the face: 4 mm in front of the nostril landmark (the vestibule is open between);
     # outside the face there is no cavity (air around the head is not the cavity)
@@ -63,4 +58,5 @@ def corridor_sdf(path_plane: np.ndarray, ct_from_phantom: np.ndarray, *, tube_mm
 
 
 def default_ct_from_phantom() -> np.ndarray:
+    """A CT pose of the corridor's phantom frame (rotated and offset)."""
     return frames.trans(-20.0, -130.0, 40.0) @ frames.rot_x(np.pi / 2) @ frames.rot_z(0.3)

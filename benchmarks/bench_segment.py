@@ -1,11 +1,19 @@
 """segment-ct on a 512 x 512 x 300 phantom: time and peak memory against reading the series.
 
-Prints the time to only read the DICOM series (read_ct), the time of the whole segment-ct
-stage (read + segment + SDF + surfaces + writing), their ratio (target <= 2x) and the peak
-resident memory of each (target: segment-ct <= 15 s and <= 6 GiB on the 2-core CI machine).
-Each measurement runs in a fresh subprocess so peak RSS is its own.
+Two like-with-like comparisons, each repeated ``--repeat`` times (min and median printed;
+the machine is shared, so the min is the cleaner figure and the median the typical one):
 
-    .venv/bin/python benchmarks/bench_segment.py [--size 512 512 300] [--spacing 0.6]
+* **in-process** (the figure of the issue): one Python process imports everything first
+  (numpy, scipy, pydicom, skimage, open3d), then alternates ``read_ct(series)`` and the
+  whole ``run_segment`` stage (read + segment + SDF + surfaces + writing the four outputs).
+  Ratio = stage / read (target <= 2x); also the stage without its own reading
+  (``total_s - read_s`` of segment.json) against the reading.
+* **fresh process**: each run is a new interpreter, so library imports are in both times
+  (pydicom only for reading; scipy, skimage, open3d as well for segment-ct), and the peak
+  resident memory is that run's own (target: segment-ct <= 15 s and <= 6 GiB on the
+  2-core CI machine).
+
+    .venv/bin/python benchmarks/bench_segment.py [--size 512 512 300] [--spacing 0.6] [--repeat 5]
     .venv/bin/python benchmarks/bench_segment.py --accuracy   # seeds 0-9 at 0.6 mm vs truth
 """
 
@@ -14,6 +22,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import statistics
 import subprocess
 import sys
 import tempfile
@@ -36,12 +45,47 @@ rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024 ** 2  # KiB -> G
 print(json.dumps({"time_s": dt, "peak_rss_gib": rss, **extra}))
 """
 
+IN_PROCESS = r"""
+import json, sys, time
+import numpy, scipy.ndimage, pydicom, skimage.measure
+from ctendo_cli.io import ply
+from ctendo_cli.io.dicom import read_ct
+from ctendo_cli.segmentation.stage import run_segment
+ply._o3d()  # open3d imported up front, like every other library
+ct_dir, out_dir, landmarks, n = sys.argv[1], sys.argv[2], sys.argv[3], int(sys.argv[4])
+read_ct(ct_dir)  # warm-up (page cache, first-call costs), not timed
+rows = []
+for _ in range(n):
+    t = time.perf_counter()
+    ct = read_ct(ct_dir)
+    t_read = time.perf_counter() - t
+    del ct
+    t = time.perf_counter()
+    out = run_segment(ct_dir, out_dir, landmarks_path=landmarks)
+    t_seg = time.perf_counter() - t
+    rows.append({"read_s": t_read, "segment_s": t_seg,
+                 "steps": json.load(open(out["segment_json"]))["timing_s"]})
+print(json.dumps(rows))
+"""
+
 
 def _child(*args: str) -> dict:
     r = subprocess.run([sys.executable, "-c", CHILD, *args], capture_output=True, text=True)
     if r.returncode != 0:
         sys.exit(f"benchmark child failed:\n{r.stderr}")
     return json.loads(r.stdout.strip().splitlines()[-1])
+
+
+def _in_process(ct: Path, out: Path, landmarks: Path, n: int) -> list[dict]:
+    r = subprocess.run([sys.executable, "-c", IN_PROCESS, str(ct), str(out), str(landmarks),
+                        str(n)], capture_output=True, text=True)
+    if r.returncode != 0:
+        sys.exit(f"benchmark child failed:\n{r.stderr}")
+    return json.loads(r.stdout.strip().splitlines()[-1])
+
+
+def _mm(values: list[float]) -> str:
+    return f"min {min(values):6.2f}  median {statistics.median(values):6.2f}"
 
 
 def accuracy(spacing: float) -> None:
@@ -87,6 +131,7 @@ def main() -> None:
     ap.add_argument("--size", type=int, nargs=3, default=[512, 512, 300])
     ap.add_argument("--spacing", type=float, default=0.6)
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--repeat", type=int, default=5, help="runs of each measurement")
     ap.add_argument("--work", type=Path, default=None, help="reuse/keep the phantom here")
     ap.add_argument("--accuracy", action="store_true", help="10-seed accuracy figures instead")
     a = ap.parse_args()
@@ -104,17 +149,34 @@ def main() -> None:
         print(f"phantom {'x'.join(map(str, a.size))} at {a.spacing} mm written in "
               f"{time.perf_counter() - t:.1f} s")
     os.sync()
-    _child("read", str(ph / "ct"))  # warm the page cache: both runs read from memory
-    rd = _child("read", str(ph / "ct"))
-    sg = _child("segment", str(ph / "ct"), str(work / "seg"), str(ph / "landmarks.mrk.json"))
-    ratio = sg["time_s"] / rd["time_s"]
-    print(f"volume            {'x'.join(map(str, rd['shape'][::-1]))} voxels "
-          f"({rd['shape'][0]} slices)")
-    print(f"read_ct only      {rd['time_s']:6.2f} s   peak RSS {rd['peak_rss_gib']:.2f} GiB")
-    print(f"segment-ct        {sg['time_s']:6.2f} s   peak RSS {sg['peak_rss_gib']:.2f} GiB"
-          f"   (target <= 15 s, <= 6 GiB)")
-    print(f"ratio segment/read {ratio:5.2f}x  (target <= 2x)")
-    print("segment-ct steps: " + ", ".join(f"{k} {v:.2f}" for k, v in sg["report"].items()))
+    ct, lm, seg = ph / "ct", ph / "landmarks.mrk.json", work / "seg"
+    _child("read", str(ct))  # warm the page cache: every run reads from memory
+    rows = _in_process(ct, seg, lm, a.repeat)
+    rd = [r["read_s"] for r in rows]
+    sg = [r["segment_s"] for r in rows]
+    ex = [r["steps"]["total_s"] - r["steps"]["read_s"] for r in rows]
+    ratio = [s / r for s, r in zip(sg, rd)]
+    print(f"in-process, libraries imported first ({a.repeat} runs each, alternating; s):")
+    print(f"  read_ct only                 {_mm(rd)}")
+    print(f"  segment-ct stage (with read) {_mm(sg)}")
+    print(f"  stage minus its own read     {_mm(ex)}")
+    print(f"  ratio stage / read           min {min(ratio):6.2f}x median "
+          f"{statistics.median(ratio):6.2f}x   (target <= 2x; of mins "
+          f"{min(sg) / min(rd):.2f}x)")
+    print(f"  ratio (stage - read) / read  median "
+          f"{statistics.median([e / r for e, r in zip(ex, rd)]):6.2f}x")
+    med = rows[sorted(range(len(rows)), key=lambda i: sg[i])[len(rows) // 2]]["steps"]
+    print("  steps of the median run: " + ", ".join(f"{k} {v:.2f}" for k, v in med.items()))
+    rds = [_child("read", str(ct)) for _ in range(a.repeat)]
+    sgs = [_child("segment", str(ct), str(seg), str(lm)) for _ in range(a.repeat)]
+    print(f"fresh process per run, imports included ({a.repeat} runs each; s):")
+    print(f"  volume {'x'.join(map(str, rds[0]['shape'][::-1]))} voxels")
+    print(f"  read_ct only    {_mm([r['time_s'] for r in rds])}   peak RSS "
+          f"{max(r['peak_rss_gib'] for r in rds):.2f} GiB")
+    print(f"  segment-ct      {_mm([r['time_s'] for r in sgs])}   peak RSS "
+          f"{max(r['peak_rss_gib'] for r in sgs):.2f} GiB   (target <= 15 s, <= 6 GiB)")
+    rc = [s["time_s"] / r["time_s"] for s, r in zip(sgs, rds)]
+    print(f"  ratio           min {min(rc):6.2f}x median {statistics.median(rc):6.2f}x")
 
 
 if __name__ == "__main__":

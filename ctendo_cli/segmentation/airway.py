@@ -121,7 +121,15 @@ def _border_touching(mask: np.ndarray, also: np.ndarray | None = None) -> np.nda
     if also is not None and also.any():
         ids.update(np.unique(lab[also]).tolist())
     ids.discard(0)
-    return np.isin(lab, sorted(ids)) if ids else np.zeros_like(mask)
+    return _labels_in(lab, n, sorted(ids)) if ids else np.zeros_like(mask)
+
+
+def _labels_in(lab: np.ndarray, n: int, ids) -> np.ndarray:
+    """``np.isin(lab, ids)`` for labels ``0..n`` by a lookup table (one gather, no sort)."""
+    keep = np.zeros(n + 1, dtype=bool)
+    keep[np.asarray(ids, dtype=np.intp)] = True
+    keep[0] = False
+    return keep[lab]
 
 
 def _bbox(mask: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
@@ -172,11 +180,21 @@ def segment_cavity(hu: np.ndarray, ijk_to_lps: np.ndarray, *, nostril_lps: np.nd
     # --- 1-2: coarse outside-the-body mask and the internal air's box
     tick("finding the body")
     f = np.maximum(1, np.rint(cfg.coarse_voxel_mm / sp)).astype(int)
-    air_all = (hu < cfg.threshold_hu) & (hu > cfg.fov_padding_hu)
-    pad_all = hu <= cfg.fov_padding_hu
-    # a coarse voxel is air only if all of its voxels are: thin walls never vanish
-    air_c = _block_all(air_all, f)
-    pad_c = _block_any(pad_all, f) if pad_all.any() else np.zeros_like(air_c)
+    # a coarse voxel is air only if all of its voxels are (thin walls never vanish): its
+    # largest HU is below the threshold and its smallest above the padding. Block max/min
+    # of the HU are one read of the volume each and no full-size boolean temporaries; the
+    # full-resolution thresholds are only taken inside the crop below.
+    hu_min = float(np.min(hu))
+    has_pad = not hu_min > cfg.fov_padding_hu  # NaN HU: take the careful path
+    air_c = _block_reduce(hu, f, np.maximum) < cfg.threshold_hu
+    if has_pad:
+        # fmin: a NaN voxel does not hide padding beside it (np.maximum above keeps NaN,
+        # so a block holding one is never air, as voxel-wise thresholds would say)
+        min_c = _block_reduce(hu, f, np.fmin)
+        air_c &= min_c > cfg.fov_padding_hu
+        pad_c = min_c <= cfg.fov_padding_hu
+    else:
+        pad_c = np.zeros_like(air_c)
     sp_c = sp * f
     closed_c = _close(~air_c & ~pad_c, cfg.body_closing_mm, sp_c)
     outside_c = _border_touching(~closed_c, also=pad_c)
@@ -202,8 +220,13 @@ def segment_cavity(hu: np.ndarray, ijk_to_lps: np.ndarray, *, nostril_lps: np.nd
         lo = np.minimum(lo, np.maximum(seed_kji - pad_vox, 0))
         hi = np.maximum(hi, np.minimum(seed_kji + pad_vox + 1, shape))
     crop = tuple(slice(int(a), int(b)) for a, b in zip(lo, hi))
-    air = air_all[crop]
-    pad = pad_all[crop]
+    hu_crop = hu[crop]
+    if has_pad:
+        air = (hu_crop < cfg.threshold_hu) & (hu_crop > cfg.fov_padding_hu)
+        pad = hu_crop <= cfg.fov_padding_hu
+    else:  # every voxel is above the padding level
+        air = hu_crop < cfg.threshold_hu
+        pad = np.zeros_like(air)
     # coarse outside, on the crop's voxels (the coarse block each voxel belongs to)
     idx = [np.minimum(np.arange(int(a), int(b)) // f[ax], outside_c.shape[ax] - 1)
            for ax, (a, b) in enumerate(zip(lo, hi))]
@@ -266,7 +289,7 @@ def segment_cavity(hu: np.ndarray, ijk_to_lps: np.ndarray, *, nostril_lps: np.nd
         small = [i for i in range(1, nh + 1)
                  if i not in border and sizes[i] * vox_ml * 1000.0 < cfg.min_hole_mm3]
         if small:
-            cavity |= np.isin(hole_lab, small)
+            cavity |= _labels_in(hole_lab, nh, small)
         info["specks_filled"] = len(small)
     timing["components_s"] = time.perf_counter() - t2
 
@@ -322,40 +345,39 @@ def _extend_to_skin(cavity: np.ndarray, air: np.ndarray, pad: np.ndarray, outsid
     grown = cavity.copy()
     grown[box] |= ext
     # keep only what is connected to the cavity
-    lab, _ = ndimage.label(grown[box])
+    lab, n = ndimage.label(grown[box])
     ids = np.unique(lab[cavity[box]])
-    grown[box] = np.isin(lab, ids[ids > 0])
+    grown[box] = _labels_in(lab, n, ids[ids > 0])
     info["skin_extension_ml"] = float((grown & ~cavity).sum()) * float(np.prod(sp)) / 1000.0
     return grown
 
 
-def _block_reduce(mask: np.ndarray, f: np.ndarray, op) -> np.ndarray:
-    """``op`` (np.logical_and / np.logical_or) over blocks of ``f`` voxels, axis by axis.
+def _block_reduce(a: np.ndarray, f: np.ndarray, op) -> np.ndarray:
+    """The ufunc ``op`` (np.logical_and, np.maximum, ...) over blocks of ``f`` voxels.
 
-    Reducing one axis at a time over strided views keeps every pass contiguous-ish and
-    cheap; a partial block at the far end is reduced over the voxels it has.
+    One axis at a time: the block's first members are copied, the others folded in place
+    from strided views (no padding copies); a partial block at the far end is reduced over
+    the voxels it has. Returns a new array (``a`` when ``f`` is all ones: a copy).
     """
-    out = mask
+    out = a
     for ax in range(3):
         n = int(f[ax])
         if n == 1:
             continue
-        m = -(-out.shape[ax] // n)
-        parts = []
-        for r in range(n):
-            sl = [slice(None)] * 3
+        sl = [slice(None)] * 3
+        sl[ax] = slice(0, None, n)
+        acc = out[tuple(sl)].copy()
+        for r in range(1, n):
             sl[ax] = slice(r, None, n)
             v = out[tuple(sl)]
-            if v.shape[ax] < m:  # a partial last block: pad with the neutral value
-                shp = list(v.shape)
-                shp[ax] = m - v.shape[ax]
-                v = np.concatenate([v, np.full(shp, op is np.logical_and)], axis=ax)
-            parts.append(v)
-        acc = parts[0].copy()
-        for v in parts[1:]:
-            op(acc, v, out=acc)
+            if v.shape[ax] == 0:
+                break
+            head = [slice(None)] * 3
+            head[ax] = slice(0, v.shape[ax])  # the last block may lack this member
+            dst = acc[tuple(head)]
+            op(dst, v, out=dst)
         out = acc
-    return out if out is not mask else mask.copy()
+    return out if out is not a else a.copy()
 
 
 def _block_all(mask: np.ndarray, f: np.ndarray) -> np.ndarray:
@@ -373,7 +395,7 @@ def _border_touching_seeded(mask: np.ndarray, seeds: np.ndarray) -> np.ndarray:
         return np.zeros_like(mask)
     ids = np.unique(lab[seeds & mask])
     ids = ids[ids > 0]
-    return np.isin(lab, ids) if len(ids) else np.zeros_like(mask)
+    return _labels_in(lab, n, ids) if len(ids) else np.zeros_like(mask)
 
 
 def _snap_seed(lab: np.ndarray, s: np.ndarray, radius_mm: float, sp: np.ndarray):

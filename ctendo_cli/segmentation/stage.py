@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import time
+from concurrent.futures import ThreadPoolExecutor
 from contextlib import nullcontext
 from pathlib import Path
 from typing import Any, Callable
@@ -22,8 +23,14 @@ def run_segment(ct_path: str | Path, out_dir: str | Path, *, landmarks_path: str
                 progress: Callable | None = None, status: Callable | None = None,
                 note: Callable[[str], None] | None = None,
                 warn: Callable[[str], None] | None = None) -> dict[str, Path]:
-    """Read ``ct_path``, segment it and write the four outputs in ``out_dir`` (all or none)."""
-    from ctendo_cli.io import ply
+    """Read ``ct_path``, segment it and write the four outputs in ``out_dir`` (all or none).
+
+    Work that does not depend on the previous step runs beside it on a second thread:
+    hashing the inputs for the manifest while the CT is read (hashlib and file reads release
+    the GIL), importing the PLY writer's library while segmenting, and the wall points,
+    mesh and PLY files while cavity.npz is compressed. The outputs are the same bytes as
+    one step after the other would write.
+    """
     from ctendo_cli.io.slicer import read_labelled_points
 
     note = note or (lambda s: None)
@@ -37,63 +44,86 @@ def run_segment(ct_path: str | Path, out_dir: str | Path, *, landmarks_path: str
         if "nostril" not in landmarks:
             raise CtendoError("no control point labelled 'nostril' (needed as the seed); labels: "
                               + ", ".join(sorted(landmarks)), landmarks_path)
-    prog = (lambda it: progress(it, "reading CT")) if progress is not None else None
-    ct = read_ct(ct_path, series_uid=series_uid, progress=prog)
-    t_read = time.perf_counter() - t0
-    with status("segmenting"):
-        cav = segment_cavity(ct.hu, ct.ijk_to_lps,
-                             nostril_lps=landmarks.get("nostril"), landmarks_lps=landmarks or None,
-                             config=cfg)
-    del ct.hu
-    conn = cav.info.get("landmarks_in_cavity", {})
-    for name in ("ostium", "target"):
-        if name in conn and not conn[name]:
-            warn(f"the {name} landmark is not inside the segmented cavity (blocked ostium, or "
-                 "a threshold too low?)")
-    t1 = time.perf_counter()
-    walls = wall_points(cav.mask, cav.ijk_to_lps, max_points=cfg.wall_max_points)
-    verts, faces = cavity_mesh(cav.mask, cav.ijk_to_lps, max_voxels=cfg.mesh_max_voxels)
-    t_surf = time.perf_counter() - t1
-    out = Path(out_dir)
-    targets = {"cavity": out / "cavity.npz", "walls": out / "walls.ply",
-               "mesh": out / "cavity_mesh.ply", "segment_json": out / "segment.json"}
     inputs = [ct_path] + ([landmarks_path] if landmarks_path else [])
-    m = Manifest.start("segment-ct", inputs=inputs, config=cfg)
-    t2 = time.perf_counter()
-    with StagedOutputs() as st:
-        p = st.path(targets["cavity"])
-        write_npz(p, CAVITY, {"mask": cav.mask, "sdf_mm": cav.sdf_mm, "ijk_to_lps": cav.ijk_to_lps,
-                              "crop_offset_kji": cav.crop_offset_kji,
-                              "source_shape_kji": cav.source_shape_kji},
-                  meta={"frame": "ct-lps", "units": "mm",
-                        "sdf": "+ inside the cavity; wall half a voxel beyond the outermost "
-                               "voxel centre (scipy EDT difference moved toward zero by h/2)",
-                        "crop": "mask/sdf_mm cover the cavity box plus margin_mm; "
-                                "crop_offset_kji locates it in the source CT grid",
-                        "threshold_hu": cfg.threshold_hu, "source": str(ct_path)}, manifest=m)
-        m.outputs[targets['cavity'].name] = sha256_file(p)
-        p = st.path(targets["walls"])
-        ply.write_point_cloud(p, walls)
-        m.outputs[targets['walls'].name] = sha256_file(p)
-        p = st.path(targets["mesh"])
-        ply.write_mesh(p, verts, faces)
-        m.outputs[targets['mesh'].name] = sha256_file(p)
-        t_write = time.perf_counter() - t2
-        timing = {"read_s": t_read, **cav.timing_s, "surfaces_s": t_surf, "write_s": t_write,
-                  "total_s": time.perf_counter() - t0}
-        m.wall_time_s = timing["total_s"]
-        report: dict[str, Any] = {
-            "volumes_ml": cav.volumes_ml, "timing_s": timing, "frame": "ct-lps", "units": "mm",
-            "source": ct.info, "grid_shape_kji": list(cav.mask.shape),
-            "crop_offset_kji": cav.crop_offset_kji, "n_wall_points": int(len(walls)),
-            "mesh": {"vertices": int(len(verts)), "faces": int(len(faces))},
-            "min_sdf_mm": float(cav.sdf_mm.min()), "max_sdf_mm": float(cav.sdf_mm.max()),
-            **cav.info,
-        }
-        write_json(st.path(targets["segment_json"]), SEGMENT_REPORT, report, manifest=m)
+    with ThreadPoolExecutor(max_workers=1) as pool:
+        manifest = pool.submit(Manifest.start, "segment-ct", inputs=inputs, config=cfg)
+        prog = (lambda it: progress(it, "reading CT")) if progress is not None else None
+        ct = read_ct(ct_path, series_uid=series_uid, progress=prog)
+        t_read = time.perf_counter() - t0
+        writers = pool.submit(_import_ply_writers)
+        with status("segmenting"):
+            cav = segment_cavity(ct.hu, ct.ijk_to_lps,
+                                 nostril_lps=landmarks.get("nostril"),
+                                 landmarks_lps=landmarks or None, config=cfg)
+        del ct.hu
+        conn = cav.info.get("landmarks_in_cavity", {})
+        for name in ("ostium", "target"):
+            if name in conn and not conn[name]:
+                warn(f"the {name} landmark is not inside the segmented cavity (blocked ostium, "
+                     "or a threshold too low?)")
+        out = Path(out_dir)
+        targets = {"cavity": out / "cavity.npz", "walls": out / "walls.ply",
+                   "mesh": out / "cavity_mesh.ply", "segment_json": out / "segment.json"}
+        m = manifest.result()
+        ply = writers.result()
+        t2 = time.perf_counter()
+        with StagedOutputs() as st:
+            tmp = {k: st.path(v) for k, v in targets.items()}
+            surfaces = pool.submit(_write_surfaces, ply, cav, cfg, tmp["walls"], tmp["mesh"])
+            write_npz(tmp["cavity"], CAVITY,
+                      {"mask": cav.mask, "sdf_mm": cav.sdf_mm, "ijk_to_lps": cav.ijk_to_lps,
+                       "crop_offset_kji": cav.crop_offset_kji,
+                       "source_shape_kji": cav.source_shape_kji},
+                      meta={"frame": "ct-lps", "units": "mm",
+                            "sdf": "+ inside the cavity; wall half a voxel beyond the outermost "
+                                   "voxel centre (scipy EDT difference moved toward zero by h/2)",
+                            "crop": "mask/sdf_mm cover the cavity box plus margin_mm; "
+                                    "crop_offset_kji locates it in the source CT grid",
+                            "threshold_hu": cfg.threshold_hu, "source": str(ct_path)},
+                      manifest=m)
+            m.outputs[targets["cavity"].name] = sha256_file(tmp["cavity"])
+            n_walls, n_verts, n_faces, t_surf = surfaces.result()
+            for key in ("walls", "mesh"):
+                m.outputs[targets[key].name] = sha256_file(tmp[key])
+            t_write = time.perf_counter() - t2
+            timing = {"read_s": t_read, **cav.timing_s, "surfaces_s": t_surf,
+                      "write_s": t_write, "total_s": time.perf_counter() - t0}
+            m.wall_time_s = timing["total_s"]
+            report: dict[str, Any] = {
+                "volumes_ml": cav.volumes_ml, "timing_s": timing, "frame": "ct-lps",
+                "units": "mm", "source": ct.info, "grid_shape_kji": list(cav.mask.shape),
+                "crop_offset_kji": cav.crop_offset_kji, "n_wall_points": n_walls,
+                "mesh": {"vertices": n_verts, "faces": n_faces},
+                "min_sdf_mm": float(cav.sdf_mm.min()), "max_sdf_mm": float(cav.sdf_mm.max()),
+                **cav.info,
+            }
+            write_json(tmp["segment_json"], SEGMENT_REPORT, report, manifest=m)
     note(f"cavity {cav.volumes_ml['cavity']:.1f} mL on a {'x'.join(map(str, cav.mask.shape[::-1]))} "
          f"grid in {timing['total_s']:.1f} s (reading {t_read:.1f} s)")
     return targets
+
+
+def _import_ply_writers():
+    """The PLY module with open3d loaded (its import is ~0.5 s: done beside the segmentation)."""
+    from ctendo_cli.io import ply
+
+    ply._o3d()
+    return ply
+
+
+def _write_surfaces(ply, cav: Cavity, cfg, walls_path: Path, mesh_path: Path
+                    ) -> tuple[int, int, int, float]:
+    """Wall points and marching-cubes mesh of ``cav`` written to the two PLY paths.
+
+    Returns (wall points, mesh vertices, mesh faces, seconds spent computing the surfaces).
+    """
+    t = time.perf_counter()
+    walls = wall_points(cav.mask, cav.ijk_to_lps, max_points=cfg.wall_max_points)
+    verts, faces = cavity_mesh(cav.mask, cav.ijk_to_lps, max_voxels=cfg.mesh_max_voxels)
+    t_surf = time.perf_counter() - t
+    ply.write_point_cloud(walls_path, walls)
+    ply.write_mesh(mesh_path, verts, faces)
+    return int(len(walls)), int(len(verts)), int(len(faces)), t_surf
 
 
 def read_cavity_full_mask(cavity_npz) -> np.ndarray:

@@ -242,9 +242,10 @@ class _Candidate:
     length_px: float  # skeleton length, full-res px
     score: float
     branch: np.ndarray  # (M, 2) (u, v) full-res px, entry -> tip
+    alternates: list = field(default_factory=list)  # paths to other skeleton ends
 
 
-def _skeleton_branch(comp: np.ndarray, entry_cost: np.ndarray | None) -> np.ndarray | None:
+def _skeleton_branch(comp: np.ndarray, entry_cost: np.ndarray | None, n_paths: int = 1):
     """Main branch (M, 2) (u, v), entry -> tip, of one component's skeleton (component pixels).
 
     Entry: the skeleton pixel of least ``entry_cost`` (per pixel of the crop: the distance to the
@@ -288,11 +289,20 @@ def _skeleton_branch(comp: np.ndarray, entry_cost: np.ndarray | None) -> np.ndar
     far = dist[pool].max()
     cand = pool[dist[pool] >= far - 1.0]
     tip = int(cand[np.argmin(deg[cand])])
-    path = [tip]
-    while parent[path[-1]] >= 0:
-        path.append(int(parent[path[-1]]))
-    path.reverse()
-    return np.column_stack([us[path], vs[path]]).astype(np.float64)
+    # The paper's rule gives the main end; the next farthest ends are kept as alternatives
+    # (a bone wall merged with the scope can be the geodesically longest path).
+    others = [int(e) for e in pool[np.argsort(-dist[pool])] if e != tip][: max(n_paths - 1, 0)]
+    paths = []
+    for end in [tip] + others:
+        path = [end]
+        while parent[path[-1]] >= 0:
+            path.append(int(parent[path[-1]]))
+        path.reverse()
+        if len(path) >= 3:
+            paths.append(np.column_stack([us[path], vs[path]]).astype(np.float64))
+    if not paths:
+        return None
+    return paths if n_paths > 1 else paths[0]
 
 
 def _candidates(mask: np.ndarray, scale: float, full_shape: tuple[int, int],
@@ -322,13 +332,16 @@ def _candidates(mask: np.ndarray, scale: float, full_shape: tuple[int, int],
     out: list[_Candidate] = []
     border_branches = []
     unlinked = []
+    alternates: dict[int, list] = {}
     for lab, (x0, y0), crop, xx, yy, touches, bdist in pieces:
         if not touches:
             continue
-        br = _skeleton_branch(crop, bdist)
-        if br is None:
+        paths = _skeleton_branch(crop, bdist, n_paths=6)
+        if paths is None:
             continue
-        border_branches.append((br + [x0, y0] + 0.5) * scale - 0.5)
+        paths = [(pth + [x0, y0] + 0.5) * scale - 0.5 for pth in paths]
+        border_branches.append(paths[0])
+        alternates[len(border_branches) - 1] = paths[1:]
     for lab, (x0, y0), crop, xx, yy, touches, bdist in pieces:
         if touches:
             continue
@@ -351,14 +364,15 @@ def _candidates(mask: np.ndarray, scale: float, full_shape: tuple[int, int],
                 border_branches[k] = np.vstack([bb, br])
                 unlinked.append(bb)  # still a candidate if the joined piece is not the scope
                 break
-    for br in border_branches + unlinked:
+    for ib, br in enumerate(border_branches + unlinked):
         length = float(np.linalg.norm(np.diff(br, axis=0), axis=1).sum())
         if length < config.min_length_px:
             continue
         score = length * (0.8 if any(br is u for u in unlinked) else 1.0)
         if prior_uv is not None and np.all(np.isfinite(prior_uv)):
             score /= 1.0 + float(np.linalg.norm(br[-1] - prior_uv)) / 20.0
-        out.append(_Candidate(0, True, length, score, br))
+        alt = alternates.get(ib, []) if ib < len(border_branches) else []
+        out.append(_Candidate(0, True, length, score, br, alt))
     out.sort(key=lambda c: -c.score)
     return out[:max_n]
 
@@ -641,6 +655,16 @@ class TipDetector:
             self.segmenter = method
         self.method = getattr(self.segmenter, "name", type(self.segmenter).__name__)
 
+    def _scope_path(self, img: np.ndarray, cand: _Candidate) -> np.ndarray:
+        """The candidate's skeleton path that stays on the scope longest (after the end cut)."""
+        best, best_len = None, -1.0
+        for br in [cand.branch, *cand.alternates]:
+            cut = find_scope_end(img, br, self.config)
+            length = float(np.linalg.norm(np.diff(cut, axis=0), axis=1).sum())
+            if length > best_len + 2.0:
+                best, best_len = cut, length
+        return best
+
     def detect(self, image: np.ndarray, *, prior_uv: np.ndarray | None = None) -> TipDetection:
         t0 = time.perf_counter()
         img = normalise_image(image, invert=self.config.invert)
@@ -652,8 +676,7 @@ class TipDetector:
         scale = img.shape[1] / mask.shape[1]
         best: TipDetection | None = None
         for cand in _candidates(mask, scale, img.shape, self.config, prior_uv):
-            uv, conf, width, axis, reason = refine_tip(img, find_scope_end(img, cand.branch, self.config),
-                                                       self.config)
+            uv, conf, width, axis, reason = refine_tip(img, self._scope_path(img, cand), self.config)
             found = reason == "" and conf >= self.config.min_confidence
             det = TipDetection(found, uv, conf, 0.0, width, axis, reason)
             if found:

@@ -25,6 +25,7 @@ Steps (all on boolean masks; heavy work only inside the body's internal-air boun
 from __future__ import annotations
 
 import time
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from typing import Any, Callable
 
@@ -102,9 +103,24 @@ def _spacing_kji(ijk_to_lps: np.ndarray) -> np.ndarray:
 
 
 def _close(tissue: np.ndarray, radius_mm: float, sampling) -> np.ndarray:
-    """Morphological closing of ``tissue`` with a ball (Euclidean distance, mm)."""
-    dil = ndimage.distance_transform_edt(~tissue, sampling=sampling) <= radius_mm
-    return ndimage.distance_transform_edt(dil, sampling=sampling) > radius_mm
+    """Morphological closing of ``tissue`` with a ball (Euclidean distance, mm).
+
+    Only the tissue's bounding box grown by the radius plus one voxel is transformed: the
+    dilation is empty beyond it, and that empty ring gives every dilated voxel inside the
+    box the same nearest empty voxel as the whole grid would (the same result, exactly).
+    """
+    sp = np.broadcast_to(np.asarray(sampling, dtype=float), (3,))
+    bb = _bbox(tissue)
+    if bb is None:
+        return np.zeros_like(tissue)
+    g = np.ceil(radius_mm / sp).astype(int) + 1
+    lo = np.maximum(bb[0] - g, 0)
+    hi = np.minimum(bb[1] + g, tissue.shape)
+    box = tuple(slice(int(a), int(b)) for a, b in zip(lo, hi))
+    dil = ndimage.distance_transform_edt(~tissue[box], sampling=sp) <= radius_mm
+    out = np.zeros_like(tissue)
+    out[box] = ndimage.distance_transform_edt(dil, sampling=sp) > radius_mm
+    return out
 
 
 def _border_touching(mask: np.ndarray, also: np.ndarray | None = None) -> np.ndarray:
@@ -143,7 +159,8 @@ def _bbox(mask: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
 def segment_cavity(hu: np.ndarray, ijk_to_lps: np.ndarray, *, nostril_lps: np.ndarray | None = None,
                    landmarks_lps: dict[str, np.ndarray] | None = None,
                    config: SegmentConfig | None = None,
-                   step: Callable[[str], None] | None = None) -> Cavity:
+                   step: Callable[[str], None] | None = None,
+                   beside_sdf: Callable[[np.ndarray, np.ndarray], None] | None = None) -> Cavity:
     """Segment the usable air cavity of a CT volume.
 
     Parameters
@@ -160,6 +177,10 @@ def segment_cavity(hu: np.ndarray, ijk_to_lps: np.ndarray, *, nostril_lps: np.nd
     config : SegmentConfig
     step : callable, optional
         Called with the name of each step (progress display).
+    beside_sdf : callable, optional
+        Called with the final ``mask`` (K, J, I) uint8 and its ``ijk_to_lps`` while the
+        signed distance field is computed on another thread (work that needs only the
+        mask, e.g. surfaces). ``timing_s["sdf_s"]`` is the wall time of that last step.
 
     Raises
     ------
@@ -303,18 +324,23 @@ def segment_cavity(hu: np.ndarray, ijk_to_lps: np.ndarray, *, nostril_lps: np.nd
     hi2 = np.minimum(bb2[1] + m_vox, cavity.shape)
     sub2 = tuple(slice(int(a), int(b)) for a, b in zip(lo2, hi2))
     mask = cavity[sub2]
-    sdf = signed_distance_mm(mask, sp)
     offset = lo + lo2
     M = np.asarray(ijk_to_lps, dtype=float).copy()
     M[:3, 3] = frames.apply(ijk_to_lps, offset[::-1].astype(float)[None])[0]
-    timing["sdf_s"] = time.perf_counter() - t3
-
     volumes = {"cavity": float(mask.sum()) * vox_ml, "islands_dropped": islands_ml,
                "outside_air_in_crop": float(outside.sum()) * vox_ml}
-    result = Cavity(mask.astype(np.uint8), sdf, M, offset.astype(np.int64),
-                    shape.astype(np.int64), volumes, timing, info)
-    if landmarks_lps:
-        _regions(result, landmarks_lps, cfg)
+    result = Cavity(mask.astype(np.uint8), np.empty((0, 0, 0), np.float32), M,
+                    offset.astype(np.int64), shape.astype(np.int64), volumes, timing, info)
+    # the field is the longest step and scipy's transform releases the GIL: what needs
+    # only the mask (regions, the caller's surfaces) runs beside it
+    with ThreadPoolExecutor(max_workers=1) as ex:
+        sdf = ex.submit(signed_distance_mm, mask, sp)
+        if landmarks_lps:
+            _regions(result, landmarks_lps, cfg)
+        if beside_sdf is not None:
+            beside_sdf(result.mask, M)
+        result.sdf_mm = sdf.result()
+    timing["sdf_s"] = time.perf_counter() - t3
     timing["segment_total_s"] = time.perf_counter() - t0
     return result
 
@@ -339,8 +365,11 @@ def _extend_to_skin(cavity: np.ndarray, air: np.ndarray, pad: np.ndarray, outsid
     lo = np.maximum(bb[0] - m, 0)
     hi = np.minimum(bb[1] + m, cavity.shape)
     box = tuple(slice(int(a), int(b)) for a, b in zip(lo, hi))
-    closed_big = _close(~air[box] & ~pad[box], cfg.skin_closing_mm, sp)
-    near = ndimage.distance_transform_edt(~cavity[box], sampling=sp) <= cfg.skin_extension_mm
+    with ThreadPoolExecutor(max_workers=1) as ex:  # independent transforms, GIL released
+        near = ex.submit(lambda: ndimage.distance_transform_edt(~cavity[box], sampling=sp)
+                         <= cfg.skin_extension_mm)
+        closed_big = _close(~air[box] & ~pad[box], cfg.skin_closing_mm, sp)
+        near = near.result()
     ext = closed_big & outside[box] & near
     grown = cavity.copy()
     grown[box] |= ext

@@ -27,8 +27,9 @@ def run_segment(ct_path: str | Path, out_dir: str | Path, *, landmarks_path: str
 
     Work that does not depend on the previous step runs beside it on a second thread:
     hashing the inputs for the manifest while the CT is read (hashlib and file reads release
-    the GIL), importing the PLY writer's library while segmenting, and the wall points,
-    mesh and PLY files while cavity.npz is compressed. The outputs are the same bytes as
+    the GIL), importing the PLY writer's library while segmenting, the wall points and
+    mesh while the signed distance field is computed, and the PLY files while cavity.npz
+    is compressed. The outputs are the same bytes as
     one step after the other would write.
     """
     from ctendo_cli.io.slicer import read_labelled_points
@@ -51,10 +52,20 @@ def run_segment(ct_path: str | Path, out_dir: str | Path, *, landmarks_path: str
         ct = read_ct(ct_path, series_uid=series_uid, progress=prog)
         t_read = time.perf_counter() - t0
         writers = pool.submit(_import_ply_writers)
+        surf: dict[str, Any] = {}
+
+        def surfaces(mask: np.ndarray, ijk_to_lps: np.ndarray) -> None:
+            t = time.perf_counter()
+            surf["walls"] = wall_points(mask, ijk_to_lps, max_points=cfg.wall_max_points)
+            surf["verts"], surf["faces"] = cavity_mesh(mask, ijk_to_lps,
+                                                       max_voxels=cfg.mesh_max_voxels)
+            surf["time_s"] = time.perf_counter() - t
+
         with status("segmenting"):
             cav = segment_cavity(ct.hu, ct.ijk_to_lps,
                                  nostril_lps=landmarks.get("nostril"),
-                                 landmarks_lps=landmarks or None, config=cfg)
+                                 landmarks_lps=landmarks or None, config=cfg,
+                                 beside_sdf=surfaces)
         del ct.hu
         conn = cav.info.get("landmarks_in_cavity", {})
         for name in ("ostium", "target"):
@@ -69,7 +80,7 @@ def run_segment(ct_path: str | Path, out_dir: str | Path, *, landmarks_path: str
         t2 = time.perf_counter()
         with StagedOutputs() as st:
             tmp = {k: st.path(v) for k, v in targets.items()}
-            surfaces = pool.submit(_write_surfaces, ply, cav, cfg, tmp["walls"], tmp["mesh"])
+            plys = pool.submit(_write_surfaces, ply, surf, tmp["walls"], tmp["mesh"])
             write_npz(tmp["cavity"], CAVITY,
                       {"mask": cav.mask, "sdf_mm": cav.sdf_mm, "ijk_to_lps": cav.ijk_to_lps,
                        "crop_offset_kji": cav.crop_offset_kji,
@@ -82,18 +93,20 @@ def run_segment(ct_path: str | Path, out_dir: str | Path, *, landmarks_path: str
                             "threshold_hu": cfg.threshold_hu, "source": str(ct_path)},
                       manifest=m)
             m.outputs[targets["cavity"].name] = sha256_file(tmp["cavity"])
-            n_walls, n_verts, n_faces, t_surf = surfaces.result()
+            plys.result()
             for key in ("walls", "mesh"):
                 m.outputs[targets[key].name] = sha256_file(tmp[key])
             t_write = time.perf_counter() - t2
-            timing = {"read_s": t_read, **cav.timing_s, "surfaces_s": t_surf,
+            timing = {"read_s": t_read, **cav.timing_s, "surfaces_s": surf["time_s"],
                       "write_s": t_write, "total_s": time.perf_counter() - t0}
             m.wall_time_s = timing["total_s"]
             report: dict[str, Any] = {
                 "volumes_ml": cav.volumes_ml, "timing_s": timing, "frame": "ct-lps",
                 "units": "mm", "source": ct.info, "grid_shape_kji": list(cav.mask.shape),
-                "crop_offset_kji": cav.crop_offset_kji, "n_wall_points": n_walls,
-                "mesh": {"vertices": n_verts, "faces": n_faces},
+                "crop_offset_kji": cav.crop_offset_kji,
+                "n_wall_points": int(len(surf["walls"])),
+                "mesh": {"vertices": int(len(surf["verts"])),
+                         "faces": int(len(surf["faces"]))},
                 "min_sdf_mm": float(cav.sdf_mm.min()), "max_sdf_mm": float(cav.sdf_mm.max()),
                 **cav.info,
             }
@@ -111,19 +124,10 @@ def _import_ply_writers():
     return ply
 
 
-def _write_surfaces(ply, cav: Cavity, cfg, walls_path: Path, mesh_path: Path
-                    ) -> tuple[int, int, int, float]:
-    """Wall points and marching-cubes mesh of ``cav`` written to the two PLY paths.
-
-    Returns (wall points, mesh vertices, mesh faces, seconds spent computing the surfaces).
-    """
-    t = time.perf_counter()
-    walls = wall_points(cav.mask, cav.ijk_to_lps, max_points=cfg.wall_max_points)
-    verts, faces = cavity_mesh(cav.mask, cav.ijk_to_lps, max_voxels=cfg.mesh_max_voxels)
-    t_surf = time.perf_counter() - t
-    ply.write_point_cloud(walls_path, walls)
-    ply.write_mesh(mesh_path, verts, faces)
-    return int(len(walls)), int(len(verts)), int(len(faces)), t_surf
+def _write_surfaces(ply, surf: dict[str, Any], walls_path: Path, mesh_path: Path) -> None:
+    """walls.ply and cavity_mesh.ply from the surfaces computed beside the SDF."""
+    ply.write_point_cloud(walls_path, surf["walls"])
+    ply.write_mesh(mesh_path, surf["verts"], surf["faces"])
 
 
 def read_cavity_full_mask(cavity_npz) -> np.ndarray:

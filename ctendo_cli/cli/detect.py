@@ -146,9 +146,9 @@ def train_tip_cmd(
     pool = training.simulator_pool(ps, synthetic_seeds=ss)
     if not pool:
         raise CtendoError("no phantom could be built for the given seeds")
-    X, Y = training.make_training_set(pool, n_frames, seed)
+    X, Y, T = training.make_training_set(pool, n_frames, seed, with_tips=True)
     console.note(f"simulated {len(X)} frames over {len(pool)} phantoms")
-    model, rep = unet.train_unet(X, Y, epochs=epochs, seed=seed, threads=threads,
+    model, rep = unet.train_unet(X, Y, T, epochs=epochs, seed=seed, threads=threads,
                                  max_steps=max_steps, crop_px=crop_px, log=console.note)
     meta = {"n_frames": n_frames, "epochs": epochs, "seed": seed, "phantom_seeds": ps,
             "synthetic_seeds": ss, "crop_px": crop_px, "losses": rep.losses, "train_time_s": round(rep.time_s, 1),

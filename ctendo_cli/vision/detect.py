@@ -45,6 +45,8 @@ class DetectConfig(StrictModel):
     ridge_high: float = 6.0
     ridge_low: float = 3.0
     min_length_px: float = 40.0
+    straight_shaft_px: float = 100.0
+    straight_tol_px: float = 3.5
     width_tolerance: tuple[float, float] = (0.78, 1.8)
     min_contrast_snr: float = 4.0
     min_end_ratio: float = 0.35
@@ -366,7 +368,7 @@ def _candidates(mask: np.ndarray, scale: float, full_shape: tuple[int, int],
                 break
     for ib, br in enumerate(border_branches + unlinked):
         length = float(np.linalg.norm(np.diff(br, axis=0), axis=1).sum())
-        if length < config.min_length_px:
+        if length < config.min_length_px or not _straight_start(br, config):
             continue
         score = length * (0.8 if any(br is u for u in unlinked) else 1.0)
         if prior_uv is not None and np.all(np.isfinite(prior_uv)):
@@ -455,6 +457,22 @@ def find_scope_end(image: np.ndarray, branch: np.ndarray, config: DetectConfig, 
         d /= np.linalg.norm(d)
         pts.append(q)
     return np.array(pts)
+
+
+def _straight_start(branch: np.ndarray, config: DetectConfig) -> bool:
+    """The shape prior's rigid shaft: the first ``straight_shaft_px`` of the branch from the
+    border deviate at most ``straight_tol_px`` from their chord (a skull contour does not)."""
+    cum = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(branch, axis=0), axis=1))])
+    n = int(np.searchsorted(cum, min(config.straight_shaft_px, 0.6 * cum[-1])))
+    if n < 3:
+        return True
+    a, b = branch[0], branch[n]
+    d = b - a
+    L = float(np.linalg.norm(d))
+    if L < 1e-6:
+        return False
+    dev = np.abs((branch[:n + 1, 0] - a[0]) * d[1] - (branch[:n + 1, 1] - a[1]) * d[0]) / L
+    return float(dev.max()) <= config.straight_tol_px
 
 
 def _bilinear(img: np.ndarray, u: np.ndarray, v: np.ndarray) -> np.ndarray:
@@ -613,6 +631,9 @@ def refine_tip(image: np.ndarray, branch: np.ndarray, config: DetectConfig
 #: (benchmarks/eval_detect.py reports the residual along-axis bias).
 END_OFFSET = 0.43
 
+#: A refined tip farther than this from a segmenter's own tip estimate (px) is re-examined.
+HINT_GUARD_PX = 3.0
+
 # --------------------------------------------------------------------------- the detector
 SEGMENTERS: dict[str, Callable[[DetectConfig], Segmenter]] = {}
 
@@ -674,9 +695,29 @@ class TipDetector:
         if mask.ndim != 2 or mask.shape[0] == 0:
             raise CtendoError(f"segmenter {self.method!r} returned a mask of shape {mask.shape}")
         scale = img.shape[1] / mask.shape[1]
+        # A segmenter may also point at the tip (the learned net's heat map): it ranks the
+        # candidates and guards the sub-pixel step against walking onto a touching wall.
+        hint = getattr(self.segmenter, "last_tip_uv", None)
+        if hint is not None and not np.all(np.isfinite(hint)):
+            hint = None
         best: TipDetection | None = None
-        for cand in _candidates(mask, scale, img.shape, self.config, prior_uv):
-            uv, conf, width, axis, reason = refine_tip(img, self._scope_path(img, cand), self.config)
+        for cand in _candidates(mask, scale, img.shape, self.config,
+                                prior_uv if prior_uv is not None else hint):
+            path = self._scope_path(img, cand)
+            uv, conf, width, axis, reason = refine_tip(img, path, self.config)
+            if hint is not None and (reason or np.linalg.norm(uv - hint) > HINT_GUARD_PX):
+                dist = np.linalg.norm(path - hint, axis=1)
+                j = int(np.argmin(dist))
+                if dist[j] <= 2 * HINT_GUARD_PX and j >= 8:
+                    uv2, conf2, width2, axis2, reason2 = refine_tip(img, path[: j + 1], self.config)
+                    if not reason2 and np.linalg.norm(uv2 - hint) <= HINT_GUARD_PX:
+                        uv, conf, width, axis, reason = uv2, conf2, width2, axis2, reason2
+                    else:
+                        # Trust the heat map's tip, on the scope's path, with less confidence.
+                        uv, conf, reason = hint.copy(), 0.5, ""
+                        if not np.all(np.isfinite(axis)):
+                            axis = path[j] - path[max(j - 8, 0)]
+                            axis = axis / max(np.linalg.norm(axis), 1e-9)
             found = reason == "" and conf >= self.config.min_confidence
             det = TipDetection(found, uv, conf, 0.0, width, axis, reason)
             if found:

@@ -92,13 +92,14 @@ def simulated_frames(pool: list[tuple[str, xray.XraySimulator]], n: int, seed: i
 
 
 def make_training_set(pool, n: int, seed: int, *, input_px: int = 128, no_scope_fraction: float = 0.1,
-                      occlusion: bool = True) -> tuple[np.ndarray, np.ndarray]:
-    """(N, s, s) float32 network inputs (normalised, downsampled) and (N, s, s) uint8 masks."""
+                      occlusion: bool = True, with_tips: bool = False):
+    """(N, s, s) float32 network inputs (normalised, downsampled) and (N, s, s) uint8 masks;
+    with ``with_tips`` also (N, 2) tip positions in input pixels (NaN without a scope)."""
     import cv2
 
     from ctendo_cli.vision.detect import normalise_image
 
-    xs, ys = [], []
+    xs, ys, ts = [], [], []
     for f in simulated_frames(pool, n, seed, no_scope_fraction=no_scope_fraction, occlusion=occlusion):
         img = normalise_image(f.image)
         h, w = img.shape
@@ -107,27 +108,8 @@ def make_training_set(pool, n: int, seed: int, *, input_px: int = 128, no_scope_
         xs.append(cv2.resize(img, size, interpolation=cv2.INTER_AREA))
         m = cv2.resize(f.mask.astype(np.float32), size, interpolation=cv2.INTER_AREA)
         ys.append((m > 0.25).astype(np.uint8))
+        ts.append((f.tip_uv + 0.5) / s - 0.5)
+    if with_tips:
+        return np.stack(xs).astype(np.float32), np.stack(ys), np.stack(ts)
     return np.stack(xs).astype(np.float32), np.stack(ys)
 
-
-def train_tip_model(*, n_frames: int, epochs: int, seed: int, phantom_seeds: list[int],
-                    synthetic_seeds: list[int], input_px: int = 128, threads: int = 2,
-                    batch: int = 32, crop_px: int | None = 64, log=None):
-    """Simulate a training set and train the tip U-Net. Returns ``(model, report, meta)``."""
-    import time
-
-    from ctendo_cli.vision.unet import train_unet
-
-    t0 = time.perf_counter()
-    pool = simulator_pool(phantom_seeds, synthetic_seeds=synthetic_seeds)
-    X, Y = make_training_set(pool, n_frames, seed, input_px=input_px)
-    t_data = time.perf_counter() - t0
-    if log is not None:
-        log(f"simulated {len(X)} training frames over {len(pool)} phantoms in {t_data:.0f} s")
-    model, report = train_unet(X, Y, epochs=epochs, batch=batch, seed=seed, threads=threads,
-                               crop_px=crop_px, log=log)
-    meta = {"n_frames": n_frames, "epochs": epochs, "seed": seed, "phantom_seeds": phantom_seeds,
-            "synthetic_seeds": synthetic_seeds, "input_px": input_px, "crop_px": crop_px,
-            "losses": report.losses, "train_time_s": round(report.time_s, 1),
-            "data_time_s": round(t_data, 1), "params": report.params}
-    return model, report, meta

@@ -25,8 +25,9 @@ WEIGHTS_DIR = Path(__file__).resolve().parent / "weights"
 DEFAULT_WEIGHTS = WEIGHTS_DIR / "tip_unet.pt"
 
 
-def build_unet(channels: tuple[int, ...] = (8, 16, 32, 32)):
-    """A small U-Net: 1 input channel (the frame), 1 output (scope logit per pixel)."""
+def build_unet(channels: tuple[int, ...] = (8, 16, 32, 32), out_channels: int = 2):
+    """A small U-Net: 1 input channel (the frame); outputs per pixel the scope logit and (with
+    ``out_channels=2``) a tip heat-map logit."""
     import torch
     from torch import nn
 
@@ -41,11 +42,12 @@ def build_unet(channels: tuple[int, ...] = (8, 16, 32, 32)):
             super().__init__()
             c = list(channels)
             self.channels = tuple(c)
+            self.out_channels = int(out_channels)
             self.down = nn.ModuleList([block(1, c[0])] + [block(c[i - 1], c[i])
                                                           for i in range(1, len(c))])
             self.up = nn.ModuleList([block(c[i] + c[i - 1], c[i - 1])
                                      for i in range(len(c) - 1, 0, -1)])
-            self.head = nn.Conv2d(c[0], 1, 1)
+            self.head = nn.Conv2d(c[0], out_channels, 1)
 
         def forward(self, x):
             skips = []
@@ -72,6 +74,11 @@ class TrainReport:
     params: int
 
 
+def _dihedral_points_heat(heat: np.ndarray, k: int) -> np.ndarray:
+    """Heat maps are images: they take the same flip/transpose as the frames."""
+    return _dihedral(heat, k)
+
+
 def _dihedral(x: np.ndarray, k: int) -> np.ndarray:
     """One of the 8 flips/transposes of the last two axes."""
     if k & 4:
@@ -83,12 +90,15 @@ def _dihedral(x: np.ndarray, k: int) -> np.ndarray:
     return x
 
 
-def train_unet(images: np.ndarray, masks: np.ndarray, *, epochs: int = 6, batch: int = 32,
+def train_unet(images: np.ndarray, masks: np.ndarray, tips: np.ndarray | None = None, *,
+               epochs: int = 6, batch: int = 32,
                lr: float = 3e-3, seed: int = 0, threads: int = 2, channels=(8, 16, 32, 32),
                max_steps: int | None = None, crop_px: int | None = 64, log=None):
     """Train a :func:`build_unet` on (N, h, w) float32 images in [0, 1] and (N, h, w) masks.
 
-    Loss: binary cross-entropy (positive weight for the thin scope) plus soft Dice. Each batch
+    ``tips`` (N, 2) are the tip positions in input pixels (NaN: no scope); with them the second
+    output learns a Gaussian tip heat map (sigma 1 input px). Loss: binary cross-entropy
+    (positive weight for the thin scope) plus soft Dice, plus the heat map's weighted BCE. Each batch
     gets a random flip/transpose; with ``crop_px`` each sample is a random crop of that size
     (centred on a scope pixel two times in three), which a fully convolutional net allows and
     which makes a CPU step ~4x cheaper. Returns ``(model, TrainReport)``; deterministic for a seed
@@ -99,7 +109,7 @@ def train_unet(images: np.ndarray, masks: np.ndarray, *, epochs: int = 6, batch:
     torch.manual_seed(seed)
     torch.set_num_threads(max(int(threads), 1))
     rng = np.random.default_rng(seed)
-    model = build_unet(tuple(channels))
+    model = build_unet(tuple(channels), out_channels=2 if tips is not None else 1)
     opt = torch.optim.AdamW(model.parameters(), lr=lr, weight_decay=1e-4)
     n = len(images)
     steps_per_epoch = max(n // batch, 1)
@@ -112,22 +122,40 @@ def train_unet(images: np.ndarray, masks: np.ndarray, *, epochs: int = 6, batch:
     h, w = images.shape[1:]
     on = [np.flatnonzero(m.ravel()) for m in masks]
 
-    def crops(sel: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        if crop_px is None or crop_px >= min(h, w):
-            return images[sel], masks[sel]
-        c = int(crop_px)
-        xs = np.empty((len(sel), c, c), dtype=np.float32)
-        ys = np.empty((len(sel), c, c), dtype=masks.dtype)
+    def crops(sel: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        c = int(crop_px) if crop_px is not None and crop_px < min(h, w) else None
+        cc = c if c is not None else h
+        xs = np.empty((len(sel), cc, cc if c is not None else w), dtype=np.float32)
+        ys = np.empty(xs.shape, dtype=masks.dtype)
+        tp = np.full((len(sel), 2), np.nan)
         for r, i in enumerate(sel):
-            if len(on[i]) and rng.random() < 2 / 3:
-                v, u = divmod(int(on[i][rng.integers(len(on[i]))]), w)
+            if c is None:
+                v0 = u0 = 0
+            else:
+                pick = rng.random()
+                tip_ok = tips is not None and np.all(np.isfinite(tips[i]))
+                if tip_ok and pick < 0.4:
+                    u, v = tips[i]
+                elif len(on[i]) and pick < 0.75:
+                    v, u = divmod(int(on[i][rng.integers(len(on[i]))]), w)
+                else:
+                    u, v = rng.uniform(0, w), rng.uniform(0, h)
                 v0 = int(np.clip(v - c // 2 + rng.integers(-c // 4, c // 4 + 1), 0, h - c))
                 u0 = int(np.clip(u - c // 2 + rng.integers(-c // 4, c // 4 + 1), 0, w - c))
-            else:
-                v0, u0 = int(rng.integers(h - c + 1)), int(rng.integers(w - c + 1))
-            xs[r] = images[i, v0:v0 + c, u0:u0 + c]
-            ys[r] = masks[i, v0:v0 + c, u0:u0 + c]
-        return xs, ys
+            xs[r] = images[i, v0:v0 + xs.shape[1], u0:u0 + xs.shape[2]]
+            ys[r] = masks[i, v0:v0 + xs.shape[1], u0:u0 + xs.shape[2]]
+            if tips is not None:
+                tp[r] = tips[i] - [u0, v0]
+        return xs, ys, tp
+
+    def heat(tp: np.ndarray, k: int, shape: tuple[int, int]) -> np.ndarray:
+        hh, ww = shape
+        yy, xx = np.mgrid[0:hh, 0:ww].astype(np.float32)
+        out = np.zeros((len(tp), hh, ww), dtype=np.float32)
+        for r, (u, v) in enumerate(tp):
+            if np.isfinite(u):
+                out[r] = np.exp(-((xx - u) ** 2 + (yy - v) ** 2) / 2.0)
+        return _dihedral_points_heat(out, k)
 
     step = 0
     model.train()
@@ -139,12 +167,17 @@ def train_unet(images: np.ndarray, masks: np.ndarray, *, epochs: int = 6, batch:
                 break
             sel = perm[b * batch:(b + 1) * batch]
             k = int(rng.integers(8))
-            xs, ys = crops(sel)
+            xs, ys, tp = crops(sel)
             xb = torch.from_numpy(np.ascontiguousarray(_dihedral(xs, k)))[:, None]
             yb = torch.from_numpy(np.ascontiguousarray(_dihedral(ys, k)).astype(np.float32))[:, None]
-            logits = model(xb)
+            out = model(xb)
+            logits = out[:, :1]
             bce = torch.nn.functional.binary_cross_entropy_with_logits(logits, yb,
                                                                        pos_weight=pos_weight)
+            if tips is not None:
+                hb = torch.from_numpy(np.ascontiguousarray(heat(tp, k, xs.shape[1:])))[:, None]
+                bce = bce + torch.nn.functional.binary_cross_entropy_with_logits(
+                    out[:, 1:2], hb, pos_weight=torch.tensor(30.0))
             p = torch.sigmoid(logits)
             inter = (p * yb).sum(dim=(1, 2, 3))
             denom = p.sum(dim=(1, 2, 3)) + yb.sum(dim=(1, 2, 3))
@@ -178,6 +211,7 @@ def save_weights(model, path: str | Path, *, input_px: int, meta: dict | None = 
 
     with atomic_path(path) as tmp:
         torch.save({"format": "ctendo.tip_unet/1", "channels": list(model.channels),
+                    "out_channels": int(getattr(model, "out_channels", 1)),
                     "input_px": int(input_px), "meta": meta or {},
                     "state_dict": model.state_dict()}, tmp)
     return path
@@ -192,6 +226,8 @@ class LearnedSegmenter:
         self.model = model
         self.input_px = int(input_px)
         self.threshold = float(threshold)
+        self.heat_threshold = 0.3
+        self.last_tip_uv: np.ndarray | None = None  # the heat map's tip, full-res px
 
     @classmethod
     def load(cls, path: str | Path | None = None, *, threshold: float = 0.5) -> "LearnedSegmenter":
@@ -205,7 +241,7 @@ class LearnedSegmenter:
             ck = torch.load(p, map_location="cpu", weights_only=True)
             if ck.get("format") != "ctendo.tip_unet/1":
                 raise ValueError("not a ctendo tip U-Net file")
-            model = build_unet(tuple(ck["channels"]))
+            model = build_unet(tuple(ck["channels"]), out_channels=int(ck.get("out_channels", 1)))
             model.load_state_dict(ck["state_dict"])
         except Exception as exc:  # torch raises many kinds for a bad file
             raise CtendoError(f"cannot load tip U-Net weights ({exc})", p) from None
@@ -213,7 +249,7 @@ class LearnedSegmenter:
         return cls(model, ck["input_px"], threshold=threshold)
 
     def probabilities(self, image: np.ndarray) -> np.ndarray:
-        """Scope probability (h, w) at the network's input size."""
+        """Scope probability (h, w) at the network's input size (also sets ``last_tip_uv``)."""
         import cv2
         import torch
 
@@ -221,8 +257,20 @@ class LearnedSegmenter:
         s = max(w, h) / self.input_px
         small = cv2.resize(image, (int(round(w / s)), int(round(h / s))), interpolation=cv2.INTER_AREA)
         with torch.inference_mode():
-            logit = self.model(torch.from_numpy(np.ascontiguousarray(small, dtype=np.float32))[None, None])
-        return torch.sigmoid(logit)[0, 0].numpy()
+            out = self.model(torch.from_numpy(np.ascontiguousarray(small, dtype=np.float32))[None, None])
+        prob = torch.sigmoid(out[0, 0]).numpy()
+        self.last_tip_uv = None
+        if out.shape[1] > 1:
+            hm = torch.sigmoid(out[0, 1]).numpy()
+            v, u = np.unravel_index(int(np.argmax(hm)), hm.shape)
+            if hm[v, u] >= self.heat_threshold:
+                v0, v1 = max(v - 2, 0), min(v + 3, hm.shape[0])
+                u0, u1 = max(u - 2, 0), min(u + 3, hm.shape[1])
+                win = hm[v0:v1, u0:u1]
+                yy, xx = np.mgrid[v0:v1, u0:u1]
+                cu, cv = float((win * xx).sum() / win.sum()), float((win * yy).sum() / win.sum())
+                self.last_tip_uv = np.array([(cu + 0.5) * s - 0.5, (cv + 0.5) * s - 0.5])
+        return prob
 
     def segment(self, image: np.ndarray) -> np.ndarray:
         return self.probabilities(image) > self.threshold

@@ -10,9 +10,13 @@ from ctendo_cli.vision import training, unet
 
 
 def test_training_loop_reduces_the_loss(sim, tmp_path):
-    X, Y = training.make_training_set([("t", sim)], 16, seed=1, no_scope_fraction=0.0)
-    assert X.shape == (16, 128, 128) and Y.any()
-    model, rep = unet.train_unet(X, Y, epochs=4, batch=8, seed=0, threads=1, crop_px=32,
+    X, Y, T = training.make_training_set([("t", sim)], 16, seed=1, no_scope_fraction=0.0,
+                                         with_tips=True)
+    assert X.shape == (16, 128, 128) and Y.any() and T.shape == (16, 2)
+    # Tips in input pixels: the tip pixel lies on the downsampled mask.
+    v, u = np.round(T[0][::-1]).astype(int)
+    assert Y[0, v - 1:v + 2, u - 1:u + 2].any()
+    model, rep = unet.train_unet(X, Y, T, epochs=4, batch=8, seed=0, threads=1, crop_px=32,
                                  channels=(4, 8, 8, 8))
     assert len(rep.losses) == 4 and rep.losses[-1] < rep.losses[0]
     p = unet.save_weights(model, tmp_path / "w.pt", input_px=128)
@@ -26,6 +30,7 @@ def test_shipped_weights_are_small_and_load():
     assert unet.DEFAULT_WEIGHTS.stat().st_size <= 5 * 1024 * 1024
     seg = unet.LearnedSegmenter.load()
     assert seg.input_px == 128
+    assert seg.model.out_channels in (1, 2)  # scope mask (+ tip heat map)
 
 
 def test_bad_weights_file(tmp_path):

@@ -74,7 +74,8 @@ class SupervisorConfig(StrictModel):
     creep_scale: float = Field(0.15, ge=0.0, le=1.0)  # while holding: creep at this speed ...
     creep_s: float = Field(0.5, ge=0.0)               # ... for this long ...
     creep_period_s: float = Field(2.0, gt=0.0)        # ... in every period of this
-    max_consecutive_outliers: int = Field(8, ge=1)    # then re-acquire (accept and re-seed)
+    max_consecutive_outliers: int = Field(8, ge=1)    # then re-acquire (accept and re-seed) ...
+    reacquire_motion_mm: float = Field(1.0, ge=0.0)   # ... if the scope moved this much meanwhile
     max_solver_failures: int = Field(50, ge=1)        # consecutive failed solves: stop
     stuck_tol_rad: float = Field(0.0005, gt=0.0)      # commanded motion that must show in the encoders
     stuck_window_s: float = Field(0.5, gt=0.0)

@@ -24,15 +24,33 @@ class TipPerception:
         Detector method passed to ``detect_tip``.
     detect
         The detector (default ``ctendo_cli.vision.detect.detect_tip``); injectable for tests.
+    roi_px, roi_trigger_px
+        When the whole-frame detection is missing or farther than ``roi_trigger_px`` from
+        the predicted tip, detect again in a ``roi_px`` square around the prediction (0: off)
+        and keep the answer nearer the prediction.
     """
 
-    def __init__(self, image_map, *, method: str = "classic", detect=None):
+    def __init__(self, image_map, *, method: str = "classic", detect=None, roi_px: int = 128,
+                 roi_trigger_px: float = 12.0):
         if detect is None:
             from ctendo_cli.vision.detect import detect_tip as detect
         self.image_map = image_map
         self.method = method
         self._detect = detect
         self.detect_times_s: list[float] = []
+        self.roi_px = int(roi_px)
+        self.roi_trigger_px = float(roi_trigger_px)
+        self.roi_used = 0
+
+    def _roi(self, image: np.ndarray, center_uv: np.ndarray):
+        """((u0, v0), crop) of a ``roi_px`` square window around ``center_uv`` inside the image."""
+        h, w = image.shape[:2]
+        n = self.roi_px
+        if n > min(h, w):
+            return None
+        u0 = int(np.clip(round(center_uv[0] - n / 2), 0, w - n))
+        v0 = int(np.clip(round(center_uv[1] - n / 2), 0, h - n))
+        return (u0, v0), np.ascontiguousarray(image[v0:v0 + n, u0:u0 + n])
 
     def measure(self, frame: ImageFrame, *, prior_plane_xy: np.ndarray | None = None) -> Measurement:
         """Measurement of one frame; ``prior_plane_xy`` (2,) is where the tip is expected."""
@@ -41,6 +59,23 @@ class TipPerception:
             prior_uv = np.asarray(self.image_map.to_image(np.atleast_2d(prior_plane_xy)))[0]
         det = self._detect(frame.image, method=self.method, prior_uv=prior_uv)
         dt = float(getattr(det, "time_s", 0.0))
+        if prior_uv is not None and self.roi_px > 0 and np.all(np.isfinite(prior_uv)) and (
+                not det.found or np.linalg.norm(np.asarray(det.uv) - prior_uv) > self.roi_trigger_px):
+            # Fallback: the whole frame gave no tip near the prediction (another structure
+            # won, e.g. a bone edge): look again in a window around the prediction. The
+            # supervisor still gates the answer.
+            roi = self._roi(frame.image, prior_uv)
+            if roi is not None:
+                (u0, v0), crop = roi
+                d2 = self._detect(crop, method=self.method, prior_uv=prior_uv - [u0, v0])
+                dt += float(getattr(d2, "time_s", 0.0))
+                if d2.found and np.all(np.isfinite(d2.uv)):
+                    uv2 = np.asarray(d2.uv, dtype=float) + [u0, v0]
+                    if not det.found or np.linalg.norm(uv2 - prior_uv) < np.linalg.norm(
+                            np.asarray(det.uv) - prior_uv):
+                        d2.uv = uv2
+                        det = d2
+                        self.roi_used += 1
         self.detect_times_s.append(dt)
         digest = image_digest(frame.image)
         if not det.found or not np.all(np.isfinite(det.uv)):

@@ -243,7 +243,9 @@ def summarise_run(prep: PreparedRun, result: LoopResult, *, base_from_phantom_tr
                       "localisation_rmse_phantom_mm": float(np.sqrt(np.mean(loc ** 2))) if loc.size else None,
                       "detect_time": (_stats(np.asarray(prep.perception.detect_times_s))
                                       if prep.perception is not None else None),
-                      "render_time": _stats(np.asarray(render_times_s or []))},
+                      "render_time": _stats(np.asarray(render_times_s or [])),
+                      "roi_fallbacks": (prep.perception.roi_used
+                                        if prep.perception is not None else 0)},
         "stuck_joints": np.flatnonzero(sup.stuck).tolist(),
         "tick_time": _stats(a["tick_time_s"]),
         "solve_time": _stats(a["solve_time_s"]),

@@ -11,8 +11,10 @@ the image at ``t_a`` plus the model's motion since ``t_a``.
 Gating. A new offset that differs from the current one by more than ``gate_mm``, or is
 larger than ``max_bias_mm`` (more than any plausible model + registration error), is an
 outlier and is dropped. After ``max_consecutive_outliers`` drops in a row the supervisor
-re-acquires: if the last three rejected offsets agree within half the gate (and are
-plausible), their median becomes the offset (the world changed, e.g. the scope slipped);
+re-acquires: if the last three rejected offsets agree within half the gate, are plausible,
+and were taken while the model tip moved at least ``reacquire_motion_mm`` (a false structure
+in the image only looks consistent while the scope stands still), their median becomes the
+offset (the world changed, e.g. the scope slipped);
 otherwise it keeps predicting. The first offset is accepted only when two frames agree
 within the gate and both lie within ``init_gate_mm`` of the model alone: at the start the
 scope is straight and outside the nose, where the model is only off by the registration,
@@ -223,12 +225,17 @@ class Supervisor:
         if np.linalg.norm(b_new - self.bias_base) > gate or np.linalg.norm(b_new) > self.cfg.max_bias_mm:
             self.counts["outliers"] += 1
             self.consecutive_outliers += 1
-            self._rejected.append(b_new)
+            self._rejected.append((b_new, p_model))
             self._rejected = self._rejected[-3:]
             if self.consecutive_outliers >= self.cfg.max_consecutive_outliers and len(self._rejected) == 3:
-                r = np.array(self._rejected)
+                r = np.array([b for b, _ in self._rejected])
+                pm = np.array([p for _, p in self._rejected])
                 med = np.median(r, axis=0)
+                # A false structure in the image (bone edge) gives a consistent offset only
+                # while the scope stands still: require the scope to have moved meanwhile.
+                moved = float(np.max(np.linalg.norm(pm - pm[0], axis=1)))
                 if (np.max(np.linalg.norm(r - med, axis=1)) < 0.5 * gate
+                        and moved >= self.cfg.reacquire_motion_mm
                         and np.linalg.norm(med) <= self.cfg.max_bias_mm):
                     self.bias_base = np.median(r, axis=0)
                     self.counts["reacquired"] += 1

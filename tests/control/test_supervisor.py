@@ -66,9 +66,17 @@ def test_gate_rejects_outliers_and_reacquires_a_consistent_jump():
     assert ev == Status.GATED_OUTLIER and np.allclose(sup.bias_base, b0)
     ev, _ = sup.on_measurement(meas(0.35, true_plane_xy(q) + [0.5, 0.0]), 0.35)  # small: fused
     assert ev is None
-    # the scope really moved 4 mm (a slip): after 4 consistent rejections it re-acquires
-    for k in range(4):
+    # a false structure at a fixed place while the scope stands still: consistent, but
+    # never re-acquired (the scope did not move)
+    for k in range(6):
         ev, _ = sup.on_measurement(meas(0.4 + 0.05 * k, true_plane_xy(q) + [4.0, 0.0]), 0.4 + 0.05 * k)
+    assert ev == Status.GATED_OUTLIER and sup.counts["reacquired"] == 0
+    # the scope really slipped 4 mm and keeps moving: the offsets agree, so it re-acquires
+    for k in range(4):
+        t = 0.8 + 0.05 * k
+        q = np.array([0.05 * (k + 1), 0.0])
+        sup.record_joints(t, q)
+        ev, _ = sup.on_measurement(meas(t, true_plane_xy(q) + [4.0, 0.0]), t)
     assert ev is None and sup.counts["reacquired"] == 1
     p = frames.apply(frames.invert(BFP), sup.tip_estimate(q)[None])[0]
     assert np.allclose(p[:2], true_plane_xy(q) + [4.0, 0.0], atol=1e-9)

@@ -68,8 +68,11 @@ XRAY_FRAMES = Schema("ctendo.xray_frames", 1, "npz", ("images", "tip_uv", "has_s
                                                       "centerlines_base"))
 TIPS = Schema("ctendo.tips", 1, "json", ("frames", "method", "summary"))
 RUN = Schema("ctendo.run", 1, "npz", ("t_s", "q", "q_dot", "tip_true_base", "tip_measured_base",
-                                      "target_base", "min_clearance_mm", "solve_time_s", "status"))
-RUN_SUMMARY = Schema("ctendo.run_summary", 1, "json", ("success",))
+                                      "target_base", "min_clearance_mm", "solve_time_s", "status",
+                                      "waypoint_index", "image_time_s", "path_base",
+                                      "base_from_phantom_true"))
+RUN_SUMMARY = Schema("ctendo.run_summary", 1, "json", ("success", "time_to_target_s", "faults",
+                                                       "status_names"))
 METRICS = Schema("ctendo.metrics", 1, "json", ("trials", "summary"))
 
 SCHEMAS: dict[str, Schema] = {

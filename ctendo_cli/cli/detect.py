@@ -135,6 +135,8 @@ def train_tip_cmd(
     max_steps: Annotated[Optional[int], typer.Option("--max-steps", min=1,
                                                      help="Stop after this many steps.")] = None,
     crop_px: Annotated[int, typer.Option("--crop-px", min=16, help="Training crop size.")] = 48,
+    heatmap: Annotated[bool, typer.Option("--heatmap/--no-heatmap",
+                                          help="Also learn a tip heat map (second output).")] = False,
 ) -> None:
     require_suffix(out, (".pt",), "--out")
     from ctendo_cli.vision import training, unet
@@ -148,10 +150,10 @@ def train_tip_cmd(
         raise CtendoError("no phantom could be built for the given seeds")
     X, Y, T = training.make_training_set(pool, n_frames, seed, with_tips=True)
     console.note(f"simulated {len(X)} frames over {len(pool)} phantoms")
-    model, rep = unet.train_unet(X, Y, T, epochs=epochs, seed=seed, threads=threads,
+    model, rep = unet.train_unet(X, Y, T if heatmap else None, epochs=epochs, seed=seed, threads=threads,
                                  max_steps=max_steps, crop_px=crop_px, log=console.note)
     meta = {"n_frames": n_frames, "epochs": epochs, "seed": seed, "phantom_seeds": ps,
-            "synthetic_seeds": ss, "crop_px": crop_px, "losses": rep.losses, "train_time_s": round(rep.time_s, 1),
+            "synthetic_seeds": ss, "crop_px": crop_px, "heatmap": heatmap, "losses": rep.losses, "train_time_s": round(rep.time_s, 1),
             "params": rep.params}
     unet.save_weights(model, out, input_px=128, meta=meta)
     console.note(f"trained {rep.params} parameters in {rep.time_s:.0f} s; loss {rep.losses[0]:.3f} -> "

@@ -368,7 +368,7 @@ def _candidates(mask: np.ndarray, scale: float, full_shape: tuple[int, int],
                 break
     for ib, br in enumerate(border_branches + unlinked):
         length = float(np.linalg.norm(np.diff(br, axis=0), axis=1).sum())
-        if length < config.min_length_px or not _straight_start(br, config):
+        if length < config.min_length_px or not _straight_start(br, config, scale):
             continue
         score = length * (0.8 if any(br is u for u in unlinked) else 1.0)
         if prior_uv is not None and np.all(np.isfinite(prior_uv)):
@@ -386,6 +386,35 @@ def _side_samples(sm: np.ndarray, pts: np.ndarray, nrm: np.ndarray, off: float
     a = _bilinear(sm, pts[:, 0] + off * nrm[:, 0], pts[:, 1] + off * nrm[:, 1])
     b = _bilinear(sm, pts[:, 0] - off * nrm[:, 0], pts[:, 1] - off * nrm[:, 1])
     return c, 0.5 * (a + b)
+
+
+def _resample_polyline(pts: np.ndarray, step: float) -> np.ndarray:
+    """The polyline (M, 2) resampled every ``step`` px of arc length."""
+    seg = np.linalg.norm(np.diff(pts, axis=0), axis=1)
+    cum = np.concatenate([[0.0], np.cumsum(seg)])
+    if cum[-1] < 2 * step:
+        return pts
+    t = np.arange(0.0, cum[-1] + 1e-9, step)
+    return np.column_stack([np.interp(t, cum, pts[:, 0]), np.interp(t, cum, pts[:, 1])])
+
+
+def _recentre(sm: np.ndarray, pts: np.ndarray, r_px: float) -> np.ndarray:
+    """Move each point of a path (M, 2) across the path to the darkest sample within one
+    radius (a coarse mask's skeleton can sit on the tube's edge), then smooth along it."""
+    import cv2
+
+    k = max(int(round(r_px)), 2)
+    tang = np.gradient(pts, axis=0)
+    tang = cv2.blur(tang[:, None, :].astype(np.float32), (1, 4 * k + 1))[:, 0, :].astype(float)
+    tang /= np.maximum(np.linalg.norm(tang, axis=1, keepdims=True), 1e-9)
+    nrm = np.column_stack([-tang[:, 1], tang[:, 0]])
+    offs = np.arange(-np.ceil(r_px + 1), np.ceil(r_px + 1) + 0.1, 1.0)
+    uu = pts[:, 0:1] + offs[None, :] * nrm[:, 0:1]
+    vv = pts[:, 1:2] + offs[None, :] * nrm[:, 1:2]
+    vals = _bilinear(sm, uu, vv)
+    shift = offs[np.argmin(vals, axis=1)]
+    shift = cv2.blur(shift[:, None].astype(np.float32), (1, 2 * k + 1))[:, 0].astype(float)
+    return pts + shift[:, None] * nrm
 
 
 def find_scope_end(image: np.ndarray, branch: np.ndarray, config: DetectConfig, *,
@@ -407,6 +436,7 @@ def find_scope_end(image: np.ndarray, branch: np.ndarray, config: DetectConfig, 
     sm = cv2.GaussianBlur(image, (0, 0), 1.5)
     h, w = image.shape
     k = max(int(round(r_px)), 2)
+    branch = _recentre(sm, _resample_polyline(branch, 1.0), r_px)
     tang = np.gradient(branch, axis=0)
     tang = cv2.blur(tang[:, None, :].astype(np.float32), (1, 2 * k + 1))[:, 0, :].astype(float)
     tang /= np.maximum(np.linalg.norm(tang, axis=1, keepdims=True), 1e-9)
@@ -459,9 +489,10 @@ def find_scope_end(image: np.ndarray, branch: np.ndarray, config: DetectConfig, 
     return np.array(pts)
 
 
-def _straight_start(branch: np.ndarray, config: DetectConfig) -> bool:
+def _straight_start(branch: np.ndarray, config: DetectConfig, scale: float = 1.0) -> bool:
     """The shape prior's rigid shaft: the first ``straight_shaft_px`` of the branch from the
-    border deviate at most ``straight_tol_px`` from their chord (a skull contour does not)."""
+    border deviate at most ``straight_tol_px`` from their chord (a skull contour does not);
+    the tolerance grows with the mask's pixel (``scale`` full-res px), whose skeleton is jagged."""
     cum = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(branch, axis=0), axis=1))])
     n = int(np.searchsorted(cum, min(config.straight_shaft_px, 0.6 * cum[-1])))
     if n < 3:
@@ -472,7 +503,7 @@ def _straight_start(branch: np.ndarray, config: DetectConfig) -> bool:
     if L < 1e-6:
         return False
     dev = np.abs((branch[:n + 1, 0] - a[0]) * d[1] - (branch[:n + 1, 1] - a[1]) * d[0]) / L
-    return float(dev.max()) <= config.straight_tol_px
+    return float(dev.max()) <= max(config.straight_tol_px, 1.6 * scale)
 
 
 def _bilinear(img: np.ndarray, u: np.ndarray, v: np.ndarray) -> np.ndarray:

@@ -449,14 +449,17 @@ def find_scope_end(image: np.ndarray, branch: np.ndarray, config: DetectConfig, 
     win = 6 * k
     first = int(np.argmax(inside))
     end = len(branch)
-    run = 0
-    for i in range(first + win, len(branch)):
-        level = float(np.median(c[i - win:i]))
-        bad = c[i] > level + 0.5 * (bg[i] - level) or bg[i] - c[i] < 0.25 * (bg[i] - level)
-        run = run + 1 if bad else 0
-        if run >= 2 * k:
-            end = i - run + 1
-            break
+    if len(branch) > first + win:
+        # Running shaft level: median of the previous ``win`` centre values, at every index.
+        levels = np.median(np.lib.stride_tricks.sliding_window_view(c[first:len(c) - 1], win), axis=1)
+        ii = np.arange(first + win, len(branch))
+        bad = (c[ii] > levels + 0.5 * (bg[ii] - levels)) | (bg[ii] - c[ii] < 0.25 * (bg[ii] - levels))
+        run = 0
+        for j, b_ in enumerate(bad):
+            run = run + 1 if b_ else 0
+            if run >= 2 * k:
+                end = int(ii[j]) - run + 1
+                break
     out = branch[:max(end, 8)]
     if end < len(branch) or len(out) < win:
         return out

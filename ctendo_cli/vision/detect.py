@@ -247,7 +247,8 @@ class _Candidate:
     alternates: list = field(default_factory=list)  # paths to other skeleton ends
 
 
-def _skeleton_branch(comp: np.ndarray, entry_cost: np.ndarray | None, n_paths: int = 1):
+def _skeleton_branch(comp: np.ndarray, entry_cost: np.ndarray | None, n_paths: int = 1,
+                     dark: np.ndarray | None = None):
     """Main branch (M, 2) (u, v), entry -> tip, of one component's skeleton (component pixels).
 
     Entry: the skeleton pixel of least ``entry_cost`` (per pixel of the crop: the distance to the
@@ -293,7 +294,13 @@ def _skeleton_branch(comp: np.ndarray, entry_cost: np.ndarray | None, n_paths: i
     tip = int(cand[np.argmin(deg[cand])])
     # The paper's rule gives the main end; the next farthest ends are kept as alternatives
     # (a bone wall merged with the scope can be the geodesically longest path).
-    others = [int(e) for e in pool[np.argsort(-dist[pool])] if e != tip][: max(n_paths - 1, 0)]
+    rest = np.array([int(e) for e in pool if e != tip], dtype=int)
+    if dark is not None and len(rest):
+        # Alternatives: the darkest ends (the scope's core is the darkest thing), then the farthest.
+        order = np.lexsort((-dist[rest], dark[vs[rest], us[rest]]))
+    else:
+        order = np.argsort(-dist[rest]) if len(rest) else np.array([], dtype=int)
+    others = [int(e) for e in rest[order]][: max(n_paths - 1, 0)]
     paths = []
     for end in [tip] + others:
         path = [end]
@@ -308,8 +315,8 @@ def _skeleton_branch(comp: np.ndarray, entry_cost: np.ndarray | None, n_paths: i
 
 
 def _candidates(mask: np.ndarray, scale: float, full_shape: tuple[int, int],
-                config: DetectConfig, prior_uv: np.ndarray | None, max_n: int = 3
-                ) -> list[_Candidate]:
+                config: DetectConfig, prior_uv: np.ndarray | None, max_n: int = 3,
+                image: np.ndarray | None = None) -> list[_Candidate]:
     """Components of ``mask`` ranked by the shape prior, each with its main branch (full res).
 
     A component that does not reach the border is joined to a border-reaching one when it
@@ -321,6 +328,10 @@ def _candidates(mask: np.ndarray, scale: float, full_shape: tuple[int, int],
     m = mask.astype(np.uint8)
     n, labels, stats, _ = cv2.connectedComponentsWithStats(m, connectivity=8)
     h, w = m.shape
+    small = None
+    if image is not None:
+        small = cv2.resize(image, (w, h), interpolation=cv2.INTER_AREA) if image.shape != (h, w) else image
+        small = cv2.GaussianBlur(small, (0, 0), 1.0)
     pieces = []
     order = np.argsort(-stats[1:, cv2.CC_STAT_AREA]) + 1 if n > 1 else []
     for lab in order[:8]:
@@ -338,7 +349,8 @@ def _candidates(mask: np.ndarray, scale: float, full_shape: tuple[int, int],
     for lab, (x0, y0), crop, xx, yy, touches, bdist in pieces:
         if not touches:
             continue
-        paths = _skeleton_branch(crop, bdist, n_paths=6)
+        dark = None if small is None else small[y0:y0 + crop.shape[0], x0:x0 + crop.shape[1]]
+        paths = _skeleton_branch(crop, bdist, n_paths=6, dark=dark)
         if paths is None:
             continue
         paths = [(pth + [x0, y0] + 0.5) * scale - 0.5 for pth in paths]
@@ -736,7 +748,7 @@ class TipDetector:
             hint = None
         best: TipDetection | None = None
         for cand in _candidates(mask, scale, img.shape, self.config,
-                                prior_uv if prior_uv is not None else hint):
+                                prior_uv if prior_uv is not None else hint, image=img):
             path = self._scope_path(img, cand)
             uv, conf, width, axis, reason = refine_tip(img, path, self.config)
             if hint is not None and (reason or np.linalg.norm(uv - hint) > HINT_GUARD_PX):

@@ -100,7 +100,8 @@ def train_unet(images: np.ndarray, masks: np.ndarray, tips: np.ndarray | None = 
     output learns a Gaussian tip heat map (sigma 1 input px). Loss: binary cross-entropy
     (positive weight for the thin scope) plus soft Dice, plus the heat map's weighted BCE. Each batch
     gets a random flip/transpose; with ``crop_px`` each sample is a random crop of that size
-    (centred on a scope pixel two times in three), which a fully convolutional net allows and
+    (centred on a scope pixel two times in three; with ``tips``: on the tip 40 %, a scope pixel
+    35 %), which a fully convolutional net allows and
     which makes a CPU step ~4x cheaper. Returns ``(model, TrainReport)``; deterministic for a seed
     on one machine.
     """
@@ -131,10 +132,17 @@ def train_unet(images: np.ndarray, masks: np.ndarray, tips: np.ndarray | None = 
         for r, i in enumerate(sel):
             if c is None:
                 v0 = u0 = 0
+            elif tips is None:
+                # Mask only: a scope pixel two times in three, else anywhere.
+                if len(on[i]) and rng.random() < 2 / 3:
+                    v, u = divmod(int(on[i][rng.integers(len(on[i]))]), w)
+                    v0 = int(np.clip(v - c // 2 + rng.integers(-c // 4, c // 4 + 1), 0, h - c))
+                    u0 = int(np.clip(u - c // 2 + rng.integers(-c // 4, c // 4 + 1), 0, w - c))
+                else:
+                    v0, u0 = int(rng.integers(h - c + 1)), int(rng.integers(w - c + 1))
             else:
                 pick = rng.random()
-                tip_ok = tips is not None and np.all(np.isfinite(tips[i]))
-                if tip_ok and pick < 0.4:
+                if np.all(np.isfinite(tips[i])) and pick < 0.4:
                     u, v = tips[i]
                 elif len(on[i]) and pick < 0.75:
                     v, u = divmod(int(on[i][rng.integers(len(on[i]))]), w)

@@ -80,6 +80,14 @@ def first_solution_times(sdf, lm, cfg, required, planner, seeds):
     return out
 
 
+def configured(**overrides):
+    """The plan config as `ctendo plan` resolves it (configs/plan.toml), with overrides."""
+    from ctendo_cli.config import load_section
+    from ctendo_cli.planning.planner import PlanConfig
+
+    return load_section("plan", PlanConfig, overrides)
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--phantom-seeds", type=int, default=10)
@@ -125,11 +133,11 @@ def main() -> int:
         t0 = time.perf_counter()
         sdf, lm = phantom_cavity(ps, args.spacing)
         ref = reference_path(sdf, lm, required_mm=required, spacing_mm=0.1,
-                             ostium_tolerance_mm=PlanConfig().ostium_tolerance_mm)
+                             ostium_tolerance_mm=configured().ostium_tolerance_mm)
         print(f"phantom {ps}: optimum {ref.length_mm:.2f} mm (grid {ref.grid_length_mm:.2f}), "
               f"prepared in {time.perf_counter() - t0:.1f} s", flush=True)
         for planner in planners:
-            cfg = PlanConfig(planner=planner, time_budget_s=args.budget)
+            cfg = configured(planner=planner, time_budget_s=args.budget)
             st = stats[planner]
             for (t_first, l_first) in first_solution_times(sdf, lm, cfg, required, planner, seeds):
                 st["first_s"].append(t_first)
@@ -164,7 +172,7 @@ def report(stats: dict, budget: float) -> None:
     from ctendo_cli.planning.planner import PlanConfig
 
     planners = list(stats)
-    default = PlanConfig().planner
+    default = configured().planner
     print()
     print(f"{'planner':16s} {'success':>9s} {'first ms':>9s} {'p90 ms':>8s} {'1st len/opt':>11s} "
           f"{'len/opt':>8s} {'max':>7s} {'total ms':>9s} {'max ms':>7s} {'min clr':>8s}")

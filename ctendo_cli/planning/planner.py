@@ -52,7 +52,7 @@ class PlanConfig(StrictModel):
     d_o_mm: float | None = Field(None, ge=0.0)
     scope_radius_mm: float | None = Field(None, gt=0.0)
     max_curvature_per_mm: float | None = Field(None, gt=0.0)
-    margin_mm: float = Field(0.1, gt=0.0)
+    margin_mm: float = Field(0.5, gt=0.0)
     image_spacing_mm: float = Field(0.2, gt=0.0, le=1.0)
     range_mm: float = Field(0.0, ge=0.0)
     goal_bias: float = Field(0.05, ge=0.0, le=1.0)

@@ -28,7 +28,7 @@ def make_cavity(*, spacing_mm: float = 0.5, blocked: bool = False, polyp: bool =
     z = lo[2] + spacing_mm * np.arange(n[2])
     Z, Y, X = np.meshgrid(z, y, x, indexing="ij")  # (k, j, i)
     passage = (np.abs(X) <= 4.5) & (Y >= -42.0) & (Y <= 20.0) & (np.abs(Z) <= 12.0)
-    channel = ((Y - 0.0) ** 2 + (Z - 4.0) ** 2 <= 3.2 ** 2) & (X >= 0.0) & (X <= 16.0)
+    channel = ((Y - 0.0) ** 2 + (Z - 4.0) ** 2 <= 3.8 ** 2) & (X >= 0.0) & (X <= 16.0)
     sinus = (((X - 26.0) / 13.0) ** 2 + ((Y - 5.0) / 14.0) ** 2 + ((Z - 1.0) / 13.0) ** 2) <= 1.0
     mask = passage | channel | sinus
     if blocked:

@@ -60,8 +60,8 @@ def test_larger_clearance_moves_the_path_away_from_walls(cavity_case):
     _, _, sdf, lm = cavity_case
     p = plan_path(sdf, lm, config=PlanConfig(), d_o_mm=0.6, scope_radius_mm=1.5, seed=0)
     assert dense_segment_clearance(sdf, p.waypoints_lps) >= 2.1
-    with pytest.raises(CtendoError, match=r"landmark 'ostium' \(ostium\).*clearance 2\.9\d mm"):
-        plan_path(sdf, lm, config=PlanConfig(), d_o_mm=1.5, scope_radius_mm=1.5, seed=0)
+    with pytest.raises(CtendoError, match=r"landmark 'ostium' \(ostium\).*clearance 3\.5\d mm"):
+        plan_path(sdf, lm, config=PlanConfig(), d_o_mm=2.0, scope_radius_mm=1.5, seed=0)
 
 
 def test_no_path_within_the_budget_names_the_segment(cavity_case):

@@ -278,13 +278,11 @@ def _skeleton_branch(comp: np.ndarray, entry_cost: np.ndarray | None, n_paths: i
     if entry is None:
         ends0 = np.flatnonzero(deg <= 1)
         entry = int(ends0[0]) if len(ends0) else 0
-    from scipy.sparse.csgraph import breadth_first_order
+    from scipy.sparse.csgraph import shortest_path
 
-    order, pred = breadth_first_order(graph, entry, directed=False, return_predecessors=True)
-    dist = np.full(len(vs), -1.0)
-    dist[entry] = 0.0
-    for k in order[1:]:
-        dist[k] = dist[pred[k]] + 1.0
+    dist, pred = shortest_path(graph, directed=False, unweighted=True, indices=entry,
+                               return_predecessors=True)
+    dist = np.where(np.isfinite(dist), dist, -1.0)
     parent = np.where(pred >= 0, pred, -1)
     parent[entry] = -1
     ends = np.flatnonzero((deg <= 1) & (dist >= 0))
@@ -302,10 +300,11 @@ def _skeleton_branch(comp: np.ndarray, entry_cost: np.ndarray | None, n_paths: i
         order = np.argsort(-dist[rest]) if len(rest) else np.array([], dtype=int)
     others = [int(e) for e in rest[order]][: max(n_paths - 1, 0)]
     paths = []
+    par = parent.tolist()
     for end in [tip] + others:
         path = [end]
-        while parent[path[-1]] >= 0:
-            path.append(int(parent[path[-1]]))
+        while par[path[-1]] >= 0:
+            path.append(par[path[-1]])
         path.reverse()
         if len(path) >= 3:
             paths.append(np.column_stack([us[path], vs[path]]).astype(np.float64))
@@ -334,7 +333,7 @@ def _candidates(mask: np.ndarray, scale: float, full_shape: tuple[int, int],
         small = cv2.GaussianBlur(small, (0, 0), 1.0)
     pieces = []
     order = np.argsort(-stats[1:, cv2.CC_STAT_AREA]) + 1 if n > 1 else []
-    for lab in order[:8]:
+    for lab in order[:6]:
         x0, y0, bw, bh, area = stats[lab]
         if max(bw, bh) * scale < 0.3 * config.min_length_px:
             continue
@@ -410,12 +409,13 @@ def _resample_polyline(pts: np.ndarray, step: float) -> np.ndarray:
     return np.column_stack([np.interp(t, cum, pts[:, 0]), np.interp(t, cum, pts[:, 1])])
 
 
-def _recentre(sm: np.ndarray, pts: np.ndarray, r_px: float) -> np.ndarray:
-    """Move each point of a path (M, 2) across the path to the darkest sample within one
-    radius (a coarse mask's skeleton can sit on the tube's edge), then smooth along it."""
+def _recentre(sm: np.ndarray, pts: np.ndarray, r_px: float, step: float = 1.0) -> np.ndarray:
+    """Move each point of a path (M, 2), ``step`` px apart, across the path to the darkest
+    sample within one radius (a coarse mask's skeleton can sit on the tube's edge), then
+    smooth along it."""
     import cv2
 
-    k = max(int(round(r_px)), 2)
+    k = max(int(round(r_px / step)), 2)
     tang = np.gradient(pts, axis=0)
     tang = cv2.blur(tang[:, None, :].astype(np.float32), (1, 4 * k + 1))[:, 0, :].astype(float)
     tang /= np.maximum(np.linalg.norm(tang, axis=1, keepdims=True), 1e-9)
@@ -430,7 +430,8 @@ def _recentre(sm: np.ndarray, pts: np.ndarray, r_px: float) -> np.ndarray:
 
 
 def find_scope_end(image: np.ndarray, branch: np.ndarray, config: DetectConfig, *,
-                   max_extend_px: float = 16.0) -> np.ndarray:
+                   max_extend_px: float = 16.0, smoothed: np.ndarray | None = None,
+                   max_eval_px: float = np.inf) -> np.ndarray:
     """Cut or extend a branch (M, 2) so that it ends where the scope ends (full-res px).
 
     The scope is the darkest object along its own path: its centre stays at the shaft's level
@@ -439,18 +440,28 @@ def find_scope_end(image: np.ndarray, branch: np.ndarray, config: DetectConfig, 
     way from the running shaft level to the local background (a fainter line continuing the
     scope: a bone wall, a second instrument), and extended by following the tube (2 px steps,
     re-centred on the cross-section's minimum) when the mask stops short of the tip.
+    ``smoothed``: the image blurred with sigma 1.5 px, if the caller has it.
     """
     import cv2
 
     if len(branch) < 8:
         return branch
     r_px = config.scope_radius_mm / config.pixel_mm
-    sm = cv2.GaussianBlur(image, (0, 0), 1.5)
+    sm = smoothed if smoothed is not None else cv2.GaussianBlur(image, (0, 0), 1.5)
     h, w = image.shape
     k = max(int(round(r_px)), 2)
-    branch = _recentre(sm, _resample_polyline(branch, 1.0), r_px)
+    step = 2.0  # px between evaluated path points
+    # Only the far part is examined: the shaft entering from the border is the scope's.
+    cum = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(branch, axis=0), axis=1))])
+    head = branch[: int(np.searchsorted(cum, cum[-1] - max_eval_px))]
+    branch = branch[len(head):]
+    if len(head):
+        branch = np.vstack([head[-1:], branch])
+        head = head[:-1]
+    branch = _recentre(sm, _resample_polyline(branch, step), r_px, step)
+    kp = max(int(round(k / step)), 2)
     tang = np.gradient(branch, axis=0)
-    tang = cv2.blur(tang[:, None, :].astype(np.float32), (1, 2 * k + 1))[:, 0, :].astype(float)
+    tang = cv2.blur(tang[:, None, :].astype(np.float32), (1, 2 * kp + 1))[:, 0, :].astype(float)
     tang /= np.maximum(np.linalg.norm(tang, axis=1, keepdims=True), 1e-9)
     nrm = np.column_stack([-tang[:, 1], tang[:, 0]])
     off = 2.2 * r_px
@@ -458,7 +469,8 @@ def find_scope_end(image: np.ndarray, branch: np.ndarray, config: DetectConfig, 
     margin = off + 1.0
     inside = ((branch[:, 0] > margin) & (branch[:, 0] < w - 1 - margin) & (branch[:, 1] > margin)
               & (branch[:, 1] < h - 1 - margin))
-    win = 6 * k
+    win = max(int(round(6 * k / step)), 4)
+    need = max(int(round(2 * k / step)), 2)
     first = int(np.argmax(inside))
     end = len(branch)
     if len(branch) > first + win:
@@ -469,12 +481,12 @@ def find_scope_end(image: np.ndarray, branch: np.ndarray, config: DetectConfig, 
         run = 0
         for j, b_ in enumerate(bad):
             run = run + 1 if b_ else 0
-            if run >= 2 * k:
+            if run >= need:
                 end = int(ii[j]) - run + 1
                 break
     out = branch[:max(end, 8)]
     if end < len(branch) or len(out) < win:
-        return out
+        return np.vstack([head, out]) if len(head) else out
     # Follow the tube beyond the mask's end while it stays as dark as the shaft.
     level = float(np.median(c[max(len(c) - win, 0):]))
     pts = [p for p in out]
@@ -501,7 +513,7 @@ def find_scope_end(image: np.ndarray, branch: np.ndarray, config: DetectConfig, 
         d = 0.7 * d + 0.3 * nd
         d /= np.linalg.norm(d)
         pts.append(q)
-    return np.array(pts)
+    return np.vstack([head, np.array(pts)]) if len(head) else np.array(pts)
 
 
 def _straight_start(branch: np.ndarray, config: DetectConfig, scale: float = 1.0) -> bool:
@@ -724,9 +736,13 @@ class TipDetector:
 
     def _scope_path(self, img: np.ndarray, cand: _Candidate) -> np.ndarray:
         """The candidate's skeleton path that stays on the scope longest (after the end cut)."""
+        import cv2
+
+        if self._smoothed is None:
+            self._smoothed = cv2.GaussianBlur(img, (0, 0), 1.5)
         best, best_len = None, -1.0
         for br in [cand.branch, *cand.alternates]:
-            cut = find_scope_end(img, br, self.config)
+            cut = find_scope_end(img, br, self.config, smoothed=self._smoothed)
             length = float(np.linalg.norm(np.diff(cut, axis=0), axis=1).sum())
             if length > best_len + 2.0:
                 best, best_len = cut, length
@@ -735,6 +751,7 @@ class TipDetector:
     def detect(self, image: np.ndarray, *, prior_uv: np.ndarray | None = None) -> TipDetection:
         t0 = time.perf_counter()
         img = normalise_image(image, invert=self.config.invert)
+        self._smoothed = None  # blurred frame, made on first use by _scope_path
         mask = np.asarray(self.segmenter.segment(img))
         if mask.dtype != bool:
             mask = mask > 0.5

@@ -90,3 +90,32 @@ def test_simulate_image_points(cli_inputs, tmp_path):
     assert px.shape == mm.shape and len(px) >= 20 and sum(doc["outlier_truth"]) == 3
     r2 = _run("simulate", "image-points", "--path", str(path), "--seed", "0", "--out", str(tmp_path / "b.json"))
     assert json.loads((tmp_path / "b.json").read_text())["image_px"] == doc["image_px"]
+
+
+def test_detect_tip_reads_multiframe_dicom(xray_dir, tmp_path):
+    import pydicom
+    from pydicom.dataset import FileDataset, FileMetaDataset
+    from pydicom.uid import ExplicitVRLittleEndian, generate_uid
+
+    art = read_npz(xray_dir / "frames.npz", XRAY_FRAMES)
+    frames16 = np.round(art["images"][:3] * 4095).astype(np.uint16)
+    meta = FileMetaDataset()
+    meta.MediaStorageSOPClassUID = "1.2.840.10008.5.1.4.1.1.12.1"  # X-ray angiographic image
+    meta.MediaStorageSOPInstanceUID = generate_uid()
+    meta.TransferSyntaxUID = ExplicitVRLittleEndian
+    ds = FileDataset(str(tmp_path / "cine.dcm"), {}, file_meta=meta, preamble=b"\0" * 128)
+    ds.SOPClassUID, ds.SOPInstanceUID = meta.MediaStorageSOPClassUID, meta.MediaStorageSOPInstanceUID
+    ds.Modality = "XA"
+    ds.Rows, ds.Columns, ds.NumberOfFrames = 512, 512, 3
+    ds.SamplesPerPixel, ds.PhotometricInterpretation = 1, "MONOCHROME2"
+    ds.BitsAllocated, ds.BitsStored, ds.HighBit, ds.PixelRepresentation = 16, 12, 11, 0
+    ds.PixelData = frames16.tobytes()
+    ds.save_as(tmp_path / "cine.dcm", enforce_file_format=True)
+    out = tmp_path / "tips.json"
+    r = _run("detect-tip", str(tmp_path / "cine.dcm"), "--out", str(out))
+    assert r.returncode == 0, r.stderr
+    rows = read_json(out, TIPS)["frames"]
+    assert [row["source"] for row in rows] == ["cine.dcm[0]", "cine.dcm[1]", "cine.dcm[2]"]
+    for row, tip, has in zip(rows, art["tip_uv"][:3], art["has_scope"][:3]):
+        if has and row["found"]:
+            assert np.hypot(row["u"] - tip[0], row["v"] - tip[1]) < 3.0

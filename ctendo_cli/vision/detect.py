@@ -379,7 +379,10 @@ def _candidates(mask: np.ndarray, scale: float, full_shape: tuple[int, int],
                 break
     for ib, br in enumerate(border_branches + unlinked):
         length = float(np.linalg.norm(np.diff(br, axis=0), axis=1).sum())
-        if length < config.min_length_px or not _straight_start(br, config, scale):
+        # The rigid-shaft prior needs a whole frame (a small region of interest may show only
+        # the bent end).
+        whole = min(full_shape) >= 256
+        if length < config.min_length_px or (whole and not _straight_start(br, config, scale)):
             continue
         score = length * (0.8 if any(br is u for u in unlinked) else 1.0)
         if prior_uv is not None and np.all(np.isfinite(prior_uv)):

@@ -235,6 +235,7 @@ class LearnedSegmenter:
         self.input_px = int(input_px)
         self.threshold = float(threshold)
         self.heat_threshold = 0.3
+        self.downsample = 512 / self.input_px  # training frames were 512 px wide
         self.last_tip_uv: np.ndarray | None = None  # the heat map's tip, full-res px
 
     @classmethod
@@ -262,8 +263,12 @@ class LearnedSegmenter:
         import torch
 
         h, w = image.shape
-        s = max(w, h) / self.input_px
-        small = cv2.resize(image, (int(round(w / s)), int(round(h / s))), interpolation=cv2.INTER_AREA)
+        # A fixed pixel scale (the training frames' 512 -> 128), whatever the frame's size, so
+        # a region of interest looks to the network as it does in a whole frame.
+        s = float(self.downsample)
+        small = cv2.resize(image, (max(int(round(w / s)), 8), max(int(round(h / s)), 8)),
+                           interpolation=cv2.INTER_AREA)
+        s = w / small.shape[1]
         with torch.inference_mode():
             out = self.model(torch.from_numpy(np.ascontiguousarray(small, dtype=np.float32))[None, None])
         prob = torch.sigmoid(out[0, 0]).numpy()

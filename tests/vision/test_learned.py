@@ -21,8 +21,12 @@ def test_training_loop_reduces_the_loss(sim, tmp_path):
     assert len(rep.losses) == 4 and rep.losses[-1] < rep.losses[0]
     p = unet.save_weights(model, tmp_path / "w.pt", input_px=128)
     seg = unet.LearnedSegmenter.load(p)
-    prob = seg.probabilities(np.asarray(X[0]))
+    import cv2
+
+    frame = cv2.resize(np.asarray(X[0]), (512, 512), interpolation=cv2.INTER_LINEAR)
+    prob = seg.probabilities(frame)  # a fixed 4x downsampling: 512 -> 128
     assert prob.shape == (128, 128) and 0.0 <= prob.min() and prob.max() <= 1.0
+    assert seg.probabilities(frame[:128, :128]).shape == (32, 32)
 
 
 def test_shipped_weights_are_small_and_load():

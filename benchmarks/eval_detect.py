@@ -59,7 +59,7 @@ def main() -> None:
         n_none = sum(not f.has_scope for f in frames)
         r = {"frames_with_scope": len(errs), "success_rate": float(np.mean(errs_a <= 3.0)),
              "median_error_px": float(np.median(errs_a)),
-             "p95_error_px": float(np.percentile(errs_a, 95)),
+             "p95_error_px": float(np.percentile(np.where(np.isfinite(errs_a), errs_a, 1e9), 95)),
              "not_found_rate": float(np.mean(~np.isfinite(errs_a))),
              "frames_without_scope": n_none,
              "false_found_rate": false_found / max(n_none, 1),

@@ -36,7 +36,7 @@ from ctendo_cli.errors import CtendoError
 class DetectConfig(StrictModel):
     """Tip detection settings (``configs/detect.toml``)."""
 
-    method: str = "classic"
+    method: str = "learned"
     scope_radius_mm: float = 1.5
     pixel_mm: float = 0.42
     invert: bool = False

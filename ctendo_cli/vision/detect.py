@@ -46,6 +46,7 @@ class DetectConfig(StrictModel):
     ridge_low: float = 3.0
     min_length_px: float = 40.0
     straight_shaft_px: float = 100.0
+    alternate_paths: int = 5
     straight_tol_px: float = 3.5
     width_tolerance: tuple[float, float] = (0.78, 1.8)
     min_contrast_snr: float = 4.0
@@ -349,7 +350,8 @@ def _candidates(mask: np.ndarray, scale: float, full_shape: tuple[int, int],
         if not touches:
             continue
         dark = None if small is None else small[y0:y0 + crop.shape[0], x0:x0 + crop.shape[1]]
-        paths = _skeleton_branch(crop, bdist, n_paths=6, dark=dark)
+        paths = _skeleton_branch(crop, bdist, n_paths=1 + config.alternate_paths, dark=dark)
+        paths = paths if isinstance(paths, list) or paths is None else [paths]
         if paths is None:
             continue
         paths = [(pth + [x0, y0] + 0.5) * scale - 0.5 for pth in paths]

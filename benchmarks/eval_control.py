@@ -36,8 +36,13 @@ CONFIGS = {
 }
 
 
+#: ``--config FILE.toml`` passed to every run-control (``[control]`` overrides), or None.
+RUN_CONFIG: str | None = None
+
+
 def sh(args: list[str]) -> None:
-    r = subprocess.run([CTENDO, "--quiet", *args], capture_output=True, text=True)
+    pre = ["--config", RUN_CONFIG] if RUN_CONFIG and args[0] == "run-control" else []
+    r = subprocess.run([CTENDO, "--quiet", *pre, *args], capture_output=True, text=True)
     if r.returncode != 0:
         raise RuntimeError(f"{' '.join(args[:2])}: exit {r.returncode}: {r.stderr.strip()[-400:]}")
 
@@ -129,7 +134,10 @@ def main() -> None:
     ap.add_argument("--work", type=Path, default=Path("out/eval_control"))
     ap.add_argument("--configs", default=",".join(CONFIGS))
     ap.add_argument("--solver", default="clarabel")
+    ap.add_argument("--config", help="TOML file with a [control] table for every run-control")
     args = ap.parse_args()
+    global RUN_CONFIG
+    RUN_CONFIG = args.config
     names = args.configs.split(",")
     seeds = parse_seeds(args.seeds)
     args.work.mkdir(parents=True, exist_ok=True)

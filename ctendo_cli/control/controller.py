@@ -24,6 +24,12 @@ Design choices (the paper leaves them open):
   discrete time, with ``xi dt / d_i < 1``, the first-order distance never drops below
   ``d_s``. Inside ``d_s`` (possible only after a model error) the row asks for a push back
   of at most ``recover_mm_s``.
+- **Margin where the plan has room.** The model's body points differ from the true scope
+  by the registration error out of the image plane and the bending model's error (0.3-0.7
+  mm), which the images cannot correct. A body point's damper therefore keeps up to
+  ``slack_margin_mm`` more than ``d_s``, but never more than the planned path's own
+  clearance (SDF at the nearest path segment) minus ``d_s`` minus ``slack_keep_mm``: the
+  margin only uses room the plan leaves, so the path stays feasible at its tight spots.
 - **Joint position limits** are a joint-space damper: ``q_dot <= k (q_max - m - q)`` and
   ``q_dot >= k (q_min + m - q)`` with gain ``k`` (1/s) and margin ``m``, which a lagging
   servo (``k * lag < 1``) never overshoots; intersected with ``|q_dot| <= qd_max``.
@@ -221,12 +227,19 @@ class QpController:
         self._s_dense = np.linspace(0.0, span_max,
                                     max(2, int(np.ceil(span_max / config.screen_step_mm)) + 1))
         self._path = None
+        self._path_room = None
         if path_base is not None:
             pb = np.asarray(path_base, dtype=float)
             # extend the path backward along its start (the shaft outside the nostril)
             t0 = pb[1] - pb[0]
             t0 /= np.linalg.norm(t0)
             self._path = np.vstack([pb[0] - 500.0 * t0, pb])
+            if field is not None and config.slack_margin_mm > 0:
+                c = field.distance(pb)
+                c = np.concatenate([c[:1], c])
+                # room of each segment: the lower clearance of its ends beyond d_s
+                room = np.minimum(c[:-1], c[1:]) - self.d_safe_mm - config.slack_keep_mm
+                self._path_room = np.clip(room, 0.0, config.slack_margin_mm)
 
     def _offsets(self, body_offset):
         """``s (M,) -> (M, 3)`` offsets of the body points (see :meth:`tick`)."""
@@ -263,8 +276,9 @@ class QpController:
             chosen += list(pick)
         return np.sort(s[np.asarray(chosen[:m], dtype=int)])
 
-    def _closest_on_path(self, pts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Closest points (M, 3) on the path polyline and its unit tangents (M, 3) there."""
+    def _closest_on_path(self, pts: np.ndarray, *, segments: bool = False):
+        """Closest points (M, 3) on the path polyline and its unit tangents (M, 3) there
+        (and the segment indices (M,) with ``segments``)."""
         a, b = self._path[:-1], self._path[1:]
         ab = b - a
         L2 = np.maximum(np.sum(ab * ab, axis=1), 1e-12)
@@ -273,7 +287,16 @@ class QpController:
         j = np.argmin(np.sum((pts[:, None, :] - proj) ** 2, axis=2), axis=1)
         m = np.arange(len(pts))
         tang = ab[j] / np.sqrt(L2[j])[:, None]
+        if segments:
+            return proj[m, j], tang, j
         return proj[m, j], tang
+
+    def slack_margin(self, points_base: np.ndarray) -> np.ndarray:
+        """(M,) extra damper margin, mm, of body points (M, 3): the plan's room near each."""
+        if self._path_room is None:
+            return np.zeros(len(points_base))
+        _, _, j = self._closest_on_path(np.asarray(points_base, dtype=float), segments=True)
+        return self._path_room[j]
 
     # ------------------------------------------------------------------ constraints
     def joint_bounds(self, q: np.ndarray, speed_scale: float = 1.0, *, accel: bool = True
@@ -356,9 +379,10 @@ class QpController:
             # A point off the CT grid reads as deep in the wall with no gradient: no usable
             # constraint (its row would be 0 <= negative); the dense screen still counts it.
             has_grad = np.linalg.norm(grad, axis=1) > 1e-6
-            active = constrained & has_grad & (d < self.d_safe_mm + di)
+            d_s = self.d_safe_mm + self.slack_margin(pq)
+            active = constrained & has_grad & (d < d_s + di)
             # -grad' J q_dot <= xi (d - d_s)/d_i ; inside d_s: a bounded push back.
-            rhs = self.cfg.damper_gain_mm_s * (d - self.d_safe_mm) / di
+            rhs = self.cfg.damper_gain_mm_s * (d - d_s) / di
             rhs = np.maximum(rhs, -self.cfg.recover_mm_s)
             rows = -np.einsum("mk,mkj->mj", grad, Js)
             G[: self.m_body, :n] = np.where(active[:, None], rows, 0.0)

@@ -59,7 +59,10 @@ def test_image_feedback_with_faults_reaches_the_target_safely(case, xray):
 
 
 def test_kinematic_only_and_uncalibrated_runs(case):
-    cfg = load_control_config({"qp": {"solver": "daqp"}, "max_time_s": 30.0})
+    # Calibration alone is compared: the path-slack margin reshapes the bend in this narrow
+    # synthetic corridor differently for each model, which would mix its effect into the
+    # final errors (test_qp covers the margin).
+    cfg = load_control_config({"qp": {"solver": "daqp", "slack_margin_mm": 0.0}, "max_time_s": 30.0})
     a_cal, _, s_cal = run_session(_inputs(case), cfg, feedback="kinematic")
     assert s_cal["feedback"] == "kinematic" and s_cal["status_counts"].get("kinematic", 0) > 0
     assert np.all(np.isnan(a_cal["tip_measured_base"]))

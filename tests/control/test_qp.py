@@ -165,6 +165,30 @@ def test_dampers_keep_body_points_out_of_the_walls(solver):
     assert slack_seen > 1.0                        # the task was refused, not the constraint
 
 
+@pytest.mark.parametrize("slack_margin, margin", [(0.5, 0.5), (2.0, 0.9)])
+def test_slack_margin_uses_only_the_room_the_plan_leaves(slack_margin, margin):
+    """Path on the slab's centre line (clearance 3): the dampers keep d_safe + the margin,
+    capped at the path's clearance - d_safe - slack_keep (0.9 here), so the path stays free."""
+    model = LinearScope(seed=1)
+    field = Slab(half_mm=3.0)
+    cfg = QpConfig(solver="clarabel", n_body_points=8, follow_weight=0.0, body_motion_weight=0.0,
+                   lag_compensation_s=0.0, slack_margin_mm=slack_margin, slack_keep_mm=0.1)
+    entry = Entry(np.array([-1000.0, 0.0, 0.0]), np.array([1.0, 0.0, 0.0]))
+    path = np.column_stack([np.linspace(-100.0, 100.0, 21), np.zeros(21), np.zeros(21)])
+    ctrl = QpController(model, field, entry, config=cfg, d_o_mm=0.5,
+                        s_from_tip_mm=np.linspace(0, 30, 8), path_base=path)
+    np.testing.assert_allclose(ctrl.slack_margin(path[:3] + [0.0, 1.0, 0.0]), margin)
+    q = np.zeros(11)
+    d_keep = 0.5 + model.scope_radius_mm + margin
+    worst = np.inf
+    for _ in range(1500):
+        res = ctrl.tick(q, np.array([0.5, 3.0, 0.0]))  # toward the +y wall
+        assert res.ok, res.status
+        q = q + res.q_dot * cfg.dt_s
+        worst = min(worst, float(np.min(field.distance(model.body_points(q, np.linspace(0, 30, 61))))))
+    assert d_keep - 1e-3 <= worst < d_keep + 0.3, worst
+
+
 def test_solver_failure_holds_the_robot():
     model = LinearScope()
     ctrl = QpController(model, None, None, config=QpConfig(solver="daqp"), d_o_mm=0.5)

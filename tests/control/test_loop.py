@@ -31,6 +31,22 @@ def _inputs(case, calibrated=True):
                        image_map=case.image_map)
 
 
+def _kinematic_run(case):
+    """(config, model, prepared run) of a kinematic-feedback run with daqp, from the bench's q."""
+    from ctendo_cli.control.session import prepare_run
+    from ctendo_cli.kinematics.system import load_system
+    from ctendo_cli.phantom.setup import default_setup
+
+    cfg = load_control_config({"qp": {"solver": "daqp"}})
+    inp = _inputs(case)
+    model = load_system(compensation=inp.compensation)
+    prep = prepare_run(waypoints_plane=inp.waypoints_plane, ct_from_phantom=inp.ct_from_phantom,
+                       sdf=inp.sdf, base_from_phantom_est=inp.base_from_phantom_est, model=model,
+                       d_o_mm=inp.d_o_mm, config=cfg, feedback="kinematic",
+                       q_init=default_setup().q_measure)
+    return cfg, model, prep
+
+
 def _check_safe(summary, arrays):
     assert summary["clearance_violation_ticks"] == 0, summary["min_clearance_mm"]
     assert summary["joint_limit_violation_ticks"] == 0
@@ -90,19 +106,11 @@ def test_stuck_joint_is_detected_and_the_run_continues(case, xray):
 def test_loop_over_tcp_against_the_simulated_plant(case):
     """The loop drives the simulated plant through the line protocol (no wall-clock pacing)."""
     from ctendo_cli.control.loop import run_loop
-    from ctendo_cli.control.session import prepare_run
     from ctendo_cli.control.tcp_plant import LoopbackRobotServer, TcpPlant
     from ctendo_cli.kinematics.system import Compensation, load_system
-    from ctendo_cli.phantom.setup import default_setup
     from ctendo_cli.phantom.sim_plant import SimPlant
 
-    cfg = load_control_config({"qp": {"solver": "daqp"}})
-    inp = _inputs(case)
-    model = load_system(compensation=inp.compensation)
-    prep = prepare_run(waypoints_plane=inp.waypoints_plane, ct_from_phantom=inp.ct_from_phantom,
-                       sdf=inp.sdf, base_from_phantom_est=inp.base_from_phantom_est, model=model,
-                       d_o_mm=inp.d_o_mm, config=cfg, feedback="kinematic",
-                       q_init=default_setup().q_measure)
+    cfg, model, prep = _kinematic_run(case)
     sim = SimPlant(load_system(compensation=Compensation.paper()))
     with LoopbackRobotServer(model.q_min, model.q_max, model.qd_max, backend=sim,
                              watchdog_s=1.0) as srv:
@@ -117,17 +125,8 @@ def test_loop_over_tcp_against_the_simulated_plant(case):
 def test_watchdog_stop_ends_the_loop(case):
     from ctendo_cli.control.loop import run_loop
     from ctendo_cli.control.protocols import JointState
-    from ctendo_cli.control.session import prepare_run
-    from ctendo_cli.kinematics.system import load_system
-    from ctendo_cli.phantom.setup import default_setup
 
-    cfg = load_control_config({"qp": {"solver": "daqp"}})
-    inp = _inputs(case)
-    model = load_system(compensation=inp.compensation)
-    prep = prepare_run(waypoints_plane=inp.waypoints_plane, ct_from_phantom=inp.ct_from_phantom,
-                       sdf=inp.sdf, base_from_phantom_est=inp.base_from_phantom_est, model=model,
-                       d_o_mm=inp.d_o_mm, config=cfg, feedback="kinematic",
-                       q_init=default_setup().q_measure)
+    cfg, model, prep = _kinematic_run(case)
 
     class DyingPlant:
         def __init__(self):

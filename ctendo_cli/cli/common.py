@@ -9,12 +9,6 @@ import typer
 from ctendo_cli.errors import CtendoError
 
 
-def not_built(command: str, issue: int) -> None:
-    """Exit 1 for a pipeline stage that exists in the design but is not implemented yet."""
-    typer.echo(f"ctendo {command}: not built yet (tracked in issue #{issue})", err=True)
-    raise typer.Exit(code=1)
-
-
 def require_suffix(path: Path, suffixes: tuple[str, ...], option: str) -> None:
     """Usage error (exit 2) unless ``path`` ends in one of ``suffixes``."""
     if not str(path).endswith(suffixes):

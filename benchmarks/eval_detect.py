@@ -17,6 +17,14 @@ import time
 import numpy as np
 
 
+def _finite_or_none(x: float) -> float | None:
+    return float(x) if np.isfinite(x) else None
+
+
+def _px(x: float | None) -> str:
+    return "miss" if x is None else f"{x:.2f} px"
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--n", type=int, default=600, help="frames in the held-out set")
@@ -59,7 +67,10 @@ def main() -> None:
         n_none = sum(not f.has_scope for f in frames)
         r = {"frames_with_scope": len(errs), "success_rate": float(np.mean(errs_a <= 3.0)),
              "median_error_px": float(np.median(errs_a)),
-             "p95_error_px": float(np.percentile(np.where(np.isfinite(errs_a), errs_a, 1e9), 95)),
+             # a miss counts as an infinite error: p95 is None (a miss) when more than 5 % are missed
+             "p95_error_px": _finite_or_none(np.percentile(np.where(np.isfinite(errs_a), errs_a,
+                                                                      np.inf), 95,
+                                                             method="higher")),
              "not_found_rate": float(np.mean(~np.isfinite(errs_a))),
              "frames_without_scope": n_none,
              "false_found_rate": false_found / max(n_none, 1),
@@ -68,7 +79,7 @@ def main() -> None:
         results[method] = r
         ok = r["success_rate"] >= 0.99 and r["median_error_px"] <= 0.5 and r["false_found_rate"] <= 0.01
         print(f"{method:8s} success {100 * r['success_rate']:.1f}% (>= 99%)  median {r['median_error_px']:.3f} px "
-              f"(<= 0.5)  p95 {r['p95_error_px']:.2f} px  not found {100 * r['not_found_rate']:.1f}%  "
+              f"(<= 0.5)  p95 {_px(r['p95_error_px'])}  not found {100 * r['not_found_rate']:.1f}%  "
               f"false found {100 * r['false_found_rate']:.1f}% (<= 1%)  bias {r['along_axis_bias_px']:+.3f} px  "
               f"-> {'PASS' if ok else 'FAIL'}")
     if a.json:

@@ -79,11 +79,6 @@ def apply(T: np.ndarray, points: np.ndarray) -> np.ndarray:
     return p @ T[:3, :3].T + T[:3, 3]
 
 
-def apply_vector(T: np.ndarray, vectors: np.ndarray) -> np.ndarray:
-    """Rotate direction vectors (N, 3) or (3,) by ``T`` (no translation)."""
-    return np.asarray(vectors, dtype=float) @ T[:3, :3].T
-
-
 def is_rigid(T: np.ndarray, *, tol: float = 1e-6) -> bool:
     """True if ``T`` is a proper rigid transform (orthonormal rotation, det +1, last row 0 0 0 1)."""
     T = np.asarray(T, dtype=float)

@@ -19,10 +19,6 @@ def set_quiet(quiet: bool) -> None:
     _quiet = bool(quiet)
 
 
-def is_quiet() -> bool:
-    return _quiet
-
-
 def note(message: str) -> None:
     """A human-readable line on stderr (suppressed by --quiet)."""
     if not _quiet:

@@ -185,11 +185,15 @@ def to_jsonable(obj: Any) -> Any:
     return _jsonable(obj)
 
 
-def _umask_mode() -> int:
-    """Mode a plain ``open()`` would give a new file (mkstemp's 0600 is too private for outputs)."""
+def _read_umask() -> int:
     mask = os.umask(0)
     os.umask(mask)
-    return 0o666 & ~mask
+    return mask
+
+
+# Mode a plain ``open()`` gives a new file (mkstemp's 0600 is too private for outputs); read
+# once, since os.umask can only be read by setting it, which races with other threads.
+_OUTPUT_MODE = 0o666 & ~_read_umask()
 
 
 @contextlib.contextmanager
@@ -203,7 +207,7 @@ def atomic_path(path: str | Path) -> Iterator[Path]:
     tmp_path = Path(tmp)
     try:
         yield tmp_path
-        os.chmod(tmp_path, _umask_mode())
+        os.chmod(tmp_path, _OUTPUT_MODE)
         os.replace(tmp_path, path)
     except BaseException:
         with contextlib.suppress(FileNotFoundError):
@@ -245,10 +249,9 @@ class StagedOutputs:
             if missing:
                 self._cleanup()
                 raise CtendoError("stage wrote no file for this output", missing[0])
-            mode = _umask_mode()
             for tmp, target in self._pending:
                 if tmp.is_file():
-                    os.chmod(tmp, mode)
+                    os.chmod(tmp, _OUTPUT_MODE)
                 os.replace(tmp, target)
         else:
             self._cleanup()

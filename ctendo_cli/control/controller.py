@@ -24,6 +24,13 @@ Design choices (the paper leaves them open):
   discrete time, with ``xi dt / d_i < 1``, the first-order distance never drops below
   ``d_s``. Inside ``d_s`` (possible only after a model error) the row asks for a push back
   of at most ``recover_mm_s``.
+- **The entry rim.** Material points slide through the entry (the nostril) as the scope
+  advances, so the body point there is the *crossing point* of the scope with the entry
+  plane, whose velocity is the body velocity projected along the scope onto that plane; a
+  damper on the material point would be satisfied by inserting (moving inward, where the
+  cavity widens) while each newly entering point comes closer to the rim.
+- **Infeasible ticks.** A failed solve is retried with the dampers at "no closer" and the
+  acceleration limits kept; if that fails too, the tick holds (zero velocity).
 - **Margin where the plan has room.** The model's body points differ from the true scope
   by the registration error out of the image plane and the bending model's error (0.3-0.7
   mm), which the images cannot correct. A body point's damper therefore keeps up to
@@ -291,6 +298,37 @@ class QpController:
             return proj[m, j], tang, j
         return proj[m, j], tang
 
+    def _entry_crossing(self, pd: np.ndarray, ins: np.ndarray):
+        """Where the scope crosses the entry plane: ``(s_c, P)`` or None.
+
+        ``pd`` (S, 3) are the dense screen's points (tip first), ``ins`` (S,) which are
+        inserted. As the scope advances, material points pass through the entry, so the
+        clearance there is that of the *crossing point*, which slides along the scope:
+        ``x_c' = P J(s_c) q_dot`` with ``P = I - x_s n' / (n' x_s)`` (``x_s`` the scope's
+        tangent, ``n`` the entry normal). A damper on the material point there misses the
+        sliding term and lets the rim come closer each tick as new shaft enters. P is None
+        when the scope runs nearly parallel to the entry plane (the projection is ill-posed).
+        """
+        if self.entry is None:
+            return None
+        edge = np.flatnonzero(ins[:-1] & ~ins[1:])
+        if len(edge) == 0:
+            return None
+        b = int(edge[-1])
+        n = self.entry.direction_base
+        h0 = float((pd[b] - self.entry.point_base) @ n)
+        h1 = float((pd[b + 1] - self.entry.point_base) @ n)
+        if not h0 > h1:
+            return None
+        a = h0 / (h0 - h1)
+        s = self._s_dense
+        s_c = float(s[b] + a * (s[b + 1] - s[b]))
+        x_s = (pd[b + 1] - pd[b]) / max(s[b + 1] - s[b], 1e-9)
+        denom = float(n @ x_s)
+        if abs(denom) < 0.3 * max(np.linalg.norm(x_s), 1e-9):
+            return None
+        return s_c, np.eye(3) - np.outer(x_s, n) / denom
+
     def slack_margin(self, points_base: np.ndarray) -> np.ndarray:
         """(M,) extra damper margin, mm, of body points (M, 3): the plan's room near each."""
         if self._path_room is None:
@@ -318,8 +356,14 @@ class QpController:
         step = acc * c.dt_s
         lo_a, hi_a = self._q_dot_prev - step, self._q_dot_prev + step
         lb2, ub2 = np.maximum(lb, lo_a), np.minimum(ub, hi_a)
-        bad = lb2 > ub2
-        lb2[bad], ub2[bad] = lb[bad], ub[bad]
+        # Where the window misses the safety range (a limit damper closing in faster than
+        # the joint may decelerate), take the part of the safety range next to the window,
+        # one step wide: the safety bound wins, and the command still changes by about one
+        # step, not by the whole velocity range.
+        below = hi_a < lb
+        above = lo_a > ub
+        lb2[below], ub2[below] = lb[below], np.minimum(ub[below], lb[below] + step[below])
+        lb2[above], ub2[above] = np.maximum(lb[above], ub[above] - step[above]), ub[above]
         lb, ub = lb2, ub2
         lb[self.locked] = 0.0
         ub[self.locked] = 0.0
@@ -371,10 +415,25 @@ class QpController:
             dd = self.field.distance(pd)
             ins = self.entry.inserted(pd) if self.entry is not None else np.ones(len(dd), bool)
             s_sel = self._select_points(dd, ins)
+            crossing = self._entry_crossing(pd, ins)
+            k_cross = None
+            if crossing is not None:
+                # The sample at the entry is a minimum only because the screen stops there:
+                # constrain the crossing point itself (see _entry_crossing).
+                k_cross = int(np.argmin(np.abs(s_sel - crossing[0])))
+                if abs(s_sel[k_cross] - crossing[0]) > 2.0 * self.cfg.screen_step_mm:
+                    k_cross = None
+                else:
+                    s_sel = s_sel.copy()
+                    s_sel[k_cross] = crossing[0]
             pts, Js = self.model.body_points_jacobians(q_eval, s_sel)
             pq = pts + off(s_sel)
             d, grad = self.field.distance_and_gradient(pq)
             constrained = self.entry.inserted(pq) if self.entry is not None else np.ones(len(d), bool)
+            if k_cross is not None:
+                Js = Js.copy()
+                Js[k_cross] = crossing[1] @ Js[k_cross]
+                constrained[k_cross] = True
             di = self.cfg.influence_mm
             # A point off the CT grid reads as deep in the wall with no gradient: no usable
             # constraint (its row would be 0 <= negative); the dense screen still counts it.
@@ -431,11 +490,11 @@ class QpController:
                 H[:n, :n] += H_b
         sol = self.backend.solve(H, f, self._A_eq, b_eq, G, h, self._lb, self._ub)
         if not sol.ok and self.m_body:
-            # Recover: the acceleration limits or a push-back request can make the problem
-            # infeasible after a model error; retry with the safety bounds only and the
-            # dampers at "no closer" (q_dot = 0 is then feasible from any state).
-            lb, ub = self.joint_bounds(q_eval, speed_scale, accel=False)
-            self._lb[:n], self._ub[:n] = lb, ub
+            # Recover: a push-back request can make the problem infeasible after a model
+            # error; retry with the dampers at "no closer". The acceleration limits stay: the
+            # minimum-norm solution without them can be a fast null-space swing of the whole
+            # arm (the tip task is kept at any joint cost), which a lagging servo turns into a
+            # fast true tip. If this fails too, the tick holds (zero velocity).
             h2 = h.copy()
             h2[: self.m_body] = np.where(h2[: self.m_body] < INF, np.maximum(h2[: self.m_body], 0.0), INF)
             t_first = sol.solve_time_s

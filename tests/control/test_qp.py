@@ -13,9 +13,9 @@ from ctendo_cli.control.qp_backends import INF, available_solvers, make_backend
 class LinearScope:
     """An 11-joint test model: the tip is ``p0 + M q``; body points trail it along -x.
 
-    Body point at arc length s: ``tip - s x``; its Jacobian equals the tip's for the arm
-    part (joints 0..6) and fades with s for the endoscope part (joints 7..10), like a scope
-    whose distal joints move only the distal points.
+    Body point at arc length s: ``p0 + J(s) q - s x``, where J(s) equals the tip's M for the
+    arm part (joints 0..6) and fades with s for the endoscope part (joints 7..10), like a
+    scope whose distal joints move only the distal points.
     """
 
     n = 11
@@ -40,9 +40,8 @@ class LinearScope:
         return J
 
     def body_points(self, q, s):
-        p, _ = self.tip_position_jacobian(q)
         s = np.asarray(s, dtype=float)
-        return p - s[:, None] * np.array([1.0, 0.0, 0.0])
+        return self.p0 + self._jac(s) @ np.asarray(q) - s[:, None] * np.array([1.0, 0.0, 0.0])
 
     def body_points_jacobians(self, q, s):
         return self.body_points(q, s), self._jac(s)
@@ -204,3 +203,98 @@ def test_solver_failure_holds_the_robot():
     ctrl.backend = Broken()
     res = ctrl.tick(np.zeros(11), np.array([1.0, 0.0, 0.0]))
     assert not res.ok and np.all(res.q_dot == 0.0)
+
+
+class Funnel:
+    """Cavity past the entry plane x = 0, widening inward: SDF = 3 + 0.1 x - |y| (base frame)."""
+
+    def distance(self, p):
+        p = np.asarray(p)
+        return 3.0 + 0.1 * np.maximum(p[:, 0], 0.0) - np.abs(p[:, 1])
+
+    def distance_and_gradient(self, p):
+        p = np.asarray(p)
+        g = np.zeros_like(p)
+        g[:, 0] = np.where(p[:, 0] > 0, 0.1, 0.0)
+        g[:, 1] = np.where(p[:, 1] >= 0, -1.0, 1.0)
+        return self.distance(p), g
+
+
+def test_the_entry_rim_is_kept_while_new_shaft_slides_in():
+    """Insert along +x while pushing toward +y: the tightest spot is the rim at the entry,
+    which every new shaft point passes. A damper on the material point there is satisfied
+    by moving inward (where the funnel widens) and lets the next point enter closer; the
+    crossing-point damper keeps the rim at d_safe."""
+    model = LinearScope(seed=2)
+    cfg = QpConfig(solver="clarabel", n_body_points=6, follow_weight=0.0, body_motion_weight=0.0,
+                   lag_compensation_s=0.0)
+    entry = Entry(np.zeros(3), np.array([1.0, 0.0, 0.0]))
+    ctrl = QpController(model, Funnel(), entry, config=cfg, d_o_mm=0.5,
+                        s_from_tip_mm=np.linspace(0, 60, 6))
+    model.p0 = np.array([5.0, 0.0, 0.0])   # the tip 5 mm past the entry
+    q = np.zeros(11)
+    d_safe = 0.5 + model.scope_radius_mm
+    worst = np.inf
+    s = np.linspace(0, 60, 241)
+    for _ in range(1000):
+        res = ctrl.tick(q, np.array([3.0, 1.0, 0.0]))
+        assert res.ok, res.status
+        q = q + res.q_dot * cfg.dt_s
+        pts = model.body_points(q, s)
+        inside = pts[:, 0] >= 0.0
+        worst = min(worst, float(np.min(Funnel().distance(pts[inside]))))
+    assert model.body_points(q, [0.0])[0, 0] > 25.0   # it did insert
+    assert worst >= d_safe - 0.02, worst
+    assert worst < d_safe + 0.3, worst                 # ... pressed against the rim
+
+
+def test_recovery_after_an_infeasible_solve_keeps_the_acceleration_limits():
+    """A failed first solve is retried with relaxed dampers, never with the acceleration
+    limits dropped (that made the whole arm swing in one tick)."""
+    model = LinearScope(seed=1)
+    cfg = QpConfig(solver="clarabel", n_body_points=8, follow_weight=0.0, body_motion_weight=0.0)
+    entry = Entry(np.array([-1000.0, 0.0, 0.0]), np.array([1.0, 0.0, 0.0]))
+    ctrl = QpController(model, Slab(half_mm=3.0), entry, config=cfg, d_o_mm=0.5,
+                        s_from_tip_mm=np.linspace(0, 30, 8))
+    real = ctrl.backend
+    calls = []
+
+    class FailFirst:
+        name = "fail-first"
+
+        def solve(self, H, f, A, b, G, h, lb, ub):
+            from ctendo_cli.control.qp_backends import QpSolution
+
+            calls.append((lb.copy(), ub.copy()))
+            if len(calls) % 2 == 1:
+                return QpSolution(False, None, "infeasible (test)", 0.0)
+            return real.solve(H, f, A, b, G, h, lb, ub)
+
+    q = np.zeros(11)
+    prev = np.zeros(11)
+    ctrl.backend = FailFirst()
+    step = np.r_[np.full(7, cfg.arm_accel_rad_s2), np.full(4, cfg.endo_accel_rad_s2)] * cfg.dt_s
+    for _ in range(20):
+        res = ctrl.tick(q, np.array([5.0, 0.0, 0.0]))
+        assert res.ok and res.status.startswith("recovered")
+        assert np.all(np.abs(res.q_dot - prev) <= step + 1e-9)
+        prev = res.q_dot
+        q = q + res.q_dot * cfg.dt_s
+    assert len(calls) == 40
+
+
+def test_acceleration_window_outside_the_safety_bounds_moves_one_step():
+    """A joint whose previous command the limit damper now forbids gets the part of the
+    safe range next to it, one step wide (not the whole velocity range)."""
+    model = LinearScope()
+    cfg = QpConfig(solver="daqp")
+    ctrl = QpController(model, None, None, config=cfg, d_o_mm=0.5)
+    q = np.zeros(11)
+    q[0] = model.q_max[0] - cfg.joint_limit_margin_rad - 0.01   # ub = k * 0.01 = 0.02 rad/s
+    ctrl._q_dot_prev = np.zeros(11)
+    ctrl._q_dot_prev[0] = 0.4                                    # far above it
+    lb, ub = ctrl.joint_bounds(q)
+    step = cfg.arm_accel_rad_s2 * cfg.dt_s
+    ub_safe = cfg.joint_limit_gain_per_s * 0.01
+    assert ub[0] == pytest.approx(ub_safe)
+    assert lb[0] == pytest.approx(ub_safe - step)

@@ -314,6 +314,32 @@ def _skeleton_branch(comp: np.ndarray, entry_cost: np.ndarray | None, n_paths: i
     return paths if n_paths > 1 else paths[0]
 
 
+def _entry_distance(small: np.ndarray | None, shape: tuple[int, int]) -> np.ndarray:
+    """Distance (h, w) px of the mask grid to where the scope can enter the field.
+
+    That is the image border and, when the frame is given (``small``: normalised, blurred,
+    at the mask's resolution), the saturated white of the display window: air outside the
+    head is often clipped to white, which hides the shaft there, so the visible scope then
+    starts at the edge of that region instead of at the border.
+    """
+    import cv2
+
+    h, w = shape
+    free = np.ones((h, w), dtype=np.uint8)
+    free[0, :] = free[-1, :] = free[:, 0] = free[:, -1] = 0
+    if small is not None:
+        sat = (small >= SATURATED).astype(np.uint8)
+        # Only sizeable white regions (open the small specks that noise leaves at the clip).
+        sat = cv2.morphologyEx(sat, cv2.MORPH_OPEN, np.ones((3, 3), np.uint8))
+        free[sat > 0] = 0
+    return cv2.distanceTransform(free, cv2.DIST_L2, 3).astype(float)
+
+
+#: Normalised grey level (after a sigma-1 blur) treated as clipped white: the scope is invisible
+#: there, so the edge of such a region counts as the field's border for the entry.
+SATURATED = 0.985
+
+
 def _candidates(mask: np.ndarray, scale: float, full_shape: tuple[int, int],
                 config: DetectConfig, prior_uv: np.ndarray | None, max_n: int = 3,
                 image: np.ndarray | None = None) -> list[_Candidate]:
@@ -332,6 +358,7 @@ def _candidates(mask: np.ndarray, scale: float, full_shape: tuple[int, int],
     if image is not None:
         small = cv2.resize(image, (w, h), interpolation=cv2.INTER_AREA) if image.shape != (h, w) else image
         small = cv2.GaussianBlur(small, (0, 0), 1.0)
+    entry_dist = _entry_distance(small, (h, w))
     pieces = []
     order = np.argsort(-stats[1:, cv2.CC_STAT_AREA]) + 1 if n > 1 else []
     for lab in order[:6]:
@@ -340,7 +367,7 @@ def _candidates(mask: np.ndarray, scale: float, full_shape: tuple[int, int],
             continue
         crop = labels[y0:y0 + bh, x0:x0 + bw] == lab
         yy, xx = np.mgrid[y0:y0 + bh, x0:x0 + bw]
-        bdist = np.minimum(np.minimum(xx, w - 1 - xx), np.minimum(yy, h - 1 - yy)).astype(float)
+        bdist = entry_dist[y0:y0 + bh, x0:x0 + bw]
         pieces.append((int(lab), (x0, y0), crop, xx, yy, bool(bdist[crop].min() <= 2), bdist))
     out: list[_Candidate] = []
     border_branches = []
@@ -482,7 +509,16 @@ def find_scope_end(image: np.ndarray, branch: np.ndarray, config: DetectConfig, 
         # Running shaft level: median of the previous ``win`` centre values, at every index.
         levels = np.median(np.lib.stride_tricks.sliding_window_view(c[first:len(c) - 1], win), axis=1)
         ii = np.arange(first + win, len(branch))
-        bad = (c[ii] > levels + 0.5 * (bg[ii] - levels)) | (bg[ii] - c[ii] < 0.25 * (bg[ii] - levels))
+        # Running darkness of the shaft against its own sides (bg - c), same windows.
+        dark = bg - c
+        dlev = np.median(np.lib.stride_tricks.sliding_window_view(dark[first:len(c) - 1], win), axis=1)
+        dlev = np.maximum(dlev, 1e-3)
+        # A wall or rim that the path runs onto is dark against its own sides too, but its
+        # centre is brighter than the scope's and it darkens its surroundings less: the rise
+        # of the centre plus the loss of darkness, both in units of the shaft's darkness.
+        change = (c[ii] - levels + dlev - dark[ii]) / dlev
+        bad = ((c[ii] > levels + 0.5 * (bg[ii] - levels)) | (bg[ii] - c[ii] < 0.25 * (bg[ii] - levels))
+               | (change > CUT_CHANGE))
         run = 0
         for j, b_ in enumerate(bad):
             run = run + 1 if b_ else 0
@@ -519,6 +555,11 @@ def find_scope_end(image: np.ndarray, branch: np.ndarray, config: DetectConfig, 
         d /= np.linalg.norm(d)
         pts.append(q)
     return np.vstack([head, np.array(pts)]) if len(head) else np.array(pts)
+
+
+#: Cut the branch where the centre's rise plus the darkness lost exceeds this fraction of the
+#: shaft's darkness (:func:`find_scope_end`).
+CUT_CHANGE = 0.5
 
 
 def _straight_start(branch: np.ndarray, config: DetectConfig, scale: float = 1.0) -> bool:
@@ -563,16 +604,114 @@ def _crossing(prof: np.ndarray, xs: np.ndarray, i0: int, level: float, step: int
     return float("nan")
 
 
+def _patch_noise(patch: np.ndarray) -> float:
+    """Image noise std of a raw patch: MAD of the diagonal 2 x 2 difference (robust to edges)."""
+    d = patch[1:, 1:] - patch[:-1, :-1]
+    return 1.4826 * float(np.median(np.abs(d - np.median(d)))) / np.sqrt(2.0) + 1e-4
+
+
+def _cross_sections(sm: np.ndarray, tip: np.ndarray, axis: np.ndarray, r_px: float,
+                    ts: np.ndarray) -> tuple[np.ndarray, list, list]:
+    """Tube cross-sections across the axis at ``ts`` px from ``tip`` (patch coordinates).
+
+    Returns (K, 2) rows (t, centre offset along the normal) of the profiles where the tube was
+    found (a dip within one radius of the axis with both half-contrast edges), their FWHM
+    widths (px) and depths (min side level - dip).
+    """
+    nrm = np.array([-axis[1], axis[0]])
+    half_span = 2.2 * r_px + 3.0
+    s_lat = np.arange(-half_span, half_span + 0.01, 0.5)
+    core = np.abs(s_lat) <= r_px + 2.0
+    i_core = np.flatnonzero(core)
+    centres, widths, depths = [], [], []
+    for t in ts:
+        c = tip + t * axis
+        prof = _bilinear(sm, c[0] + s_lat * nrm[0], c[1] + s_lat * nrm[1])
+        i0 = int(i_core[np.argmin(prof[core])])
+        dip = float(prof[i0])
+        bg_l = float(prof[s_lat < -1.6 * r_px].mean())
+        bg_r = float(prof[s_lat > 1.6 * r_px].mean())
+        depth = min(bg_l, bg_r) - dip
+        if depth <= 0:
+            continue
+        lft = _crossing(prof, s_lat, i0, dip + 0.5 * (bg_l - dip), -1)
+        rgt = _crossing(prof, s_lat, i0, dip + 0.5 * (bg_r - dip), +1)
+        if not (np.isfinite(lft) and np.isfinite(rgt)):
+            continue
+        centres.append((t, 0.5 * (lft + rgt)))
+        widths.append(rgt - lft)
+        depths.append(depth)
+    return np.array(centres).reshape(-1, 2), widths, depths
+
+
+def _darkness_along_axis(sm: np.ndarray, tip: np.ndarray, axis: np.ndarray, coef: np.ndarray,
+                         ta: np.ndarray, side_px: float) -> np.ndarray:
+    """The scope's own darkening along its (curved) axis: lateral background - centre, (T,).
+
+    The centre is the mean of three lines 1 px apart along the fitted axis (``tip + t axis +
+    polyval(coef, t) normal``); the background at each ``t`` is the mean of the two samples
+    ``side_px`` either side. A structure crossing the axis beyond the tip (a wall, a blob's
+    rim) darkens centre and sides alike and cancels, so the profile drops to ~0 just past the
+    end cap whatever lies there.
+    """
+    nrm = np.array([-axis[1], axis[0]])
+    off = np.polyval(coef, ta)
+    base_u = tip[0] + ta * axis[0]
+    base_v = tip[1] + ta * axis[1]
+    centre = np.zeros_like(ta)
+    for s_off in (-1.0, 0.0, 1.0):
+        centre += _bilinear(sm, base_u + (off + s_off) * nrm[0], base_v + (off + s_off) * nrm[1])
+    centre /= 3.0
+    side = 0.5 * (_bilinear(sm, base_u + (off + side_px) * nrm[0], base_v + (off + side_px) * nrm[1])
+                  + _bilinear(sm, base_u + (off - side_px) * nrm[0], base_v + (off - side_px) * nrm[1]))
+    return side - centre
+
+
+def _end_edge(ta: np.ndarray, dark: np.ndarray, shaft: np.ndarray, r_px: float
+              ) -> tuple[float, float, float]:
+    """Half-darkness crossing of the darkness profile ``dark`` (T,) at positions ``ta`` (px).
+
+    ``shaft``: (T,) bool, the samples known to lie on the shaft (their median is its darkness).
+    The level is half way from the shaft's darkness to the darkness just past the edge (0 over
+    plain background; above 0 where a fainter line continues the scope), found by walking
+    outward from the last shaft sample. Returns (t_edge, shaft darkness, darkness past the
+    end); t_edge is NaN when the profile never drops.
+    """
+    d_in = float(np.median(dark[shaft]))
+    start = int(np.flatnonzero(shaft)[-1])
+    d_out = 0.0
+    t_edge = np.nan
+    for _ in range(2):  # the level, then once more with the darkness measured past that edge
+        level = 0.5 * (d_in + d_out)
+        t_edge = np.nan
+        for i in range(start, len(ta) - 1):
+            if dark[i] > level >= dark[i + 1]:
+                t_edge = ta[i] + (dark[i] - level) / (dark[i] - dark[i + 1] + 1e-12) * (ta[i + 1] - ta[i])
+                break
+        if not np.isfinite(t_edge):
+            break
+        past = (ta >= t_edge + r_px) & (ta <= t_edge + r_px + 8.0)
+        if not past.any():
+            break
+        d_out = float(np.clip(np.median(dark[past]), 0.0, 0.8 * d_in))
+    return t_edge, d_in, d_out
+
+
 def refine_tip(image: np.ndarray, branch: np.ndarray, config: DetectConfig
                ) -> tuple[np.ndarray, float, float, np.ndarray, str]:
     """Sub-pixel tip (2,), confidence, measured width (px), axis (2,), reason ("" if accepted).
 
     ``image``: normalised full-resolution frame, scope dark; ``branch`` (M, 2) the main branch,
-    entry -> coarse tip, full-resolution px.
+    entry -> coarse tip, full-resolution px. The axis is a quadratic through the centres of
+    cross-sections behind the tip (or through the branch itself where walls beside the tube
+    spoil the cross-sections); the end is the half-darkness crossing of the lateral-background-
+    subtracted profile along that axis (:func:`_darkness_along_axis`), moved back by
+    :data:`END_OFFSET` times the tube's width.
     """
     import cv2
 
     r_px = config.scope_radius_mm / config.pixel_mm
+    k_r = r_px / 3.57  # lengths below were set for the 3 mm scope at 0.42 mm/px
     tip0 = branch[-1]
     # Axis direction from the branch's last ~10 px.
     cum = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(branch[::-1], axis=0), axis=1))])
@@ -587,105 +726,69 @@ def refine_tip(image: np.ndarray, branch: np.ndarray, config: DetectConfig
     u1, v1 = int(min(tip0[0] + R + 1, w)), int(min(tip0[1] + R + 1, h))
     patch = image[v0:v1, u0:u1]
     sm = cv2.GaussianBlur(patch, (0, 0), 1.0)
-    # Image noise from the raw patch: MAD of a 2x2 difference (robust to edges).
-    d = patch[1:, 1:] - patch[:-1, :-1]
-    noise = 1.4826 * float(np.median(np.abs(d - np.median(d)))) / np.sqrt(2.0) + 1e-4
-    noise_sm = noise / (2.0 * np.sqrt(np.pi))  # after the sigma = 1 blur
+    noise_sm = _patch_noise(patch) / (2.0 * np.sqrt(np.pi))  # after the sigma = 1 blur
     org = np.array([u0, v0], dtype=float)
-    tip = tip0.copy()
-    width = np.nan
-    reason = ""
-    conf = 0.0
-    half_span = 2.2 * r_px + 3.0
-    s_lat = np.arange(-half_span, half_span + 0.01, 0.5)
+    tip = tip0 - org  # patch coordinates from here on
+    br = branch - org
+    exp_w = 2.0 * 0.866 * r_px  # FWHM of an unblurred tube
+    ts = np.array([-13.0, -10.5, -8.0, -5.5, -3.0]) * k_r
+    ta = np.arange(-13.0 * k_r, 4.0 * r_px + 8.0, 0.25)
+    width, conf, reason = np.nan, 0.0, ""
     for _ in range(4):  # re-centre while the tip moves (a coarse tip short of a bend)
         nrm = np.array([-axis[1], axis[0]])
-        ts = np.array([-13.0, -10.5, -8.0, -5.5, -3.0]) * (r_px / 3.57)
-        centres, widths, depths, bgs = [], [], [], []
-        for t in ts:
-            c = tip + t * axis
-            pu = c[0] + s_lat * nrm[0] - org[0]
-            pv = c[1] + s_lat * nrm[1] - org[1]
-            prof = _bilinear(sm, pu, pv)
-            core = np.abs(s_lat) <= r_px + 2.0
-            i0 = int(np.flatnonzero(core)[np.argmin(prof[core])])
-            dip = float(prof[i0])
-            out_l = prof[s_lat < -1.6 * r_px]
-            out_r = prof[s_lat > 1.6 * r_px]
-            bg_l, bg_r = float(out_l.mean()), float(out_r.mean())
-            depth = min(bg_l, bg_r) - dip
-            if depth <= 0:
-                continue
-            lft = _crossing(prof, s_lat, i0, dip + 0.5 * (bg_l - dip), -1)
-            rgt = _crossing(prof, s_lat, i0, dip + 0.5 * (bg_r - dip), +1)
-            if not (np.isfinite(lft) and np.isfinite(rgt)):
-                continue
-            centres.append((t, 0.5 * (lft + rgt)))
-            widths.append(rgt - lft)
-            depths.append(depth)
-            bgs.append(dip)
-        if len(centres) < 3:
-            return tip, 0.0, np.nan, axis, "no tube cross-section behind the tip"
-        ct = np.array(centres)
-        deg = 2 if len(ct) >= 4 else 1
-        coef = np.polyfit(ct[:, 0], ct[:, 1], deg)
-        width = float(np.median(widths))
-        depth = float(np.median(depths))
-        # Along the fitted (curved) axis, past the coarse tip into the background.
-        ta = np.arange(-6.0 * (r_px / 3.57), 4.0 * r_px + 8.0, 0.25)
-        off = np.polyval(coef, ta)
-        slope = np.polyval(np.polyder(coef), ta)
-        prof = np.zeros_like(ta)
-        for s_off in (-1.0, 0.0, 1.0):
-            pu = tip[0] + ta * axis[0] + (off + s_off) * nrm[0] - org[0]
-            pv = tip[1] + ta * axis[1] + (off + s_off) * nrm[1] - org[1]
-            prof += _bilinear(sm, pu, pv)
-        prof /= 3.0
-        inside = float(np.median(bgs))  # the shaft's darkest level, from the cross-sections
-        # Background just past the end cap (a darker structure further on must not set it).
-        near_end = (ta > -2.0) & (ta <= 2.0 * r_px + 6.0)
-        outside = float(np.percentile(prof[near_end], 90)) if near_end.any() else float(prof[-1])
-        end_depth = outside - inside
-        level = inside + 0.5 * end_depth
-        t_edge = np.nan
-        below = np.flatnonzero(prof < level)
-        if len(below):
-            # Walk outward from the darkest sample near the coarse tip to the first crossing.
-            near = below[np.argmin(np.abs(ta[below] - min(0.0, ta[below].max())))]
-            for i in range(int(near), len(ta) - 1):
-                if prof[i] < level <= prof[i + 1]:
-                    t_edge = ta[i] + (level - prof[i]) / (prof[i + 1] - prof[i] + 1e-12) * 0.25
-                    break
-        if not np.isfinite(t_edge) or end_depth <= 0:
-            return tip, 0.0, width, axis, "no end edge along the axis"
+        ct, widths, depths = _cross_sections(sm, tip, axis, r_px, ts)
+        if len(ct) < 3:
+            # Walls beside the tube hide its edges: the branch (re-centred on the tube)
+            # gives the axis, the known tube the width.
+            rel = br - tip
+            t_b, o_b = rel @ axis, rel @ nrm
+            sel = (t_b >= ts[0] - 1.0) & (t_b <= 0.5)
+            if sel.sum() < 4:
+                return tip + org, 0.0, np.nan, axis, "no tube cross-section behind the tip"
+            ct = np.column_stack([t_b[sel], o_b[sel]])
+            width, depth = exp_w, np.nan
+        else:
+            width, depth = float(np.median(widths)), float(np.median(depths))
+        coef = np.polyfit(ct[:, 0], ct[:, 1], 2 if len(ct) >= 4 else 1)
+        dark = _darkness_along_axis(sm, tip, axis, coef, ta, 2.2 * r_px)
+        shaft = (ta >= ts[0]) & (ta <= ts[-1])
+        t_edge, d_in, d_out = _end_edge(ta, dark, shaft, r_px)
+        if not np.isfinite(depth):
+            depth = d_in
+        if not np.isfinite(t_edge) or d_in <= 0:
+            return tip + org, 0.0, width, axis, "no end edge along the axis"
         # The tube's width is known; a measured width far from it means a neighbour touched the
         # cross-sections, so the offset uses the measurement only within a plausible band.
-        exp_fwhm = 2.0 * 0.866 * r_px
-        t_tip = t_edge - END_OFFSET * float(np.clip(width, 0.9 * exp_fwhm, 1.35 * exp_fwhm))
+        t_tip = t_edge - END_OFFSET * float(np.clip(width, 0.9 * exp_w, 1.35 * exp_w))
         new_tip = tip + t_tip * axis + np.polyval(coef, t_tip) * nrm
         tan = axis + np.polyval(np.polyder(coef), t_tip) * nrm
         moved = float(np.linalg.norm(new_tip - tip))
         tip = new_tip
         axis = tan / np.linalg.norm(tan)
-        del slope
-        snr = depth / noise_sm
-        exp_w = 2.0 * 0.866 * r_px
-        wr = width / exp_w
-        end_ratio = end_depth / max(depth, 1e-6)
-        conf = float(np.clip(min(snr / (2 * config.min_contrast_snr), 1.0)
-                             * min(end_ratio, 1.0)
-                             * (1.0 if config.width_tolerance[0] <= wr <= config.width_tolerance[1]
-                                else 0.0), 0.0, 1.0))
-        reason = ""
-        if snr < config.min_contrast_snr:
-            reason = f"low contrast (snr {snr:.1f})"
-        elif not (config.width_tolerance[0] <= wr <= config.width_tolerance[1]):
-            reason = f"width {width:.1f} px is not the scope's ({exp_w:.1f} px)"
-        elif end_ratio < config.min_end_ratio:
-            reason = f"no clear end (end/shaft contrast {end_ratio:.2f})"
+        conf, reason = _acceptance(depth / noise_sm, width / exp_w, (d_in - d_out) / d_in, config)
         if moved < 2.0:
             break
-    return tip, conf, width, axis, reason
+    return tip + org, conf, width, axis, reason
+
+
+def _acceptance(snr: float, width_ratio: float, end_ratio: float, config: DetectConfig
+                ) -> tuple[float, str]:
+    """Confidence in [0, 1] and the reason for rejection ("" if accepted) of a refined tip.
+
+    ``snr``: shaft contrast over the smoothed image's noise; ``width_ratio``: measured over
+    expected tube width; ``end_ratio``: the darkness lost at the end over the shaft's darkness.
+    """
+    lo, hi = config.width_tolerance
+    width_ok = lo <= width_ratio <= hi
+    conf = float(np.clip(min(snr / (2 * config.min_contrast_snr), 1.0) * min(end_ratio, 1.0)
+                         * (1.0 if width_ok else 0.0), 0.0, 1.0))
+    if snr < config.min_contrast_snr:
+        return conf, f"low contrast (snr {snr:.1f})"
+    if not width_ok:
+        return conf, f"width ratio {width_ratio:.2f} is not the scope's"
+    if end_ratio < config.min_end_ratio:
+        return conf, f"no clear end (end/shaft contrast {end_ratio:.2f})"
+    return conf, ""
 
 
 #: Tip = end edge (half contrast) minus this fraction of the measured FWHM width. 0.5 for an

@@ -275,7 +275,8 @@ def _skeleton_branch(comp: np.ndarray, entry_cost: np.ndarray | None, n_paths: i
     rows_a, cols_a = np.concatenate(rows), np.concatenate(cols)
     deg = np.bincount(rows_a, minlength=len(vs))
     graph = coo_matrix((np.ones(len(rows_a)), (rows_a, cols_a)), shape=(len(vs), len(vs))).tocsr()
-    entry = int(np.argmin(entry_cost[vs, us])) if entry_cost is not None else None
+    entry = _entry_pixel(entry_cost[vs, us], None if dark is None else dark[vs, us]) \
+        if entry_cost is not None else None
     if entry is None:
         ends0 = np.flatnonzero(deg <= 1)
         entry = int(ends0[0]) if len(ends0) else 0
@@ -314,30 +315,48 @@ def _skeleton_branch(comp: np.ndarray, entry_cost: np.ndarray | None, n_paths: i
     return paths if n_paths > 1 else paths[0]
 
 
-def _entry_distance(small: np.ndarray | None, shape: tuple[int, int]) -> np.ndarray:
-    """Distance (h, w) px of the mask grid to where the scope can enter the field.
+def _entry_distance(small: np.ndarray | None, shape: tuple[int, int]
+                    ) -> tuple[np.ndarray, np.ndarray | None]:
+    """Distances (h, w) px of the mask grid to where the scope can enter the field.
 
-    That is the image border and, when the frame is given (``small``: normalised, blurred,
-    at the mask's resolution), the saturated white of the display window: air outside the
-    head is often clipped to white, which hides the shaft there, so the visible scope then
-    starts at the edge of that region instead of at the border.
+    Returns the distance to the image border and, when the frame is given (``small``:
+    normalised, blurred, at the mask's resolution), the distance to saturated white (else
+    None): air outside the head is often clipped to white, which hides the shaft there, so the
+    visible scope then starts at the edge of that region instead of at the border. (Only for
+    pieces that do not reach the border: along a shaft visible in the air every pixel is near
+    the white, which would make any of them the entry.)
     """
     import cv2
 
     h, w = shape
     free = np.ones((h, w), dtype=np.uint8)
     free[0, :] = free[-1, :] = free[:, 0] = free[:, -1] = 0
-    if small is not None:
-        sat = (small >= SATURATED).astype(np.uint8)
-        # Only sizeable white regions (open the small specks that noise leaves at the clip).
-        sat = cv2.morphologyEx(sat, cv2.MORPH_OPEN, np.ones((3, 3), np.uint8))
-        free[sat > 0] = 0
-    return cv2.distanceTransform(free, cv2.DIST_L2, 3).astype(float)
+    border = cv2.distanceTransform(free, cv2.DIST_L2, 3).astype(float)
+    if small is None:
+        return border, None
+    sat = (small >= SATURATED).astype(np.uint8)
+    # Only sizeable white regions (open the small specks that noise leaves at the clip).
+    sat = cv2.morphologyEx(sat, cv2.MORPH_OPEN, np.ones((3, 3), np.uint8))
+    free[sat > 0] = 0
+    return border, cv2.distanceTransform(free, cv2.DIST_L2, 3).astype(float)
 
 
 #: Normalised grey level (after a sigma-1 blur) treated as clipped white: the scope is invisible
 #: there, so the edge of such a region counts as the field's border for the entry.
 SATURATED = 0.985
+
+
+def _entry_pixel(cost: np.ndarray, dark: np.ndarray | None, slack: float = 2.0) -> int:
+    """Index of the entry among skeleton pixels with entry ``cost`` (K,) (px to the field's edge).
+
+    With grey levels ``dark`` (K,), the darkest pixel within ``slack`` px of the least cost: a
+    skull contour along the clipped air touches the edge everywhere, the scope where it is
+    darkest.
+    """
+    if dark is None:
+        return int(np.argmin(cost))
+    near = np.flatnonzero(cost <= cost.min() + slack)
+    return int(near[np.argmin(dark[near])])
 
 
 def _candidates(mask: np.ndarray, scale: float, full_shape: tuple[int, int],
@@ -358,7 +377,7 @@ def _candidates(mask: np.ndarray, scale: float, full_shape: tuple[int, int],
     if image is not None:
         small = cv2.resize(image, (w, h), interpolation=cv2.INTER_AREA) if image.shape != (h, w) else image
         small = cv2.GaussianBlur(small, (0, 0), 1.0)
-    entry_dist = _entry_distance(small, (h, w))
+    border_dist, sat_dist = _entry_distance(small, (h, w))
     pieces = []
     order = np.argsort(-stats[1:, cv2.CC_STAT_AREA]) + 1 if n > 1 else []
     for lab in order[:6]:
@@ -367,7 +386,9 @@ def _candidates(mask: np.ndarray, scale: float, full_shape: tuple[int, int],
             continue
         crop = labels[y0:y0 + bh, x0:x0 + bw] == lab
         yy, xx = np.mgrid[y0:y0 + bh, x0:x0 + bw]
-        bdist = entry_dist[y0:y0 + bh, x0:x0 + bw]
+        bdist = border_dist[y0:y0 + bh, x0:x0 + bw]
+        if bdist[crop].min() > 2 and sat_dist is not None:
+            bdist = sat_dist[y0:y0 + bh, x0:x0 + bw]
         pieces.append((int(lab), (x0, y0), crop, xx, yy, bool(bdist[crop].min() <= 2), bdist))
     out: list[_Candidate] = []
     border_branches = []
@@ -644,15 +665,13 @@ def _cross_sections(sm: np.ndarray, tip: np.ndarray, axis: np.ndarray, r_px: flo
     return np.array(centres).reshape(-1, 2), widths, depths
 
 
-def _darkness_along_axis(sm: np.ndarray, tip: np.ndarray, axis: np.ndarray, coef: np.ndarray,
-                         ta: np.ndarray, side_px: float) -> np.ndarray:
-    """The scope's own darkening along its (curved) axis: lateral background - centre, (T,).
+def _axis_profiles(sm: np.ndarray, tip: np.ndarray, axis: np.ndarray, coef: np.ndarray,
+                   ta: np.ndarray, side_px: float) -> tuple[np.ndarray, np.ndarray]:
+    """Grey levels along the scope's (curved) axis and beside it: (centre, side), each (T,).
 
     The centre is the mean of three lines 1 px apart along the fitted axis (``tip + t axis +
-    polyval(coef, t) normal``); the background at each ``t`` is the mean of the two samples
-    ``side_px`` either side. A structure crossing the axis beyond the tip (a wall, a blob's
-    rim) darkens centre and sides alike and cancels, so the profile drops to ~0 just past the
-    end cap whatever lies there.
+    polyval(coef, t) normal``, ``t`` in ``ta`` px); the side level at each ``t`` is the mean of
+    the two samples ``side_px`` either side, the background the scope covers there.
     """
     nrm = np.array([-axis[1], axis[0]])
     off = np.polyval(coef, ta)
@@ -664,37 +683,42 @@ def _darkness_along_axis(sm: np.ndarray, tip: np.ndarray, axis: np.ndarray, coef
     centre /= 3.0
     side = 0.5 * (_bilinear(sm, base_u + (off + side_px) * nrm[0], base_v + (off + side_px) * nrm[1])
                   + _bilinear(sm, base_u + (off - side_px) * nrm[0], base_v + (off - side_px) * nrm[1]))
-    return side - centre
+    return centre, side
 
 
-def _end_edge(ta: np.ndarray, dark: np.ndarray, shaft: np.ndarray, r_px: float
-              ) -> tuple[float, float, float]:
-    """Half-darkness crossing of the darkness profile ``dark`` (T,) at positions ``ta`` (px).
+def _end_edge(ta: np.ndarray, centre: np.ndarray, side: np.ndarray, shaft: np.ndarray,
+              r_px: float) -> tuple[float, float, float]:
+    """The end edge along the axis: (t_edge px, shaft darkness, fraction of it lost at the end).
 
-    ``shaft``: (T,) bool, the samples known to lie on the shaft (their median is its darkness).
-    The level is half way from the shaft's darkness to the darkness just past the edge (0 over
-    plain background; above 0 where a fainter line continues the scope), found by walking
-    outward from the last shaft sample. Returns (t_edge, shaft darkness, darkness past the
-    end); t_edge is NaN when the profile never drops.
+    The profile is the fraction of the way from the shaft's level (the darkest centre on the
+    ``shaft`` samples, (T,) bool) to the local background beside the axis:
+    ``f = (centre - c_in) / (side - c_in)``, 0 on the shaft, 1 on plain background. A wall or
+    rim crossing past the tip darkens centre and sides alike, and a dark background that
+    clips the scope to black does not lower the level, so the half-way crossing stays on the
+    end cap. Where a fainter line continues the scope, ``f`` past the end stays below 1 and the
+    level is half way to it. t_edge is NaN when the profile never rises to the level.
     """
-    d_in = float(np.median(dark[shaft]))
-    start = int(np.flatnonzero(shaft)[-1])
-    d_out = 0.0
+    i_in = int(np.flatnonzero(shaft)[np.argmin(centre[shaft])])
+    c_in = float(centre[i_in])
+    dark = np.maximum(side - c_in, 1e-6)
+    f = (centre - c_in) / dark
+    d_in = float(np.median(side[shaft] - centre[shaft]))
+    f_out = 1.0
     t_edge = np.nan
-    for _ in range(2):  # the level, then once more with the darkness measured past that edge
-        level = 0.5 * (d_in + d_out)
+    for _ in range(2):  # the level, then once more with the level measured past that edge
+        level = 0.5 * f_out
         t_edge = np.nan
-        for i in range(start, len(ta) - 1):
-            if dark[i] > level >= dark[i + 1]:
-                t_edge = ta[i] + (dark[i] - level) / (dark[i] - dark[i + 1] + 1e-12) * (ta[i + 1] - ta[i])
+        for i in range(i_in, len(ta) - 1):
+            if f[i] < level <= f[i + 1]:
+                t_edge = ta[i] + (level - f[i]) / (f[i + 1] - f[i] + 1e-12) * (ta[i + 1] - ta[i])
                 break
         if not np.isfinite(t_edge):
             break
         past = (ta >= t_edge + r_px) & (ta <= t_edge + r_px + 8.0)
         if not past.any():
             break
-        d_out = float(np.clip(np.median(dark[past]), 0.0, 0.8 * d_in))
-    return t_edge, d_in, d_out
+        f_out = float(np.clip(np.median(f[past]), 0.2, 1.0))
+    return t_edge, d_in, f_out
 
 
 def refine_tip(image: np.ndarray, branch: np.ndarray, config: DetectConfig
@@ -704,8 +728,8 @@ def refine_tip(image: np.ndarray, branch: np.ndarray, config: DetectConfig
     ``image``: normalised full-resolution frame, scope dark; ``branch`` (M, 2) the main branch,
     entry -> coarse tip, full-resolution px. The axis is a quadratic through the centres of
     cross-sections behind the tip (or through the branch itself where walls beside the tube
-    spoil the cross-sections); the end is the half-darkness crossing of the lateral-background-
-    subtracted profile along that axis (:func:`_darkness_along_axis`), moved back by
+    spoil the cross-sections); the end is the half-way crossing from the shaft's level to the
+    background beside the axis (:func:`_end_edge`), moved back by
     :data:`END_OFFSET` times the tube's width.
     """
     import cv2
@@ -750,9 +774,9 @@ def refine_tip(image: np.ndarray, branch: np.ndarray, config: DetectConfig
         else:
             width, depth = float(np.median(widths)), float(np.median(depths))
         coef = np.polyfit(ct[:, 0], ct[:, 1], 2 if len(ct) >= 4 else 1)
-        dark = _darkness_along_axis(sm, tip, axis, coef, ta, 2.2 * r_px)
+        centre, side = _axis_profiles(sm, tip, axis, coef, ta, 2.2 * r_px)
         shaft = (ta >= ts[0]) & (ta <= ts[-1])
-        t_edge, d_in, d_out = _end_edge(ta, dark, shaft, r_px)
+        t_edge, d_in, f_out = _end_edge(ta, centre, side, shaft, r_px)
         if not np.isfinite(depth):
             depth = d_in
         if not np.isfinite(t_edge) or d_in <= 0:
@@ -765,7 +789,7 @@ def refine_tip(image: np.ndarray, branch: np.ndarray, config: DetectConfig
         moved = float(np.linalg.norm(new_tip - tip))
         tip = new_tip
         axis = tan / np.linalg.norm(tan)
-        conf, reason = _acceptance(depth / noise_sm, width / exp_w, (d_in - d_out) / d_in, config)
+        conf, reason = _acceptance(depth / noise_sm, width / exp_w, f_out, config)
         if moved < 2.0:
             break
     return tip + org, conf, width, axis, reason

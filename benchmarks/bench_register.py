@@ -43,7 +43,8 @@ def main() -> None:
 
     fle = args.fle_mm
     setup = default_setup()
-    payload, base_from_endo = simulate_default_bench(config=MarkerSimConfig(fle_mm=0.0), seed=0)
+    payload, base_from_endo = simulate_default_bench(
+        config=MarkerSimConfig(fle_mm=0.0, fle_static_mm=0.0, frames=1), seed=0)
     truth = parse_markers({"schema": "ctendo.markers/1", **to_jsonable(payload)}, "bench")
     target = np.array([48.0, 22.0, 0.0])
     path = np.column_stack([np.linspace(0, 48, 25), 22 * np.linspace(0, 1, 25) ** 2, np.zeros(25)])

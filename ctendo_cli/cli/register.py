@@ -144,7 +144,7 @@ def _summary(reg) -> None:
     help=(
         "Simulate the stereo camera's marker measurements of the default bench "
         "(configs/setup.toml) with known truth: C-arm, phantom, endoscope and a robot-base "
-        "target, isotropic Gaussian FLE per frame, optional displaced markers.\n\n"
+        "target, a static error per marker plus jitter per frame (averaged over the frames), optional displaced markers.\n\n"
         "Example: ctendo simulate markers --path out/demo/plan/path.json --seed 0 --out "
         "out/demo/register/markers.json"
     ),
@@ -157,9 +157,12 @@ def simulate_markers_cmd(
         dir_okay=False)] = None,
     seed: Annotated[int, typer.Option("--seed", help="Noise seed.")] = 0,
     fle_mm: Annotated[Optional[float], typer.Option(
-        "--fle-mm", min=0.0, help="FLE per frame, RMS 3-D length, mm (default 0.25).")] = None,
+        "--fle-mm", min=0.0, help="Jitter per frame, RMS 3-D length, mm (default 0.25).")] = None,
+    fle_static_mm: Annotated[Optional[float], typer.Option(
+        "--fle-static-mm", min=0.0,
+        help="Static error per marker over the capture, RMS 3-D, mm (default 0.1).")] = None,
     n_frames: Annotated[Optional[int], typer.Option(
-        "--frames", min=1, help="Repeated measurements per marker (default 1).")] = None,
+        "--frames", min=1, help="Repeated measurements per marker, averaged (default 30).")] = None,
     outlier: Annotated[Optional[list[str]], typer.Option(
         "--outlier", help="Displace a marker: BODY:ID:MM, e.g. endo:E2:5 (repeatable).")
     ] = None,
@@ -180,7 +183,8 @@ def simulate_markers_cmd(
         raise typer.BadParameter(str(exc), param_hint="--outlier") from None
     if path is not None:
         require_file(path)
-    over = {"fle_mm": fle_mm, "frames": n_frames, "base_target": base_target}
+    over = {"fle_mm": fle_mm, "fle_static_mm": fle_static_mm, "frames": n_frames,
+            "base_target": base_target}
     sim = load_register_config({"simulate": {k: v for k, v in over.items() if v is not None}}
                                ).simulate
     try:
@@ -195,8 +199,8 @@ def simulate_markers_cmd(
                               config={"simulate": sim, "setup": load_setup_config()}, seed=seed,
                               deterministic=True)
     write_json(out, MARKERS, payload, manifest=manifest)
-    console.note(f"markers of {len(payload['bodies'])} bodies, FLE {sim.fle_mm} mm, "
-                 f"{sim.frames} frame(s)" + (f", outliers {[o.marker_id for o in outliers]}"
+    console.note(f"markers of {len(payload['bodies'])} bodies, FLE {sim.fle_mm} mm per frame "
+                 f"+ {sim.fle_static_mm} mm static, {sim.frames} frame(s)" + (f", outliers {[o.marker_id for o in outliers]}"
                                              if outliers else ""))
     console.result(str(out))
 

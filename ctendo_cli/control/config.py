@@ -35,7 +35,7 @@ class QpConfig(StrictModel):
     influence_mm: float = Field(2.0, gt=0.0)          # damper active within this of d_safe
     recover_mm_s: float = Field(1.0, ge=0.0)          # max push-back speed requested inside d_safe
     margin_mm: float = Field(0.0, ge=0.0)             # extra clearance kept beyond d_o (model error)
-    slack_margin_mm: float = Field(0.0, ge=0.0)       # extra damper margin where the path has room (off by default)
+    slack_margin_mm: float = Field(0.4, ge=0.0)       # extra damper margin where the path has room
     slack_keep_mm: float = Field(0.1, ge=0.0)         # ... leaving the path this much room inside it
     body_motion_weight: float = Field(1.0, ge=0.0)    # (mm/s)^-2: mean body-point speed in the cost
     follow_weight: float = Field(50.0, ge=0.0)        # soft task: body points onto the path (0: off)

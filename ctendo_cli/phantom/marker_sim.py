@@ -2,9 +2,13 @@
 
 Truth comes from :mod:`ctendo_cli.phantom.setup` (where phantom, C-arm and camera stand) and the
 endoscope marker frame ``base_from_endo`` at the measuring configuration (from the kinematics).
-Each marker's camera-frame position gets isotropic Gaussian noise per frame, of RMS 3-D length
-``fle_mm`` (``sigma = fle_mm / sqrt(3)`` per axis); an outlier is a marker displaced by a fixed
-distance in a random direction in every frame (a bumped or mis-modelled marker).
+Each marker's camera-frame position gets two isotropic Gaussian errors: a static one, drawn once
+per marker for the whole capture, of RMS 3-D length ``fle_static_mm`` (the tracker's
+volumetric accuracy, which averaging does not remove), and a jitter drawn per frame, of RMS
+3-D length ``fle_mm`` (``sigma = rms / sqrt(3)`` per axis). ``register`` averages the
+``frames`` measurements of a marker, so its effective FLE is
+``sqrt(fle_static^2 + fle^2 / frames)``. An outlier is a marker displaced by a fixed distance
+in a random direction in every frame (a bumped or mis-modelled marker).
 """
 
 from __future__ import annotations
@@ -71,7 +75,8 @@ def simulate_markers(*, base_from_phantom: np.ndarray, phantom_from_carm: np.nda
     q_measured : (11,)
         Joint angles written into the file (rad).
     config
-        Layouts, FLE, number of frames, whether to add the robot-base target.
+        Layouts, FLE (static and per frame), number of frames, whether to add the robot-base
+        target.
     seed
         Seed of the noise and the outlier directions.
     outliers
@@ -97,12 +102,14 @@ def simulate_markers(*, base_from_phantom: np.ndarray, phantom_from_carm: np.nda
                              f"{sorted(layouts)}, ids like {ID_PREFIX.get(o.body, 'X')}1)")
     shift = {(o.body, o.marker_id): o.distance_mm for o in outliers}
     sigma = config.fle_mm / np.sqrt(3.0)
+    sigma_static = config.fle_static_mm / np.sqrt(3.0)
     bodies: dict[str, Any] = {}
     applied = []
     for body, pts in layouts.items():
         body_mm = np.asarray(pts, dtype=float).reshape(-1, 3)
         true_cam = frames.apply(camera_from_base @ base_from[body], body_mm)
         noise = rng.normal(scale=sigma, size=(config.frames, len(body_mm), 3))
+        noise += rng.normal(scale=sigma_static, size=(1, len(body_mm), 3))
         markers = []
         for k, p in enumerate(body_mm):
             mid = f"{ID_PREFIX[body]}{k + 1}"
@@ -123,7 +130,8 @@ def simulate_markers(*, base_from_phantom: np.ndarray, phantom_from_carm: np.nda
         "q_measured": np.asarray(q_measured, dtype=float),
         "bodies": bodies,
         "truth": {"note": "simulation ground truth; register only uses it to report errors",
-                  "transforms": truth, "fle_mm": config.fle_mm, "frames": config.frames,
+                  "transforms": truth, "fle_mm": config.fle_mm, "fle_static_mm": config.fle_static_mm,
+                  "frames": config.frames,
                   "seed": seed, "outliers": applied},
     }
 

@@ -25,8 +25,9 @@ class MarkerLayouts(StrictModel):
 class MarkerSimConfig(StrictModel):
     """``[register.simulate]``: the stereo-camera marker simulator."""
 
-    fle_mm: float = Field(0.25, ge=0.0)  # RMS 3-D localisation error per frame
-    frames: int = Field(1, ge=1)
+    fle_mm: float = Field(0.25, ge=0.0)  # RMS 3-D jitter per frame
+    fle_static_mm: float = Field(0.1, ge=0.0)  # RMS 3-D static error per marker (not averaged out)
+    frames: int = Field(30, ge=1)  # a static capture: 0.5 s at 60 Hz
     base_target: bool = True
     layouts: MarkerLayouts = MarkerLayouts()
 

@@ -22,15 +22,18 @@ class Bench:
     markers: MarkerSet  # parsed, noise-free
 
 
-def markers_doc(*, fle_mm: float, seed: int = 0, frames: int = 1, outliers=()) -> dict:
+def markers_doc(*, fle_mm: float, seed: int = 0, frames: int = 1, outliers=(),
+                fle_static_mm: float = 0.0) -> dict:
     payload, _ = simulate_default_bench(
-        config=MarkerSimConfig(fle_mm=fle_mm, frames=frames), seed=seed, outliers=list(outliers))
+        config=MarkerSimConfig(fle_mm=fle_mm, fle_static_mm=fle_static_mm, frames=frames),
+        seed=seed, outliers=list(outliers))
     return {"schema": "ctendo.markers/1", **to_jsonable(payload)}
 
 
 @pytest.fixture(scope="session")
 def bench() -> Bench:
-    payload, base_from_endo = simulate_default_bench(config=MarkerSimConfig(fle_mm=0.0), seed=0)
+    payload, base_from_endo = simulate_default_bench(
+        config=MarkerSimConfig(fle_mm=0.0, fle_static_mm=0.0, frames=1), seed=0)
     doc = {"schema": "ctendo.markers/1", **to_jsonable(payload)}
     return Bench(default_setup(), base_from_endo, doc, parse_markers(doc, "markers.json"))
 

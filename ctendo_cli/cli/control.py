@@ -166,6 +166,11 @@ def run_control_cmd(
                          image_map=image_map, uncalibrated=uncalibrated)
     if uncalibrated and calibration is not None:
         console.note("--uncalibrated: ignoring the compensation terms in --calibration")
+    from ctendo_cli.control.inputs import margin_shortfall
+
+    shortfall = margin_shortfall(inputs.registration_tre_mm, cfg.qp)
+    if shortfall:
+        console.warn(shortfall)
     ct_volume = None
     if feedback == "image" and plant == "sim":
         from ctendo_cli.io.dicom import read_ct
@@ -227,10 +232,13 @@ def run_session(inputs, cfg, *, plant: str = "sim", feedback: str = "image", see
     result = run_loop(the_plant, imager, prep.controller, prep.supervisor, prep.tracker,
                       prep.perception, q0=prep.q0, dt_s=cfg.qp.dt_s, max_time_s=cfg.max_time_s,
                       realtime=(plant == "tcp"), progress=progress)
-    return summarise_run(prep, result, base_from_phantom_true=setup.base_from_phantom,
-                         waypoints_plane=inputs.waypoints_plane, q_min=model.q_min,
-                         q_max=model.q_max, qd_max=model.qd_max, d_o_mm=inputs.d_o_mm,
-                         faults_injected=faults(), plant=plant, render_times_s=renders())
+    arrays, meta, summary = summarise_run(
+        prep, result, base_from_phantom_true=setup.base_from_phantom,
+        waypoints_plane=inputs.waypoints_plane, q_min=model.q_min, q_max=model.q_max,
+        qd_max=model.qd_max, d_o_mm=inputs.d_o_mm, faults_injected=faults(), plant=plant,
+        render_times_s=renders())
+    summary["registration_predicted_tre_mm"] = inputs.registration_tre_mm
+    return arrays, meta, summary
 
 
 def _write(out_dir: Path, arrays: dict, meta: dict, summary: dict, cfg, seed: int,

@@ -32,6 +32,9 @@ class ControlInputs:
     calibrated : bool
     image_map : ImageMap or None
     sources : list of the files read (for the manifest)
+    registration_tre_mm : float or None
+        The registration's predicted TRE of base_from_phantom along the path (RMS 3-D
+        length, largest over the path; frames.json ``tre``), None when not stated.
     """
 
     waypoints_plane: np.ndarray
@@ -43,6 +46,7 @@ class ControlInputs:
     calibrated: bool
     image_map: object | None
     sources: list[Path]
+    registration_tre_mm: float | None = None
 
 
 def load_inputs(*, path: Path, cavity: Path, frames_json: Path, calibration: Path | None,
@@ -92,4 +96,37 @@ def load_inputs(*, path: Path, cavity: Path, frames_json: Path, calibration: Pat
 
         imap = load_image_map(image_map)
         sources.append(image_map)
-    return ControlInputs(wp, ct_from_phantom, d_o, sdf, bfp, comp, calibrated, imap, sources)
+    return ControlInputs(wp, ct_from_phantom, d_o, sdf, bfp, comp, calibrated, imap, sources,
+                         predicted_tre_mm(frames_json))
+
+
+def predicted_tre_mm(frames_json: Path) -> float | None:
+    """RMS TRE (mm) of base_from_phantom along the path, else at the targets, from frames.json."""
+    from ctendo_cli.io.artifacts import load_json_file
+
+    tre = (load_json_file(frames_json).get("tre") or {}).get("base_from_phantom") or {}
+    path = tre.get("path") or {}
+    if isinstance(path.get("max_rms_mm"), (int, float)):
+        return float(path["max_rms_mm"])
+    rms = [t.get("rms_mm") for t in (tre.get("targets") or {}).values() if isinstance(t, dict)]
+    rms = [float(r) for r in rms if isinstance(r, (int, float))]
+    return max(rms) if rms else None
+
+
+def margin_shortfall(registration_tre_mm: float | None, qp) -> str | None:
+    """A warning when the dampers' extra margin does not cover the registration's 2 sigma.
+
+    The single C-arm view cannot see the registration error out of the image plane, so the
+    model's body points may sit that much closer to a wall than the controller thinks; per
+    axis its sigma is the predicted RMS 3-D TRE / sqrt(3). ``qp`` is the ``[qp]`` config.
+    """
+    if registration_tre_mm is None:
+        return None
+    two_sigma = 2.0 * registration_tre_mm / np.sqrt(3.0)
+    kept = qp.margin_mm + qp.slack_margin_mm
+    if two_sigma <= kept:
+        return None
+    return (f"the registration's predicted error out of the image plane (2 sigma "
+            f"{two_sigma:.2f} mm) exceeds the dampers' extra margin ({kept:.2f} mm): the true "
+            f"clearance may drop below d_o; capture more marker frames, or raise "
+            f"[control.qp] slack_margin_mm (used only where the plan has room)")

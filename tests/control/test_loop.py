@@ -178,6 +178,25 @@ def test_cli_kinematic_run_writes_readable_outputs(case, tmp_path):
     assert run.n_samples == doc["ticks"] and run.tip_source == "true"
 
 
+@pytest.mark.parametrize("tre_mm, warned", [(0.3, False), (0.9, True)])
+def test_cli_warns_when_the_margin_does_not_cover_the_registration_error(case, tmp_path,
+                                                                         tre_mm, warned):
+    from ctendo_cli.io.artifacts import FRAMES, read_json, write_json
+
+    doc = read_json(case.frames, FRAMES)
+    doc = {k: v for k, v in doc.items() if k not in ("schema", "manifest")}
+    doc["tre"] = {"base_from_phantom": {"path": {"max_rms_mm": tre_mm}}}
+    fr = write_json(tmp_path / "frames.json", FRAMES, doc)
+    out = tmp_path / "run"
+    r = _cli(["run-control", "--path", str(case.path), "--cavity", str(case.cavity),
+              "--frames", str(fr), "--calibration", str(case.calibration),
+              "--feedback", "kinematic", "--solver", "daqp", "--max-time", "1",
+              "--out-dir", str(out)])
+    assert r.exit_code == 0, r.output
+    assert ("exceeds the dampers' extra margin" in r.output) == warned
+    assert json.loads((out / "run.json").read_text())["registration_predicted_tre_mm"] == tre_mm
+
+
 @pytest.mark.parametrize("args,code,msg", [
     (["--plant", "robot"], 2, "sim or tcp"),
     (["--solver", "gurobi"], 2, "clarabel"),

@@ -32,9 +32,11 @@ Design choices (the paper leaves them open):
 - **Infeasible ticks.** A failed solve is retried with the dampers at "no closer" and the
   acceleration limits kept; if that fails too, the tick holds (zero velocity).
 - **Margin where the plan has room.** The model's body points differ from the true scope
-  by the registration error out of the image plane and the bending model's error (0.3-0.7
-  mm), which the images cannot correct. A body point's damper therefore keeps up to
-  ``slack_margin_mm`` more than ``d_s``, but never more than the planned path's own
+  by the registration error out of the image plane (about 0.2 mm per axis with the default
+  tracker capture; ``run-control`` warns when the registration predicts more than the margin
+  covers) and the bending model's error, which the images cannot correct. A body point's
+  damper therefore keeps up to ``slack_margin_mm`` more than ``d_s``, but never more than the
+  planned path's own
   clearance (SDF at the nearest path segment) minus ``d_s`` minus ``slack_keep_mm``: the
   margin only uses room the plan leaves, so the path stays feasible at its tight spots.
 - **Joint position limits** are a joint-space damper: ``q_dot <= k (q_max - m - q)`` and
@@ -337,9 +339,9 @@ class QpController:
         return self._path_room[j]
 
     # ------------------------------------------------------------------ constraints
-    def joint_bounds(self, q: np.ndarray, speed_scale: float = 1.0, *, accel: bool = True
-                     ) -> tuple[np.ndarray, np.ndarray]:
-        """Velocity bounds (n,) from the velocity limits and the joint-space limit damper."""
+    def joint_bounds(self, q: np.ndarray, speed_scale: float = 1.0) -> tuple[np.ndarray, np.ndarray]:
+        """Velocity bounds (n,) from the velocity and acceleration limits and the joint-space
+        limit damper."""
         c = self.cfg
         m = self.model
         vmax = c.velocity_scale * np.asarray(m.qd_max) * max(speed_scale, 0.0)
@@ -349,10 +351,10 @@ class QpController:
         # Outside the margin already (e.g. started there): allow only motion back inside.
         lb = np.minimum(lb, np.maximum(ub, 0.0))
         ub = np.maximum(ub, np.minimum(lb, 0.0))
-        # Acceleration limit around the previous command, where it leaves the safety bounds
-        # (position and velocity) non-empty; those always win.
-        acc = np.full(self.n, c.arm_accel_rad_s2 if accel else np.inf)
-        acc[7:] = c.endo_accel_rad_s2 if accel else np.inf
+        # Acceleration limit around the previous command; the safety bounds (position and
+        # velocity) always win.
+        acc = np.full(self.n, c.arm_accel_rad_s2)
+        acc[7:] = c.endo_accel_rad_s2
         step = acc * c.dt_s
         lo_a, hi_a = self._q_dot_prev - step, self._q_dot_prev + step
         lb2, ub2 = np.maximum(lb, lo_a), np.minimum(ub, hi_a)

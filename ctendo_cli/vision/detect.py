@@ -47,13 +47,14 @@ class DetectConfig(StrictModel):
     min_length_px: float = 40.0
     straight_shaft_px: float = 100.0
     alternate_paths: int = 5
+    entry_candidates: int = 3
     straight_tol_px: float = 3.5
-    width_tolerance: tuple[float, float] = (0.78, 1.8)
+    width_tolerance: tuple[float, float] = (0.85, 1.8)
     min_contrast_snr: float = 4.0
     min_end_ratio: float = 0.35
     min_confidence: float = 0.3
     learned_weights: str = ""
-    learned_threshold: float = 0.5
+    learned_threshold: float = 0.2
     plugin: str = ""
     plugin_weights: str = ""
     track_accel_px_s2: float = 400.0
@@ -248,22 +249,16 @@ class _Candidate:
     alternates: list = field(default_factory=list)  # paths to other skeleton ends
 
 
-def _skeleton_branch(comp: np.ndarray, entry_cost: np.ndarray | None, n_paths: int = 1,
-                     dark: np.ndarray | None = None):
-    """Main branch (M, 2) (u, v), entry -> tip, of one component's skeleton (component pixels).
-
-    Entry: the skeleton pixel of least ``entry_cost`` (per pixel of the crop: the distance to the
-    image border, or to the end of another piece the component continues). Tip: among skeleton ends (one neighbour), the one geodesically farthest from
-    the entry (ties: fewest neighbours, as in the paper).
-    """
+def _skeleton_graph(comp: np.ndarray):
+    """Skeleton of a component (h, w) bool as a graph: rows vs, columns us (K,), degrees (K,)
+    and the 8-neighbour adjacency (K, K) sparse; None for fewer than 3 skeleton pixels."""
+    from scipy.sparse import coo_matrix
     from skimage.morphology import skeletonize
 
     sk = skeletonize(comp)
     vs, us = np.nonzero(sk)
     if len(vs) < 3:
         return None
-    from scipy.sparse import coo_matrix
-
     idx = np.full((sk.shape[0] + 2, sk.shape[1] + 2), -1, dtype=np.int64)
     idx[vs + 1, us + 1] = np.arange(len(vs))
     rows, cols = [], []
@@ -275,11 +270,57 @@ def _skeleton_branch(comp: np.ndarray, entry_cost: np.ndarray | None, n_paths: i
     rows_a, cols_a = np.concatenate(rows), np.concatenate(cols)
     deg = np.bincount(rows_a, minlength=len(vs))
     graph = coo_matrix((np.ones(len(rows_a)), (rows_a, cols_a)), shape=(len(vs), len(vs))).tocsr()
-    entry = _entry_pixel(entry_cost[vs, us], None if dark is None else dark[vs, us]) \
-        if entry_cost is not None else None
-    if entry is None:
+    return vs, us, deg, graph
+
+
+def _entries(cost: np.ndarray, us: np.ndarray, vs: np.ndarray, *, slack: float = 2.0,
+             spacing: float = 10.0, max_n: int = 3) -> list[int]:
+    """Entry candidates among skeleton pixels (K,): least ``cost`` first, then other pixels
+    within ``slack`` of it at least ``spacing`` px from those chosen (a contour that also
+    reaches the border can hold the least-cost pixel, the scope another)."""
+    near = np.flatnonzero(cost <= cost.min() + slack)
+    near = near[np.argsort(cost[near], kind="stable")]
+    out: list[int] = []
+    for i in near:
+        if all(np.hypot(us[i] - us[j], vs[i] - vs[j]) > spacing for j in out):
+            out.append(int(i))
+            if len(out) >= max_n:
+                break
+    return out
+
+
+def _skeleton_branch(comp: np.ndarray, entry_cost: np.ndarray | None, n_paths: int = 1,
+                     dark: np.ndarray | None = None, n_entries: int = 1):
+    """Main branch (M, 2) (u, v), entry -> tip, of one component's skeleton (component pixels).
+
+    Entry: the skeleton pixel of least ``entry_cost`` (per pixel of the crop: the distance to the
+    image border, or to the end of another piece the component continues). Tip: among skeleton
+    ends (one neighbour), the one geodesically farthest from the entry (ties: fewest neighbours,
+    as in the paper). With ``n_paths`` > 1 a list: the main branch, then paths to the darkest
+    other ends (grey levels ``dark`` of the crop), then the same from up to ``n_entries - 1``
+    other entry candidates (:func:`_entries`).
+    """
+    g = _skeleton_graph(comp)
+    if g is None:
+        return None
+    vs, us, deg, graph = g
+    if entry_cost is not None:
+        entries = _entries(entry_cost[vs, us], us, vs, max_n=max(n_entries, 1))
+    else:
         ends0 = np.flatnonzero(deg <= 1)
-        entry = int(ends0[0]) if len(ends0) else 0
+        entries = [int(ends0[0]) if len(ends0) else 0]
+    paths = []
+    for entry in entries:
+        paths += _paths_from(entry, vs, us, deg, graph, n_paths, dark)
+    if not paths:
+        return None
+    return paths if n_paths > 1 else paths[0]
+
+
+def _paths_from(entry: int, vs: np.ndarray, us: np.ndarray, deg: np.ndarray, graph, n_paths: int,
+                dark: np.ndarray | None) -> list[np.ndarray]:
+    """Skeleton paths (M, 2) (u, v) from skeleton pixel ``entry``: to the paper's end (the
+    farthest, fewest neighbours), then to up to ``n_paths - 1`` other ends, darkest first."""
     from scipy.sparse.csgraph import shortest_path
 
     dist, pred = shortest_path(graph, directed=False, unweighted=True, indices=entry,
@@ -287,7 +328,7 @@ def _skeleton_branch(comp: np.ndarray, entry_cost: np.ndarray | None, n_paths: i
     dist = np.where(np.isfinite(dist), dist, -1.0)
     parent = np.where(pred >= 0, pred, -1)
     parent[entry] = -1
-    ends = np.flatnonzero((deg <= 1) & (dist >= 0))
+    ends = np.flatnonzero((deg <= 1) & (dist >= 0) & (np.arange(len(vs)) != entry))
     pool = ends if len(ends) else np.flatnonzero(dist >= 0)
     far = dist[pool].max()
     cand = pool[dist[pool] >= far - 1.0]
@@ -310,9 +351,7 @@ def _skeleton_branch(comp: np.ndarray, entry_cost: np.ndarray | None, n_paths: i
         path.reverse()
         if len(path) >= 3:
             paths.append(np.column_stack([us[path], vs[path]]).astype(np.float64))
-    if not paths:
-        return None
-    return paths if n_paths > 1 else paths[0]
+    return paths
 
 
 def _entry_distance(small: np.ndarray | None, shape: tuple[int, int]
@@ -344,19 +383,6 @@ def _entry_distance(small: np.ndarray | None, shape: tuple[int, int]
 #: Normalised grey level (after a sigma-1 blur) treated as clipped white: the scope is invisible
 #: there, so the edge of such a region counts as the field's border for the entry.
 SATURATED = 0.985
-
-
-def _entry_pixel(cost: np.ndarray, dark: np.ndarray | None, slack: float = 2.0) -> int:
-    """Index of the entry among skeleton pixels with entry ``cost`` (K,) (px to the field's edge).
-
-    With grey levels ``dark`` (K,), the darkest pixel within ``slack`` px of the least cost: a
-    skull contour along the clipped air touches the edge everywhere, the scope where it is
-    darkest.
-    """
-    if dark is None:
-        return int(np.argmin(cost))
-    near = np.flatnonzero(cost <= cost.min() + slack)
-    return int(near[np.argmin(dark[near])])
 
 
 def _candidates(mask: np.ndarray, scale: float, full_shape: tuple[int, int],
@@ -398,11 +424,19 @@ def _candidates(mask: np.ndarray, scale: float, full_shape: tuple[int, int],
         if not touches:
             continue
         dark = None if small is None else small[y0:y0 + crop.shape[0], x0:x0 + crop.shape[1]]
-        paths = _skeleton_branch(crop, bdist, n_paths=1 + config.alternate_paths, dark=dark)
+        paths = _skeleton_branch(crop, bdist, n_paths=1 + config.alternate_paths, dark=dark,
+                                 n_entries=config.entry_candidates)
         paths = paths if isinstance(paths, list) or paths is None else [paths]
         if paths is None:
             continue
         paths = [(pth + [x0, y0] + 0.5) * scale - 0.5 for pth in paths]
+        if min(full_shape) >= 256:
+            # The rigid-shaft prior per path: a contour merged with the scope can own the
+            # entry or the farthest end while another path is the scope.
+            paths = [pth for pth in paths if _straight_start(pth, config, scale)
+                     and np.linalg.norm(np.diff(pth, axis=0), axis=1).sum() >= config.min_length_px]
+            if not paths:
+                continue
         border_branches.append(paths[0])
         alternates[len(border_branches) - 1] = paths[1:]
     for lab, (x0, y0), crop, xx, yy, touches, bdist in pieces:
@@ -762,23 +796,22 @@ def refine_tip(image: np.ndarray, branch: np.ndarray, config: DetectConfig
         nrm = np.array([-axis[1], axis[0]])
         ct, widths, depths = _cross_sections(sm, tip, axis, r_px, ts)
         if len(ct) < 3:
-            # Walls beside the tube hide its edges: the branch (re-centred on the tube)
-            # gives the axis, the known tube the width.
+            # Walls beside the tube hide most of its edges: the branch (re-centred on the
+            # tube) gives the axis.
             rel = br - tip
             t_b, o_b = rel @ axis, rel @ nrm
             sel = (t_b >= ts[0] - 1.0) & (t_b <= 0.5)
-            if sel.sum() < 4:
+            if sel.sum() < 4 or not widths:
                 return tip + org, 0.0, np.nan, axis, "no tube cross-section behind the tip"
             ct = np.column_stack([t_b[sel], o_b[sel]])
-            width, depth = exp_w, np.nan
+            # The width check still needs a measured cross-section (a thin wire is not the scope).
+            width, depth = float(np.median(widths)), float(np.median(depths))
         else:
             width, depth = float(np.median(widths)), float(np.median(depths))
         coef = np.polyfit(ct[:, 0], ct[:, 1], 2 if len(ct) >= 4 else 1)
         centre, side = _axis_profiles(sm, tip, axis, coef, ta, 2.2 * r_px)
         shaft = (ta >= ts[0]) & (ta <= ts[-1])
         t_edge, d_in, f_out = _end_edge(ta, centre, side, shaft, r_px)
-        if not np.isfinite(depth):
-            depth = d_in
         if not np.isfinite(t_edge) or d_in <= 0:
             return tip + org, 0.0, width, axis, "no end edge along the axis"
         # The tube's width is known; a measured width far from it means a neighbour touched the
@@ -817,9 +850,10 @@ def _acceptance(snr: float, width_ratio: float, end_ratio: float, config: Detect
 
 #: Tip = end edge (half contrast) minus this fraction of the measured FWHM width. 0.5 for an
 #: unblurred hemispherical cap (both are 0.866 r from the axis); blur widens the cross-section
-#: more than it moves the end edge, and 0.43 removes the bias measured on simulated frames
-#: (benchmarks/eval_detect.py reports the residual along-axis bias).
-END_OFFSET = 0.43
+#: more than it moves the end edge, and 0.45 removes the bias measured on simulated frames
+#: (the development set, not the held-out one; benchmarks/eval_detect.py reports the residual
+#: along-axis bias).
+END_OFFSET = 0.45
 
 #: A refined tip farther than this from a segmenter's own tip estimate (px) is re-examined.
 HINT_GUARD_PX = 3.0

@@ -104,3 +104,44 @@ def test_plugin_segmenter_protocol(sim, tmp_path, monkeypatch):
     bad = detect.load_detect_config({"method": "plugin", "plugin": "no_such_module:X"})
     with pytest.raises(CtendoError, match="cannot import"):
         detect.TipDetector("plugin", config=bad)
+
+
+def test_end_edge_ignores_a_wall_past_the_tip_and_a_black_clipped_shaft():
+    """The half-way crossing stays on the end cap when a dark band crosses the axis beyond it."""
+    ta = np.arange(-13.0, 22.0, 0.25)
+    side = np.full_like(ta, 0.5)
+    centre = np.clip((ta - 0.0) / 4.0, 0.0, 1.0) * 0.5  # clipped black shaft, cap from 0 to 4 px
+    wall = (ta > 6.0) & (ta < 14.0)  # a wall crossing the axis: centre and sides darken alike
+    side[wall] -= 0.3
+    centre[wall] -= 0.3
+    shaft = (ta >= -13.0) & (ta <= -3.0)
+    t_edge, d_in, f_out = detect._end_edge(ta, centre, side, shaft, 3.57)
+    assert abs(t_edge - 2.0) < 0.2 and d_in == pytest.approx(0.5) and f_out > 0.9
+
+
+def test_end_edge_level_halfway_to_a_fainter_continuation():
+    """A fainter line continuing the scope: the level is half way to it, not to the background."""
+    ta = np.arange(-13.0, 22.0, 0.25)
+    side = np.full_like(ta, 0.6)
+    centre = 0.1 + np.clip(ta / 4.0, 0.0, 1.0) * 0.3  # shaft 0.1, a fainter line at 0.4 past the end
+    t_edge, _, f_out = detect._end_edge(ta, centre, side, (ta <= -3.0), 3.57)
+    # Half way of the 0 -> 0.6 rise is t = 2 px (a level of 0.5 would give 3.3 px).
+    assert f_out == pytest.approx(0.6, abs=0.02) and abs(t_edge - 2.0) < 0.2
+
+
+def test_entry_from_saturated_air():
+    """Clipped white counts as the field's edge for pieces that miss the image border."""
+    small = np.full((64, 64), 0.5, dtype=np.float32)
+    small[:, :20] = 1.0  # air clipped to white on the left
+    border, sat = detect._entry_distance(small, small.shape)
+    assert border[32, 32] == pytest.approx(31.0, abs=2.0)  # 3 x 3 distance transform: approximate
+    assert sat[32, 21] <= 2.0 and sat[32, 40] == pytest.approx(20.0, abs=1.5)
+    assert detect._entry_distance(None, small.shape)[1] is None
+
+
+def test_entries_spread_over_the_border():
+    """Entry candidates: least cost first, then distinct pixels within the slack."""
+    us = np.array([0, 1, 50, 51, 30])
+    vs = np.array([10, 11, 40, 41, 30])
+    cost = np.array([0.0, 1.0, 1.0, 0.5, 20.0])
+    assert detect._entries(cost, us, vs, max_n=3) == [0, 3]

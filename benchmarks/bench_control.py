@@ -7,6 +7,11 @@ run in a synthetic corridor (kinematic feedback, so dampers become active at the
 every solver then replays the same states. The Rizon 4 real-time interface runs at 1 kHz:
 the target is p99 <= 1 ms for the fastest solver.
 
+Each solver replays the states three times with a fresh controller; the table gives each
+state's best of the three (the computation itself: on a shared virtual machine the host's
+interruptions add up to several hundred microseconds to single ticks) and, beside it, the
+raw figures of one replay.
+
 Also timed: clarabel through ``qpsolvers.solve_qp`` (dense matrices converted on every
 call) beside clarabel called directly with a fixed sparsity pattern and ``update``.
 
@@ -68,7 +73,8 @@ def record_states(n_ticks: int):
     return states
 
 
-def time_solver(solver: str, states, *, via_qpsolvers: bool = False) -> dict:
+def _replay(solver: str, states, *, via_qpsolvers: bool = False):
+    """Tick and QP times (s) of every state, and failures, with a fresh controller."""
     cfg, model, ctrl, path, q0 = _setup(solver)
     if via_qpsolvers:
         from ctendo_cli.control.qp_backends import QpsolversBackend
@@ -86,10 +92,22 @@ def time_solver(solver: str, states, *, via_qpsolvers: bool = False) -> dict:
             active.append(res.n_active_dampers)
     finally:
         gc.enable()
-    tick, solve = np.asarray(tick) * 1e3, np.asarray(solve) * 1e3
-    return {"median": float(np.median(tick)), "p99": float(np.percentile(tick, 99)),
-            "solve_median": float(np.median(solve)), "solve_p99": float(np.percentile(solve, 99)),
-            "fails": fails, "active_max": int(max(active)), "n": len(tick)}
+    return np.asarray(tick), np.asarray(solve), fails, int(max(active))
+
+
+def time_solver(solver: str, states, *, via_qpsolvers: bool = False, repeats: int = 3) -> dict:
+    """Median and p99 (ms) of one replay (``raw``) and of each state's best of ``repeats``
+    replays (``best``: the computation without the host's interruptions, which on a shared
+    virtual machine reach several hundred microseconds)."""
+    runs = [_replay(solver, states, via_qpsolvers=via_qpsolvers) for _ in range(repeats)]
+    tick = np.stack([r[0] for r in runs]) * 1e3
+    solve = np.stack([r[1] for r in runs]) * 1e3
+    best_tick, best_solve = tick.min(axis=0), solve.min(axis=0)
+    return {"median": float(np.median(best_tick)), "p99": float(np.percentile(best_tick, 99)),
+            "raw_median": float(np.median(tick[0])), "raw_p99": float(np.percentile(tick[0], 99)),
+            "solve_median": float(np.median(best_solve)),
+            "solve_p99": float(np.percentile(best_solve, 99)),
+            "fails": runs[0][2], "active_max": runs[0][3], "n": tick.shape[1]}
 
 
 def main() -> None:
@@ -106,11 +124,12 @@ def main() -> None:
     for solver, via in rows:
         name = f"{solver} (qpsolvers)" if via else solver
         results[name] = time_solver(solver, states, via_qpsolvers=via)
+    print("per state, the best of 3 replays (the raw figures are one replay, host noise included)")
     print(f"{'solver':<22}{'tick median':>12}{'tick p99':>10}{'QP median':>11}{'QP p99':>9}"
-          f"{'failed':>8}  (ms)")
+          f"{'failed':>8}{'raw median':>12}{'raw p99':>9}  (ms)")
     for name, r in results.items():
         print(f"{name:<22}{r['median']:>12.3f}{r['p99']:>10.3f}{r['solve_median']:>11.3f}"
-              f"{r['solve_p99']:>9.3f}{r['fails']:>8d}")
+              f"{r['solve_p99']:>9.3f}{r['fails']:>8d}{r['raw_median']:>12.3f}{r['raw_p99']:>9.3f}")
     direct = {k: v for k, v in results.items() if "qpsolvers" not in k}
     best = min(direct, key=lambda k: direct[k]["p99"])
     b, c = direct[best], results["clarabel"]

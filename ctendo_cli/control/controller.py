@@ -132,6 +132,43 @@ class Entry:
         return (np.asarray(points_base) - self.point_base) @ self.direction_base >= 0.0
 
 
+class PolylineIndex:
+    """Closest points on a fixed polyline (N, 3), fast enough for every control tick.
+
+    A k-d tree over samples every ``step_mm`` along the polyline picks each query's segment;
+    the exact projection is then taken on it and its two neighbours. Where two far parts of
+    the polyline are nearly equidistant the pick may be the farther one by at most
+    ``step_mm / 2``.
+    """
+
+    def __init__(self, points: np.ndarray, step_mm: float = 0.5):
+        from scipy.spatial import cKDTree
+
+        p = np.asarray(points, dtype=float)
+        self.a = p[:-1]
+        self.ab = np.diff(p, axis=0)
+        self.L2 = np.maximum(np.sum(self.ab ** 2, axis=1), 1e-12)
+        n_per = np.maximum(np.ceil(np.sqrt(self.L2) / step_mm).astype(int), 1)
+        seg = np.repeat(np.arange(len(self.ab)), n_per)
+        frac = np.concatenate([np.arange(k) / k for k in n_per])
+        samples = self.a[seg] + frac[:, None] * self.ab[seg]
+        self._tree = cKDTree(np.vstack([samples, p[-1:]]))
+        self._seg = np.concatenate([seg, [len(self.ab) - 1]])
+
+    def closest(self, pts: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Feet (M, 3), unit tangents (M, 3) and segment indices (M,) of points (M, 3)."""
+        pts = np.asarray(pts, dtype=float)
+        _, i = self._tree.query(pts)
+        cand = np.clip(self._seg[i][:, None] + np.array([-1, 0, 1]), 0, len(self.ab) - 1)
+        a, ab = self.a[cand], self.ab[cand]
+        t = np.clip(np.einsum("mck,mck->mc", pts[:, None, :] - a, ab) / self.L2[cand], 0.0, 1.0)
+        proj = a + t[..., None] * ab
+        k = np.argmin(np.sum((pts[:, None, :] - proj) ** 2, axis=2), axis=1)
+        m = np.arange(len(pts))
+        j = cand[m, k]
+        return proj[m, k], self.ab[j] / np.sqrt(self.L2[j])[:, None], j
+
+
 @lru_cache(maxsize=1)
 def speed_polytope() -> tuple[np.ndarray, float]:
     """Unit directions (26, 3) and the circumradius factor of ``{v : N v <= 1}``."""
@@ -243,6 +280,7 @@ class QpController:
             t0 = pb[1] - pb[0]
             t0 /= np.linalg.norm(t0)
             self._path = np.vstack([pb[0] - 500.0 * t0, pb])
+            self._path_index = PolylineIndex(self._path)
             if field is not None and config.slack_margin_mm > 0:
                 c = field.distance(pb)
                 c = np.concatenate([c[:1], c])
@@ -273,32 +311,18 @@ class QpController:
         left = np.concatenate([[np.inf], big[:-1]])
         right = np.concatenate([big[1:], [np.inf]])
         minima = np.flatnonzero(inserted & (big <= left) & (big <= right))
-        order = minima[np.argsort(big[minima])]
-        chosen = list(order[:m])
+        chosen = minima[np.argsort(big[minima])][:m]
         if len(chosen) < m:
-            rest = np.flatnonzero(inserted)
-            rest = rest[~np.isin(rest, chosen)]
-            chosen += list(rest[np.argsort(big[rest])][: m - len(chosen)])
-        if len(chosen) < m:
-            others = np.setdiff1d(np.arange(len(s)), chosen)
-            pick = others[np.linspace(0, len(others) - 1, m - len(chosen)).astype(int)]
-            chosen += list(pick)
-        return np.sort(s[np.asarray(chosen[:m], dtype=int)])
-
-    def _closest_on_path(self, pts: np.ndarray, *, segments: bool = False):
-        """Closest points (M, 3) on the path polyline and its unit tangents (M, 3) there
-        (and the segment indices (M,) with ``segments``)."""
-        a, b = self._path[:-1], self._path[1:]
-        ab = b - a
-        L2 = np.maximum(np.sum(ab * ab, axis=1), 1e-12)
-        t = np.clip(np.einsum("msk,sk->ms", pts[:, None, :] - a[None], ab) / L2, 0.0, 1.0)
-        proj = a[None] + t[..., None] * ab[None]
-        j = np.argmin(np.sum((pts[:, None, :] - proj) ** 2, axis=2), axis=1)
-        m = np.arange(len(pts))
-        tang = ab[j] / np.sqrt(L2[j])[:, None]
-        if segments:
-            return proj[m, j], tang, j
-        return proj[m, j], tang
+            taken = np.zeros(len(s), dtype=bool)
+            taken[chosen] = True
+            rest = np.flatnonzero(inserted & ~taken)
+            chosen = np.concatenate([chosen, rest[np.argsort(big[rest])][: m - len(chosen)]])
+            if len(chosen) < m:
+                taken[chosen] = True
+                others = np.flatnonzero(~taken)
+                pick = others[np.linspace(0, len(others) - 1, m - len(chosen)).astype(int)]
+                chosen = np.concatenate([chosen, pick])
+        return np.sort(s[chosen[:m].astype(int)])
 
     def _entry_crossing(self, pd: np.ndarray, ins: np.ndarray):
         """Where the scope crosses the entry plane: ``(s_c, P)`` or None.
@@ -335,7 +359,7 @@ class QpController:
         """(M,) extra damper margin, mm, of body points (M, 3): the plan's room near each."""
         if self._path_room is None:
             return np.zeros(len(points_base))
-        _, _, j = self._closest_on_path(np.asarray(points_base, dtype=float), segments=True)
+        _, _, j = self._path_index.closest(np.asarray(points_base, dtype=float))
         return self._path_room[j]
 
     # ------------------------------------------------------------------ constraints
@@ -436,11 +460,29 @@ class QpController:
                 Js = Js.copy()
                 Js[k_cross] = crossing[1] @ Js[k_cross]
                 constrained[k_cross] = True
+            # The follow-the-leader points (below) and the margin lookup share one query of
+            # the path (one k-d tree search per tick).
+            pf, Jf = self.model.body_points_jacobians(q_eval, self.s_from_tip_mm)
+            pf = pf + off(self.s_from_tip_mm)
+            follow = None
+            if self._path is not None and self.cfg.follow_weight > 0:
+                follow = (self.entry.inserted(pf) if self.entry is not None
+                          else np.ones(len(pf), bool))
+                follow &= self.s_from_tip_mm >= self.cfg.follow_from_mm
+                if not np.any(follow):
+                    follow = None
+            margin = np.zeros(len(pq))
+            if self._path_room is not None or follow is not None:
+                lookup = [pq] if self._path_room is not None else []
+                lookup += [pf[follow]] if follow is not None else []
+                feet, tangents, seg = self._path_index.closest(np.vstack(lookup))
+                if self._path_room is not None:
+                    margin = self._path_room[seg[: len(pq)]]
             di = self.cfg.influence_mm
             # A point off the CT grid reads as deep in the wall with no gradient: no usable
             # constraint (its row would be 0 <= negative); the dense screen still counts it.
             has_grad = np.linalg.norm(grad, axis=1) > 1e-6
-            d_s = self.d_safe_mm + self.slack_margin(pq)
+            d_s = self.d_safe_mm + margin
             active = constrained & has_grad & (d < d_s + di)
             # -grad' J q_dot <= xi (d - d_s)/d_i ; inside d_s: a bounded push back.
             rhs = self.cfg.damper_gain_mm_s * (d - d_s) / di
@@ -455,26 +497,22 @@ class QpController:
             # it has its own task) toward the planned path, across the path only
             # (P = I - t t'), so insertion along the path is free. Without it the minimum-norm
             # solution pivots the scope about the tip until a damper stops it at a wall.
-            pf, Jf = self.model.body_points_jacobians(q_eval, self.s_from_tip_mm)
-            pf = pf + off(self.s_from_tip_mm)
             # Minimum body motion: the mean squared velocity of the body points joins the
             # joint-space cost, so the redundancy is spent moving as little of the scope as
             # possible (bend the tip rather than sweep the shaft; no rolling a bent scope).
             if self.cfg.body_motion_weight > 0:
                 H_b = (self.cfg.body_motion_weight / len(Jf)) * np.einsum("mai,maj->ij", Jf, Jf)
-            if self._path is not None and self.cfg.follow_weight > 0:
-                k = (self.entry.inserted(pf) if self.entry is not None else np.ones(len(pf), bool))
-                k &= self.s_from_tip_mm >= self.cfg.follow_from_mm
-                if np.any(k):
-                    foot, tang = self._closest_on_path(pf[k])
-                    e = foot - pf[k]
-                    e -= np.sum(e * tang, axis=1, keepdims=True) * tang
-                    P = np.eye(3)[None] - tang[:, :, None] * tang[:, None, :]   # (k, 3, 3)
-                    PJ = P @ Jf[k]                                               # (k, 3, n)
-                    v = self.cfg.follow_gain_per_s * e                           # (k, 3) mm/s
-                    w = self.cfg.follow_weight / int(k.sum())
-                    H_f = w * np.einsum("kai,kaj->ij", PJ, PJ)
-                    f_f = -w * np.einsum("kai,ka->i", PJ, v)
+            if follow is not None:
+                nk = int(follow.sum())
+                foot, tang = feet[-nk:], tangents[-nk:]
+                e = foot - pf[follow]
+                e -= np.sum(e * tang, axis=1, keepdims=True) * tang
+                P = np.eye(3)[None] - tang[:, :, None] * tang[:, None, :]   # (k, 3, 3)
+                PJ = P @ Jf[follow]                                          # (k, 3, n)
+                v = self.cfg.follow_gain_per_s * e                           # (k, 3) mm/s
+                w = self.cfg.follow_weight / nk
+                H_f = w * np.einsum("kai,kaj->ij", PJ, PJ)
+                f_f = -w * np.einsum("kai,ka->i", PJ, v)
         G[self.m_body:, :n] = self._dirs @ J
         h[self.m_body:] = self._v_rows * max(speed_scale, 0.0) + 1e-9
         lb, ub = self.joint_bounds(q_eval, speed_scale)

@@ -35,6 +35,12 @@ class SignedDistanceField:
         self.lps_to_ijk = np.linalg.inv(self.ijk_to_lps)
         self.outside_mm = float(outside_mm)
         self._shape_kji = np.array(self.values.shape)
+        K, J, I = self.values.shape
+        self._flat = self.values.ravel()
+        self._strides = np.array([J * I, I, 1])
+        # flat offsets of the 8 cell corners, ordered (dk, dj, di) as c[:, dk, dj, di]
+        self._corner_offsets = np.array([dk * J * I + dj * I + di for dk in (0, 1)
+                                         for dj in (0, 1) for di in (0, 1)])
 
     @classmethod
     def from_cavity(cls, cavity) -> "SignedDistanceField":
@@ -52,15 +58,9 @@ class SignedDistanceField:
         return p, base, frac, inside
 
     def _corners(self, base: np.ndarray) -> np.ndarray:
-        k, j, i = base[:, 0], base[:, 1], base[:, 2]
-        v = self.values
-        # c[dk, dj, di] for the 8 corners, shape (N, 2, 2, 2)
-        c = np.empty((len(base), 2, 2, 2), dtype=np.float64)
-        for dk in (0, 1):
-            for dj in (0, 1):
-                for di in (0, 1):
-                    c[:, dk, dj, di] = v[k + dk, j + dj, i + di]
-        return c
+        """Values (N, 2, 2, 2) of the 8 corners ``c[:, dk, dj, di]`` of cells ``base`` (N, 3) kji."""
+        flat = base @ self._strides
+        return self._flat[flat[:, None] + self._corner_offsets].astype(np.float64).reshape(-1, 2, 2, 2)
 
     def distance(self, points_lps: np.ndarray) -> np.ndarray:
         """Signed distance (N,) mm at points (N, 3) or (3,) CT-LPS."""
@@ -76,15 +76,17 @@ class SignedDistanceField:
         """Signed distance (N,) mm and its gradient (N, 3) (mm/mm, CT-LPS) at points (N, 3)."""
         p, base, f, inside = self._locate(points_lps)
         c = self._corners(base)
-        fk, fj, fi = f[:, 0], f[:, 1], f[:, 2]
-        wk = np.stack([1 - fk, fk], 1)
-        wj = np.stack([1 - fj, fj], 1)
-        wi = np.stack([1 - fi, fi], 1)
-        dw = np.array([-1.0, 1.0])
-        d = np.einsum("nabc,na,nb,nc->n", c, wk, wj, wi)
-        g_k = np.einsum("nabc,a,nb,nc->n", c, dw, wj, wi)
-        g_j = np.einsum("nabc,na,b,nc->n", c, wk, dw, wi)
-        g_i = np.einsum("nabc,na,nb,c->n", c, wk, wj, dw)
+        fk, fj, fi = f[:, 0, None, None], f[:, 1, None], f[:, 2]
+        # Trilinear interpolation axis by axis, carrying the partial derivatives along.
+        ck = c[:, 0] + fk * (c[:, 1] - c[:, 0])           # (N, 2, 2) over (dj, di)
+        dk = c[:, 1] - c[:, 0]                            # d/dk, (N, 2, 2)
+        cj = ck[:, 0] + fj * (ck[:, 1] - ck[:, 0])        # (N, 2) over di
+        dkj = dk[:, 0] + fj * (dk[:, 1] - dk[:, 0])
+        dj = ck[:, 1] - ck[:, 0]
+        d = cj[:, 0] + fi * (cj[:, 1] - cj[:, 0])
+        g_k = dkj[:, 0] + fi * (dkj[:, 1] - dkj[:, 0])
+        g_j = dj[:, 0] + fi * (dj[:, 1] - dj[:, 0])
+        g_i = cj[:, 1] - cj[:, 0]
         grad_ijk = np.column_stack([g_i, g_j, g_k])  # d distance / d index
         # chain rule: d/dx = d/dijk . dijk/dx, with dijk/dx = lps_to_ijk[:3, :3]
         grad_lps = grad_ijk @ self.lps_to_ijk[:3, :3]

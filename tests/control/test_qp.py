@@ -298,3 +298,20 @@ def test_acceleration_window_outside_the_safety_bounds_moves_one_step():
     ub_safe = cfg.joint_limit_gain_per_s * 0.01
     assert ub[0] == pytest.approx(ub_safe)
     assert lb[0] == pytest.approx(ub_safe - step)
+
+
+def test_polyline_index_matches_brute_force_projection():
+    from ctendo_cli.control.controller import PolylineIndex
+    from ctendo_cli.control.session import distance_to_polyline
+
+    rng = np.random.default_rng(4)
+    poly = np.cumsum(rng.normal(size=(40, 3)) * [3.0, 2.0, 0.5], axis=0)
+    poly = np.vstack([poly[0] - 500.0 * (poly[1] - poly[0]) / np.linalg.norm(poly[1] - poly[0]), poly])
+    pts = poly[rng.integers(1, len(poly), 300)] + rng.normal(scale=2.0, size=(300, 3))
+    foot, tang, j = PolylineIndex(poly, step_mm=0.5).closest(pts)
+    exact = distance_to_polyline(pts, poly)
+    got = np.linalg.norm(pts - foot, axis=1)
+    assert np.all(got >= exact - 1e-9) and np.all(got <= exact + 0.25)
+    assert np.mean(got - exact < 1e-9) > 0.97
+    seg = poly[j + 1] - poly[j]
+    np.testing.assert_allclose(tang, seg / np.linalg.norm(seg, axis=1, keepdims=True))

@@ -164,6 +164,22 @@ def _tre_report(contrib: list[tuple[BodyRegistration, np.ndarray]], fle_mm: floa
     return rms, mean
 
 
+def _averaged_fle(fle_frame_mm: float, spread_mm: float | None, n_frames: np.ndarray) -> dict:
+    """FLE of the averaged markers (what the TRE uses) and the part of it averaging keeps.
+
+    The residual-based FLE is scaled to one frame as if all error were jitter; the spread of
+    the frames measures the jitter alone. What the averaged markers' error holds beyond the
+    averaged jitter is a static error (tracker accuracy, marker mounting), which more frames
+    do not reduce.
+    """
+    n = float(np.median(n_frames)) if len(n_frames) else 1.0
+    averaged = float(fle_frame_mm) / np.sqrt(n)
+    out = {"frames_per_marker": n, "averaged_mm": averaged, "static_mm": None}
+    if spread_mm is not None and np.isfinite(spread_mm) and n > 1:
+        out["static_mm"] = float(np.sqrt(max(averaged ** 2 - spread_mm ** 2 / n, 0.0)))
+    return out
+
+
 def phantom_points_from_path(waypoints_plane: np.ndarray, ct_from_plane: np.ndarray,
                              landmarks_lps: dict[str, np.ndarray]
                              ) -> tuple[dict[str, np.ndarray], np.ndarray, np.ndarray]:
@@ -220,6 +236,8 @@ def register_bench(markers: MarkerSet, base_from_endo: np.ndarray, *, config: Re
            "estimated_mm": fle_est if np.isfinite(fle_est) else None, "estimated_dof": dof,
            "from_frame_spread_mm": _jitter_fle_mm(list(markers.bodies.values())),
            "per": "one camera frame (RMS 3-D length); averaged markers: FLE / sqrt(frames)"}
+    fle.update(_averaged_fle(fle_used, fle["from_frame_spread_mm"],
+                             np.concatenate([b.n_frames for b in markers.bodies.values()])))
 
     c_from = {f: FrameTransform(cam, f, b.camera_from_body) for f, b in bodies.items()}
     base_endo = FrameTransform("base", "endo", np.asarray(base_from_endo, dtype=float))

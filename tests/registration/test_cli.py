@@ -150,3 +150,22 @@ def test_exit_codes_through_the_console_script(tmp_path, bench):
     code, _ = _run("simulate", "markers", "--outlier", "endo-E2-5", "--out", tmp_path / "x.json")
     assert code == 2
     assert not (tmp_path / "x.json").exists()
+
+
+@pytest.mark.parametrize("static", [0.0, 0.3])
+def test_register_separates_the_static_error_from_the_jitter(tmp_path, static):
+    """30 averaged frames: the TRE uses the averaged markers' FLE, and frames.json says how
+    much of it is static (what more frames would not remove)."""
+    m = tmp_path / "markers.json"
+    assert _run("simulate", "markers", "--fle-mm", "0.25", "--fle-static-mm", str(static),
+                "--frames", "30", "--seed", "5", "--out", m)[0] == 0
+    assert _run("register", m, "--out-dir", tmp_path / "reg")[0] == 0
+    fle = json.loads((tmp_path / "reg" / "frames.json").read_text())["fle"]
+    expected = np.sqrt(static ** 2 + 0.25 ** 2 / 30)
+    assert fle["frames_per_marker"] == 30
+    assert abs(fle["averaged_mm"] / expected - 1) < 0.3
+    assert abs(fle["from_frame_spread_mm"] / 0.25 - 1) < 0.1
+    if static:
+        assert abs(fle["static_mm"] / static - 1) < 0.3
+    else:
+        assert fle["static_mm"] < 0.03

@@ -53,6 +53,8 @@ class DetectConfig(StrictModel):
     min_contrast_snr: float = 4.0
     min_end_ratio: float = 0.35
     min_confidence: float = 0.3
+    min_side_balance: float = 0.6
+    min_path_width_ratio: float = 0.9
     learned_weights: str = ""
     learned_threshold: float = 0.2
     plugin: str = ""
@@ -617,6 +619,75 @@ def find_scope_end(image: np.ndarray, branch: np.ndarray, config: DetectConfig, 
 CUT_CHANGE = 0.5
 
 
+def path_sections(sm: np.ndarray, path: np.ndarray, r_px: float, *, step: float = 3.0,
+                  skip_tip_px: float = 0.0) -> dict[str, np.ndarray]:
+    """Tube cross-sections along a whole path (M, 2) (u, v), entry -> tip, full-res px.
+
+    ``sm``: the frame blurred with sigma 1.5 px. Sections every ``step`` px of arc length (those
+    within ``skip_tip_px`` of the tip's end and those whose profile leaves the image are
+    dropped), each a profile across the path's local normal. Returns arrays (K,): ``t`` (arc
+    length from the entry, px), ``dip`` (the darkest sample within one radius + 2 px of the
+    path), ``left`` / ``right`` (mean grey level beyond 1.6 radii on either side) and ``width``
+    (px below half way from the dip to the darker side, around the dip: the FWHM for a tube).
+    """
+    import cv2
+
+    pts = _resample_polyline(path, step)
+    cum = np.arange(len(pts)) * step
+    keep = cum <= cum[-1] - skip_tip_px
+    k = max(int(round(2 * r_px / step)), 1)
+    tang = np.gradient(pts, axis=0)
+    tang = cv2.blur(tang[:, None, :].astype(np.float32), (1, 2 * k + 1))[:, 0, :].astype(float)
+    tang /= np.maximum(np.linalg.norm(tang, axis=1, keepdims=True), 1e-9)
+    nrm = np.column_stack([-tang[:, 1], tang[:, 0]])
+    half = 2.2 * r_px + 3.0
+    s_lat = np.arange(-half, half + 0.01, 0.25)
+    h, w = sm.shape
+    reach = pts[:, None, :] + half * np.stack([nrm, -nrm], axis=1)
+    inside = np.all((reach >= 0) & (reach <= [w - 1, h - 1]), axis=(1, 2))
+    keep &= inside
+    pts, nrm, cum = pts[keep], nrm[keep], cum[keep]
+    uu = pts[:, 0:1] + s_lat[None] * nrm[:, 0:1]
+    vv = pts[:, 1:2] + s_lat[None] * nrm[:, 1:2]
+    prof = _bilinear(sm, uu, vv)  # (K, S)
+    core = np.abs(s_lat) <= r_px + 2.0
+    dip = prof[:, core].min(axis=1)
+    left = prof[:, s_lat < -1.6 * r_px].mean(axis=1)
+    right = prof[:, s_lat > 1.6 * r_px].mean(axis=1)
+    level = dip + 0.5 * (np.minimum(left, right) - dip)
+    width = 0.25 * ((prof <= level[:, None]) & (np.abs(s_lat) <= 2.0 * r_px)[None]).sum(axis=1)
+    return {"t": cum, "dip": dip, "left": left, "right": right, "width": width}
+
+
+def verify_scope_path(sm: np.ndarray, path: np.ndarray, config: DetectConfig) -> str:
+    """The whole-path test of an accepted tip: "" if the path (M, 2) (u, v), entry -> tip, full-res
+    px, looks like the scope along its length, else the reason.
+
+    A real scope is a uniform tube of known width from the border to the tip, darker than the
+    background on *both* sides of every cross-section (:func:`path_sections`, on ``sm``, the
+    frame blurred with sigma 1.5 px). Two things that pass the tip's local checks fail here:
+    the dark rim of a bright structure (an edge: one side far brighter than the other, so the
+    median of min(side contrast) / max(side contrast) is low) and a thin wire (the widest tenth
+    of its cross-sections is still narrower than the tube).
+    """
+    r_px = config.scope_radius_mm / config.pixel_mm
+    sec = path_sections(sm, path, r_px, skip_tip_px=2.0 * r_px)
+    if len(sec["t"]) < MIN_SECTIONS:
+        return ""  # too short a path to judge (a small region of interest): the tip checks decide
+    d_l, d_r = sec["left"] - sec["dip"], sec["right"] - sec["dip"]
+    balance = float(np.median(np.minimum(d_l, d_r) / np.maximum(np.maximum(d_l, d_r), 1e-6)))
+    if balance < config.min_side_balance:
+        return f"one-sided dark line along the path (side balance {balance:.2f}), not a tube"
+    w90 = float(np.percentile(sec["width"], 90)) / (2.0 * 0.866 * r_px)
+    if w90 < config.min_path_width_ratio:
+        return f"thinner than the scope along its path (width ratio {w90:.2f})"
+    return ""
+
+
+#: Fewest cross-sections along a path for :func:`verify_scope_path` to judge it.
+MIN_SECTIONS = 8
+
+
 def _straight_start(branch: np.ndarray, config: DetectConfig, scale: float = 1.0) -> bool:
     """The shape prior's rigid shaft: the first ``straight_shaft_px`` of the branch from the
     border deviate at most ``straight_tol_px`` from their chord (a skull contour does not);
@@ -948,6 +1019,10 @@ class TipDetector:
                             axis = path[j] - path[max(j - 8, 0)]
                             axis = axis / max(np.linalg.norm(axis), 1e-9)
             found = reason == "" and conf >= self.config.min_confidence
+            if found:
+                reason = verify_scope_path(self._smoothed, path, self.config)
+                found = reason == ""
+                conf = conf if found else min(conf, 0.5 * self.config.min_confidence)
             det = TipDetection(found, uv, conf, 0.0, width, axis, reason)
             if found:
                 best = det

@@ -146,6 +146,7 @@ class ClassicSegmenter:
     def __init__(self, config: DetectConfig | None = None) -> None:
         self.config = config if config is not None else load_detect_config()
         self.last_response: np.ndarray | None = None
+        self.last_blurred: np.ndarray | None = None
 
     def segment(self, image: np.ndarray) -> np.ndarray:
         import cv2
@@ -154,11 +155,14 @@ class ClassicSegmenter:
         s = max(int(cfg.classic_scale), 1)
         h, w = image.shape
         small = cv2.resize(image, (w // s, h // s), interpolation=cv2.INTER_AREA) if s > 1 else image
-        g = cv2.GaussianBlur(small, (0, 0), cfg.ridge_sigma_px)
+        blur1 = cv2.GaussianBlur(small, (0, 0), 1.0)
+        g = blur1 if cfg.ridge_sigma_px == 1.0 else cv2.GaussianBlur(small, (0, 0), cfg.ridge_sigma_px)
+        # The detector's shape prior reads the frame at the mask's resolution, blurred (sigma 1).
+        self.last_blurred = blur1
         resp = bar_response(g, self.bar_offset_px)
         # Noise per 32 x 32 block (quantum noise varies with attenuation): MAD of the
         # high-pass of the unsmoothed image, scaled to the smoothed response.
-        noise = _block_noise(small - cv2.GaussianBlur(small, (0, 0), 1.0), 32)
+        noise = _block_noise(small - blur1, 32)
         noise = cv2.resize(noise, (small.shape[1], small.shape[0]), interpolation=cv2.INTER_LINEAR)
         noise *= 0.6 / max(cfg.ridge_sigma_px, 0.5)
         floor = 0.015
@@ -169,7 +173,7 @@ class ClassicSegmenter:
         if n <= 1:
             return np.zeros_like(low, dtype=bool)
         seeded = np.zeros(n, dtype=bool)
-        seeded[np.unique(labels[high])] = True
+        seeded[np.bincount(labels[high], minlength=n) > 0] = True
         seeded[0] = False
         # Drop specks early: the scope's component is long.
         extent = np.maximum(stats[:, cv2.CC_STAT_WIDTH], stats[:, cv2.CC_STAT_HEIGHT])
@@ -253,8 +257,9 @@ class _Candidate:
 
 def _skeleton_graph(comp: np.ndarray):
     """Skeleton of a component (h, w) bool as a graph: rows vs, columns us (K,), degrees (K,)
-    and the 8-neighbour adjacency (K, K) sparse; None for fewer than 3 skeleton pixels."""
-    from scipy.sparse import coo_matrix
+    and the 8-neighbour lists (K lists of ascending pixel indices); None for fewer than 3
+    skeleton pixels. (Plain lists: a skeleton has a few hundred pixels, for which a Python
+    breadth-first search beats building a sparse matrix for scipy.)"""
     from skimage.morphology import skeletonize
 
     sk = skeletonize(comp)
@@ -263,16 +268,28 @@ def _skeleton_graph(comp: np.ndarray):
         return None
     idx = np.full((sk.shape[0] + 2, sk.shape[1] + 2), -1, dtype=np.int64)
     idx[vs + 1, us + 1] = np.arange(len(vs))
-    rows, cols = [], []
-    for dv, du in _NEIGH:
-        j = idx[vs + 1 + dv, us + 1 + du]
-        ok = j >= 0
-        rows.append(np.flatnonzero(ok))
-        cols.append(j[ok])
-    rows_a, cols_a = np.concatenate(rows), np.concatenate(cols)
-    deg = np.bincount(rows_a, minlength=len(vs))
-    graph = coo_matrix((np.ones(len(rows_a)), (rows_a, cols_a)), shape=(len(vs), len(vs))).tocsr()
-    return vs, us, deg, graph
+    nb = np.sort(np.stack([idx[vs + 1 + dv, us + 1 + du] for dv, du in _NEIGH], axis=1), axis=1)
+    deg = (nb >= 0).sum(axis=1)
+    neighbours = [[j for j in row if j >= 0] for row in nb.tolist()]
+    return vs, us, deg, neighbours
+
+
+def _bfs(neighbours: list[list[int]], source: int) -> tuple[np.ndarray, np.ndarray]:
+    """Unweighted geodesic distances (K,) (-1: unreachable) and parents (K,) (-1: none) from
+    ``source`` over neighbour lists (the first-found parent, as scipy's breadth-first search)."""
+    n = len(neighbours)
+    dist, par = [-1] * n, [-1] * n
+    dist[source] = 0
+    queue = deque([source])
+    while queue:
+        i = queue.popleft()
+        d = dist[i] + 1
+        for j in neighbours[i]:
+            if dist[j] < 0:
+                dist[j] = d
+                par[j] = i
+                queue.append(j)
+    return np.array(dist, dtype=float), np.array(par, dtype=np.int64)
 
 
 def _entries(cost: np.ndarray, us: np.ndarray, vs: np.ndarray, *, slack: float = 2.0,
@@ -323,13 +340,7 @@ def _paths_from(entry: int, vs: np.ndarray, us: np.ndarray, deg: np.ndarray, gra
                 dark: np.ndarray | None) -> list[np.ndarray]:
     """Skeleton paths (M, 2) (u, v) from skeleton pixel ``entry``: to the paper's end (the
     farthest, fewest neighbours), then to up to ``n_paths - 1`` other ends, darkest first."""
-    from scipy.sparse.csgraph import shortest_path
-
-    dist, pred = shortest_path(graph, directed=False, unweighted=True, indices=entry,
-                               return_predecessors=True)
-    dist = np.where(np.isfinite(dist), dist, -1.0)
-    parent = np.where(pred >= 0, pred, -1)
-    parent[entry] = -1
+    dist, parent = _bfs(graph, entry)
     ends = np.flatnonzero((deg <= 1) & (dist >= 0) & (np.arange(len(vs)) != entry))
     pool = ends if len(ends) else np.flatnonzero(dist >= 0)
     far = dist[pool].max()
@@ -356,30 +367,33 @@ def _paths_from(entry: int, vs: np.ndarray, us: np.ndarray, deg: np.ndarray, gra
     return paths
 
 
-def _entry_distance(small: np.ndarray | None, shape: tuple[int, int]
-                    ) -> tuple[np.ndarray, np.ndarray | None]:
-    """Distances (h, w) px of the mask grid to where the scope can enter the field.
+def _border_distance(shape: tuple[int, int]) -> np.ndarray:
+    """Distance (h, w) px of each pixel of the mask grid to the image border (0 on it)."""
+    h, w = shape
+    dv = np.minimum(np.arange(h), np.arange(h)[::-1]).astype(float)
+    du = np.minimum(np.arange(w), np.arange(w)[::-1]).astype(float)
+    return np.minimum(dv[:, None], du[None, :])
 
-    Returns the distance to the image border and, when the frame is given (``small``:
-    normalised, blurred, at the mask's resolution), the distance to saturated white (else
-    None): air outside the head is often clipped to white, which hides the shaft there, so the
-    visible scope then starts at the edge of that region instead of at the border. (Only for
-    pieces that do not reach the border: along a shaft visible in the air every pixel is near
-    the white, which would make any of them the entry.)
+
+def _saturation_distance(small: np.ndarray) -> np.ndarray:
+    """Distance (h, w) px of the mask grid to the image border or to saturated white.
+
+    ``small``: the normalised frame, blurred, at the mask's resolution. Air outside the head is
+    often clipped to white, which hides the shaft there, so the visible scope then starts at
+    the edge of that region instead of at the border. (Only for pieces that do not reach the
+    border: along a shaft visible in the air every pixel is near the white, which would make
+    any of them the entry.)
     """
     import cv2
 
-    h, w = shape
+    h, w = small.shape
     free = np.ones((h, w), dtype=np.uint8)
     free[0, :] = free[-1, :] = free[:, 0] = free[:, -1] = 0
-    border = cv2.distanceTransform(free, cv2.DIST_L2, 3).astype(float)
-    if small is None:
-        return border, None
     sat = (small >= SATURATED).astype(np.uint8)
     # Only sizeable white regions (open the small specks that noise leaves at the clip).
     sat = cv2.morphologyEx(sat, cv2.MORPH_OPEN, np.ones((3, 3), np.uint8))
     free[sat > 0] = 0
-    return border, cv2.distanceTransform(free, cv2.DIST_L2, 3).astype(float)
+    return cv2.distanceTransform(free, cv2.DIST_L2, 3).astype(float)
 
 
 #: Normalised grey level (after a sigma-1 blur) treated as clipped white: the scope is invisible
@@ -389,23 +403,27 @@ SATURATED = 0.985
 
 def _candidates(mask: np.ndarray, scale: float, full_shape: tuple[int, int],
                 config: DetectConfig, prior_uv: np.ndarray | None, max_n: int = 3,
-                image: np.ndarray | None = None) -> list[_Candidate]:
+                image: np.ndarray | None = None, blurred: np.ndarray | None = None
+                ) -> list[_Candidate]:
     """Components of ``mask`` ranked by the shape prior, each with its main branch (full res).
 
     A component that does not reach the border is joined to a border-reaching one when it
     continues that one's free end (gap <= 30 px, directions within ~40 deg): an occluder or a
     low-contrast stretch (e.g. the skin line) can break the scope's mask in two.
+    ``image``: the normalised full frame; ``blurred``: that frame at the mask's resolution
+    blurred with sigma 1 (made here from ``image`` when not given).
     """
     import cv2
 
     m = mask.astype(np.uint8)
     n, labels, stats, _ = cv2.connectedComponentsWithStats(m, connectivity=8)
     h, w = m.shape
-    small = None
-    if image is not None:
+    small = blurred if blurred is not None and blurred.shape == (h, w) else None
+    if small is None and image is not None:
         small = cv2.resize(image, (w, h), interpolation=cv2.INTER_AREA) if image.shape != (h, w) else image
         small = cv2.GaussianBlur(small, (0, 0), 1.0)
-    border_dist, sat_dist = _entry_distance(small, (h, w))
+    border_dist = _border_distance((h, w))
+    sat_dist = None  # made on first need
     pieces = []
     order = np.argsort(-stats[1:, cv2.CC_STAT_AREA]) + 1 if n > 1 else []
     for lab in order[:6]:
@@ -415,7 +433,8 @@ def _candidates(mask: np.ndarray, scale: float, full_shape: tuple[int, int],
         crop = labels[y0:y0 + bh, x0:x0 + bw] == lab
         yy, xx = np.mgrid[y0:y0 + bh, x0:x0 + bw]
         bdist = border_dist[y0:y0 + bh, x0:x0 + bw]
-        if bdist[crop].min() > 2 and sat_dist is not None:
+        if bdist[crop].min() > 2 and small is not None:
+            sat_dist = _saturation_distance(small) if sat_dist is None else sat_dist
             bdist = sat_dist[y0:y0 + bh, x0:x0 + bw]
         pieces.append((int(lab), (x0, y0), crop, xx, yy, bool(bdist[crop].min() <= 2), bdist))
     out: list[_Candidate] = []
@@ -518,8 +537,12 @@ def _recentre(sm: np.ndarray, pts: np.ndarray, r_px: float, step: float = 1.0) -
     return pts + shift[:, None] * nrm
 
 
+#: The most :func:`find_scope_end` extends a branch beyond the mask's end, px.
+MAX_EXTEND_PX = 16.0
+
+
 def find_scope_end(image: np.ndarray, branch: np.ndarray, config: DetectConfig, *,
-                   max_extend_px: float = 16.0, smoothed: np.ndarray | None = None,
+                   max_extend_px: float = MAX_EXTEND_PX, smoothed: np.ndarray | None = None,
                    max_eval_px: float = np.inf) -> np.ndarray:
     """Cut or extend a branch (M, 2) so that it ends where the scope ends (full-res px).
 
@@ -671,7 +694,7 @@ def verify_scope_path(sm: np.ndarray, path: np.ndarray, config: DetectConfig) ->
     of its cross-sections is still narrower than the tube).
     """
     r_px = config.scope_radius_mm / config.pixel_mm
-    sec = path_sections(sm, path, r_px, skip_tip_px=2.0 * r_px)
+    sec = path_sections(sm, path, r_px, step=5.0, skip_tip_px=2.0 * r_px)
     if len(sec["t"]) < MIN_SECTIONS:
         return ""  # too short a path to judge (a small region of interest): the tip checks decide
     d_l, d_r = sec["left"] - sec["dip"], sec["right"] - sec["dip"]
@@ -977,9 +1000,15 @@ class TipDetector:
 
         if self._smoothed is None:
             self._smoothed = cv2.GaussianBlur(img, (0, 0), 1.5)
+        paths = [cand.branch, *cand.alternates]
+        raw = [float(np.linalg.norm(np.diff(p, axis=0), axis=1).sum()) for p in paths]
         best, best_len = None, -1.0
-        for br in [cand.branch, *cand.alternates]:
-            cut = find_scope_end(img, br, self.config, smoothed=self._smoothed)
+        # Longest first (ties: the paper's branch first). The end cut only shortens a path and the
+        # extension adds at most MAX_EXTEND_PX, so a path that short cannot win.
+        for i in sorted(range(len(paths)), key=lambda i: -raw[i]):
+            if raw[i] + MAX_EXTEND_PX <= best_len + 2.0:
+                break
+            cut = find_scope_end(img, paths[i], self.config, smoothed=self._smoothed)
             length = float(np.linalg.norm(np.diff(cut, axis=0), axis=1).sum())
             if length > best_len + 2.0:
                 best, best_len = cut, length
@@ -1001,8 +1030,10 @@ class TipDetector:
         if hint is not None and not np.all(np.isfinite(hint)):
             hint = None
         best: TipDetection | None = None
+        blurred = getattr(self.segmenter, "last_blurred", None)
         for cand in _candidates(mask, scale, img.shape, self.config,
-                                prior_uv if prior_uv is not None else hint, image=img):
+                                prior_uv if prior_uv is not None else hint, image=img,
+                                blurred=blurred):
             path = self._scope_path(img, cand)
             uv, conf, width, axis, reason = refine_tip(img, path, self.config)
             if hint is not None and (reason or np.linalg.norm(uv - hint) > HINT_GUARD_PX):

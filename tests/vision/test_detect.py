@@ -133,10 +133,9 @@ def test_entry_from_saturated_air():
     """Clipped white counts as the field's edge for pieces that miss the image border."""
     small = np.full((64, 64), 0.5, dtype=np.float32)
     small[:, :20] = 1.0  # air clipped to white on the left
-    border, sat = detect._entry_distance(small, small.shape)
-    assert border[32, 32] == pytest.approx(31.0, abs=2.0)  # 3 x 3 distance transform: approximate
+    border, sat = detect._border_distance(small.shape), detect._saturation_distance(small)
+    assert border[32, 32] == 31.0 and border[0, 5] == 0.0 and border[63, 40] == 0.0
     assert sat[32, 21] <= 2.0 and sat[32, 40] == pytest.approx(20.0, abs=1.5)
-    assert detect._entry_distance(None, small.shape)[1] is None
 
 
 def test_entries_spread_over_the_border():
@@ -145,3 +144,62 @@ def test_entries_spread_over_the_border():
     vs = np.array([10, 11, 40, 41, 30])
     cost = np.array([0.0, 1.0, 1.0, 0.5, 20.0])
     assert detect._entries(cost, us, vs, max_n=3) == [0, 3]
+
+
+def _band_frame(left: float, right: float, width: int, *, n: int = 512, end_v: int = 300,
+                seed: int = 0) -> np.ndarray:
+    """(n, n) frame: a dark (0.3) vertical band ``width`` px wide from the top border to row
+    ``end_v``, centred on column n / 2, between backgrounds ``left`` and ``right``; blur, noise."""
+    import cv2
+
+    img = np.full((n, n), left, np.float32)
+    img[:, n // 2:] = right
+    img[:end_v, n // 2 - width // 2: n // 2 - width // 2 + width] = 0.3
+    noise = np.random.default_rng(seed).normal(0.0, 0.01, (n, n)).astype(np.float32)
+    return cv2.GaussianBlur(img, (0, 0), 1.0) + noise
+
+
+def test_dark_rim_of_a_bright_structure_is_not_the_scope():
+    """A no-scope frame's dark edge line (bright bone on one side) passes the tip's local checks
+    but not the whole-path test; the same band between equal backgrounds is found."""
+    rim = _band_frame(0.45, 0.9, 7)
+    d = detect.TipDetector("classic").detect(rim)
+    assert not d.found and "one-sided" in d.reason
+    off = detect.load_detect_config({"min_side_balance": 0.0, "min_path_width_ratio": 0.0})
+    assert detect.TipDetector("classic", config=off).detect(rim).found  # the path test rejects it
+    tube = detect.TipDetector("classic").detect(_band_frame(0.45, 0.45, 7))
+    assert tube.found and abs(tube.uv[0] - 256.0) < 0.5 and 292.0 < tube.uv[1] < 300.0
+
+
+def test_path_verification_measures_balance_and_width():
+    """verify_scope_path on straight paths: a 7 px tube passes, a rim and a 3 px wire fail."""
+    import cv2
+
+    cfg = detect.load_detect_config()
+    path = np.column_stack([np.full(60, 256.0), np.linspace(0.0, 290.0, 60)])
+    for left, right, width, expect in [(0.45, 0.45, 7, ""), (0.45, 0.9, 7, "one-sided"),
+                                       (0.45, 0.45, 3, "thinner")]:
+        sm = cv2.GaussianBlur(_band_frame(left, right, width), (0, 0), 1.5)
+        reason = detect.verify_scope_path(sm, path, cfg)
+        assert (reason == "") if expect == "" else (expect in reason), (width, reason)
+    # Too short a path to judge: left to the tip's checks.
+    assert detect.verify_scope_path(sm, path[:3] * [1.0, 0.05], cfg) == ""
+
+
+def test_bfs_matches_scipy_shortest_path():
+    """The skeleton's breadth-first search gives scipy's unweighted geodesic distances."""
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import shortest_path
+
+    comp = np.zeros((40, 60), dtype=bool)
+    comp[18:22, 2:58] = True
+    comp[5:22, 30:33] = True  # a side branch: a T-shaped skeleton
+    vs, us, deg, nbs = detect._skeleton_graph(comp)
+    rows = [i for i, js in enumerate(nbs) for _ in js]
+    cols = [j for js in nbs for j in js]
+    g = coo_matrix((np.ones(len(rows)), (rows, cols)), shape=(len(vs), len(vs))).tocsr()
+    ref = shortest_path(g, unweighted=True, indices=0)
+    dist, par = detect._bfs(nbs, 0)
+    assert np.array_equal(np.where(np.isfinite(ref), ref, -1.0), dist)
+    assert par[0] == -1 and all(dist[par[i]] == dist[i] - 1 for i in range(1, len(vs)) if dist[i] > 0)
+    assert np.array_equal(deg, [len(js) for js in nbs])

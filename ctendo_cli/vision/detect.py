@@ -88,7 +88,8 @@ class TipDetection:
 class Segmenter(Protocol):
     """Step 1 of the detector: the endoscope's pixels.
 
-    ``segment`` takes a normalised frame (H, W) float32 in [0, 1], scope dark, and returns a
+    ``segment`` takes a normalised frame (H, W) float32 in [0, 1], scope dark (a buffer the
+    detector reuses for the next frame: copy it to keep it), and returns a
     mask (h, w) (bool, or float probabilities thresholded at 0.5) at the same or a reduced
     resolution with the same aspect ratio (``W / w`` is the scale). It may contain several
     components; the detector chooses with the shape prior.
@@ -100,10 +101,12 @@ class Segmenter(Protocol):
 
 
 # --------------------------------------------------------------------------- image handling
-def normalise_image(image: np.ndarray, *, invert: bool = False) -> np.ndarray:
+def normalise_image(image: np.ndarray, *, invert: bool = False, out: np.ndarray | None = None
+                    ) -> np.ndarray:
     """(H, W) float32 in [0, 1] (robust 0.1-99.9 percentile stretch), scope dark.
 
-    Raises :class:`CtendoError` for images that are not 2-D, too small, non-finite or constant.
+    ``out``: an (H, W) float32 array to write into (a detector reuses one per frame size:
+    writing a fresh 1 MB array costs more than the arithmetic, in page faults). Raises :class:`CtendoError` for images that are not 2-D, too small, non-finite or constant.
     """
     a = np.asarray(image)
     if a.ndim != 2:
@@ -113,9 +116,9 @@ def normalise_image(image: np.ndarray, *, invert: bool = False) -> np.ndarray:
     if not np.issubdtype(a.dtype, np.number):
         raise CtendoError(f"image has non-numeric dtype {a.dtype}")
     a = a.astype(np.float32, copy=False)
-    if not np.isfinite(float(a.sum(dtype=np.float64))) and not np.all(np.isfinite(a)):
-        raise CtendoError("image contains NaN or Inf")
-    if not np.isfinite(float(a.sum(dtype=np.float64))):
+    if not np.isfinite(float(a.sum(dtype=np.float64))):  # one pass; the check below only on failure
+        if not np.all(np.isfinite(a)):
+            raise CtendoError("image contains NaN or Inf")
         raise CtendoError("image values overflow")
     sub = a[::4, ::4].ravel()
     k_lo, k_hi = int(0.001 * (sub.size - 1)), int(0.999 * (sub.size - 1))
@@ -123,10 +126,13 @@ def normalise_image(image: np.ndarray, *, invert: bool = False) -> np.ndarray:
     lo, hi = float(part[k_lo]), float(part[k_hi])
     if hi - lo <= 1e-9 * max(abs(hi), 1.0):
         raise CtendoError("image is empty (constant)")
-    out = (a - np.float32(lo)) * np.float32(1.0 / (hi - lo))
+    if out is None or out.shape != a.shape or out.dtype != np.float32:
+        out = np.empty(a.shape, dtype=np.float32)
+    np.subtract(a, np.float32(lo), out=out)  # in place from here
+    np.multiply(out, np.float32(1.0 / (hi - lo)), out=out)
     np.clip(out, 0.0, 1.0, out=out)
     if invert:
-        out = 1.0 - out
+        np.subtract(np.float32(1.0), out, out=out)
     return out
 
 
@@ -216,10 +222,13 @@ def bar_response(g: np.ndarray, d: int) -> np.ndarray:
     pad = cv2.copyMakeBorder(g, d, d, d, d, cv2.BORDER_REPLICATE)
     e = int(round(d / np.sqrt(2.0)))
     out = np.zeros_like(g)
+    tmp = np.empty_like(g)  # one temporary for all directions (fresh arrays cost page faults)
     for du, dv in ((d, 0), (0, d), (e, e), (e, -e)):
         a = pad[d + dv:d + dv + h, d + du:d + du + w]
         b = pad[d - dv:d - dv + h, d - du:d - du + w]
-        np.maximum(out, np.minimum(a, b) - g, out=out)
+        np.minimum(a, b, out=tmp)
+        np.subtract(tmp, g, out=tmp)
+        np.maximum(out, tmp, out=out)
     return out
 
 
@@ -375,7 +384,8 @@ def _border_distance(shape: tuple[int, int]) -> np.ndarray:
     return np.minimum(dv[:, None], du[None, :])
 
 
-def _saturation_distance(small: np.ndarray) -> np.ndarray:
+def _saturation_distance(small: np.ndarray, box: tuple[int, int, int, int] | None = None,
+                         margin: int = 8) -> np.ndarray:
     """Distance (h, w) px of the mask grid to the image border or to saturated white.
 
     ``small``: the normalised frame, blurred, at the mask's resolution. Air outside the head is
@@ -383,17 +393,29 @@ def _saturation_distance(small: np.ndarray) -> np.ndarray:
     the edge of that region instead of at the border. (Only for pieces that do not reach the
     border: along a shaft visible in the air every pixel is near the white, which would make
     any of them the entry.)
+
+    With ``box`` = (x0, y0, width, height) only that box (bh, bw), computed over the box grown
+    by ``margin`` px: exact up to ``margin`` px, which is all the entry test and the entry
+    ranking read (distances <= 2 px and within a few px of the least), at a fraction of the cost.
     """
     import cv2
 
-    h, w = small.shape
-    free = np.ones((h, w), dtype=np.uint8)
-    free[0, :] = free[-1, :] = free[:, 0] = free[:, -1] = 0
-    sat = (small >= SATURATED).astype(np.uint8)
+    H, W = small.shape
+    x0, y0, bw, bh = box if box is not None else (0, 0, W, H)
+    X0, Y0 = max(x0 - margin, 0), max(y0 - margin, 0)
+    X1, Y1 = min(x0 + bw + margin, W), min(y0 + bh + margin, H)
+    free = np.ones((Y1 - Y0, X1 - X0), dtype=np.uint8)
+    # The image border, where it lies inside the region.
+    free[[i for i in (0, Y1 - Y0 - 1) if (Y0 + i) in (0, H - 1)], :] = 0
+    free[:, [j for j in (0, X1 - X0 - 1) if (X0 + j) in (0, W - 1)]] = 0
+    sat = (small[Y0:Y1, X0:X1] >= SATURATED).astype(np.uint8)
     # Only sizeable white regions (open the small specks that noise leaves at the clip).
     sat = cv2.morphologyEx(sat, cv2.MORPH_OPEN, np.ones((3, 3), np.uint8))
     free[sat > 0] = 0
-    return cv2.distanceTransform(free, cv2.DIST_L2, 3).astype(float)
+    if free.all():
+        return np.full((bh, bw), float(margin + max(bw, bh)))  # nothing within the margin
+    dist = cv2.distanceTransform(free, cv2.DIST_L2, 3).astype(float)
+    return dist[y0 - Y0:y0 - Y0 + bh, x0 - X0:x0 - X0 + bw]
 
 
 #: Normalised grey level (after a sigma-1 blur) treated as clipped white: the scope is invisible
@@ -423,7 +445,6 @@ def _candidates(mask: np.ndarray, scale: float, full_shape: tuple[int, int],
         small = cv2.resize(image, (w, h), interpolation=cv2.INTER_AREA) if image.shape != (h, w) else image
         small = cv2.GaussianBlur(small, (0, 0), 1.0)
     border_dist = _border_distance((h, w))
-    sat_dist = None  # made on first need
     pieces = []
     order = np.argsort(-stats[1:, cv2.CC_STAT_AREA]) + 1 if n > 1 else []
     for lab in order[:6]:
@@ -434,8 +455,7 @@ def _candidates(mask: np.ndarray, scale: float, full_shape: tuple[int, int],
         yy, xx = np.mgrid[y0:y0 + bh, x0:x0 + bw]
         bdist = border_dist[y0:y0 + bh, x0:x0 + bw]
         if bdist[crop].min() > 2 and small is not None:
-            sat_dist = _saturation_distance(small) if sat_dist is None else sat_dist
-            bdist = sat_dist[y0:y0 + bh, x0:x0 + bw]
+            bdist = _saturation_distance(small, (int(x0), int(y0), int(bw), int(bh)))
         pieces.append((int(lab), (x0, y0), crop, xx, yy, bool(bdist[crop].min() <= 2), bdist))
     out: list[_Candidate] = []
     border_branches = []
@@ -993,13 +1013,28 @@ class TipDetector:
         else:
             self.segmenter = method
         self.method = getattr(self.segmenter, "name", type(self.segmenter).__name__)
+        self._buffers: dict[str, np.ndarray] = {}  # work arrays kept between frames (_buffer)
+
+    def _buffer(self, name: str, shape: tuple) -> np.ndarray | None:
+        """A float32 work array of ``shape`` kept between frames (None for non-2-D shapes).
+
+        Full-resolution arrays are reused because writing fresh memory (page faults) costs
+        about as much as the filters themselves; the normalised frame handed to the segmenter
+        is therefore overwritten by the next frame (a segmenter that keeps it must copy).
+        """
+        if len(shape) != 2:
+            return None
+        b = self._buffers.get(name)
+        if b is None or b.shape != tuple(shape):
+            b = self._buffers[name] = np.empty(shape, dtype=np.float32)
+        return b
 
     def _scope_path(self, img: np.ndarray, cand: _Candidate) -> np.ndarray:
         """The candidate's skeleton path that stays on the scope longest (after the end cut)."""
         import cv2
 
         if self._smoothed is None:
-            self._smoothed = cv2.GaussianBlur(img, (0, 0), 1.5)
+            self._smoothed = cv2.GaussianBlur(img, (0, 0), 1.5, dst=self._buffer("smoothed", img.shape))
         paths = [cand.branch, *cand.alternates]
         raw = [float(np.linalg.norm(np.diff(p, axis=0), axis=1).sum()) for p in paths]
         best, best_len = None, -1.0
@@ -1016,7 +1051,8 @@ class TipDetector:
 
     def detect(self, image: np.ndarray, *, prior_uv: np.ndarray | None = None) -> TipDetection:
         t0 = time.perf_counter()
-        img = normalise_image(image, invert=self.config.invert)
+        img = normalise_image(image, invert=self.config.invert,
+                              out=self._buffer("frame", np.shape(image)))
         self._smoothed = None  # blurred frame, made on first use by _scope_path
         mask = np.asarray(self.segmenter.segment(img))
         if mask.dtype != bool:

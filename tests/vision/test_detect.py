@@ -203,3 +203,15 @@ def test_bfs_matches_scipy_shortest_path():
     assert np.array_equal(np.where(np.isfinite(ref), ref, -1.0), dist)
     assert par[0] == -1 and all(dist[par[i]] == dist[i] - 1 for i in range(1, len(vs)) if dist[i] > 0)
     assert np.array_equal(deg, [len(js) for js in nbs])
+
+
+def test_saturation_distance_in_a_box_matches_the_whole_frame():
+    """The box-limited distance equals the whole frame's within its margin."""
+    small = np.full((64, 64), 0.5, dtype=np.float32)
+    small[:, :20] = 1.0
+    whole = detect._saturation_distance(small)
+    box = detect._saturation_distance(small, (24, 30, 10, 12), margin=8)
+    ref = whole[30:42, 24:34]
+    assert box.shape == ref.shape and np.allclose(box[ref <= 8], ref[ref <= 8])
+    far = detect._saturation_distance(small, (44, 30, 10, 12), margin=8)
+    assert far.min() > 2.0  # no white within the margin: not an entry

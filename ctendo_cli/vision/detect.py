@@ -452,16 +452,15 @@ def _candidates(mask: np.ndarray, scale: float, full_shape: tuple[int, int],
         if max(bw, bh) * scale < 0.3 * config.min_length_px:
             continue
         crop = labels[y0:y0 + bh, x0:x0 + bw] == lab
-        yy, xx = np.mgrid[y0:y0 + bh, x0:x0 + bw]
         bdist = border_dist[y0:y0 + bh, x0:x0 + bw]
         if bdist[crop].min() > 2 and small is not None:
             bdist = _saturation_distance(small, (int(x0), int(y0), int(bw), int(bh)))
-        pieces.append((int(lab), (x0, y0), crop, xx, yy, bool(bdist[crop].min() <= 2), bdist))
+        pieces.append((int(lab), (x0, y0), crop, bool(bdist[crop].min() <= 2), bdist))
     out: list[_Candidate] = []
     border_branches = []
     unlinked = []
     alternates: dict[int, list] = {}
-    for lab, (x0, y0), crop, xx, yy, touches, bdist in pieces:
+    for lab, (x0, y0), crop, touches, bdist in pieces:
         if not touches:
             continue
         dark = None if small is None else small[y0:y0 + crop.shape[0], x0:x0 + crop.shape[1]]
@@ -480,13 +479,14 @@ def _candidates(mask: np.ndarray, scale: float, full_shape: tuple[int, int],
                 continue
         border_branches.append(paths[0])
         alternates[len(border_branches) - 1] = paths[1:]
-    for lab, (x0, y0), crop, xx, yy, touches, bdist in pieces:
+    for lab, (x0, y0), crop, touches, bdist in pieces:
         if touches:
             continue
         for k, bb in enumerate(border_branches):
             end = (bb[-1] + 0.5) / scale - 0.5  # analysis px
             back = bb[max(len(bb) - 8, 0)]
             d_end = bb[-1] - back
+            yy, xx = np.ogrid[y0:y0 + crop.shape[0], x0:x0 + crop.shape[1]]
             cost = np.hypot(xx - end[0], yy - end[1])
             if cost[crop].min() * scale > 30.0:
                 continue

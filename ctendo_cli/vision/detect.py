@@ -1013,7 +1013,7 @@ class TipDetector:
         else:
             self.segmenter = method
         self.method = getattr(self.segmenter, "name", type(self.segmenter).__name__)
-        self._buffers: dict[str, np.ndarray] = {}  # work arrays kept between frames (_buffer)
+        self._buffers: dict[tuple, np.ndarray] = {}  # work arrays kept between frames (_buffer)
 
     def _buffer(self, name: str, shape: tuple) -> np.ndarray | None:
         """A float32 work array of ``shape`` kept between frames (None for non-2-D shapes).
@@ -1024,9 +1024,12 @@ class TipDetector:
         """
         if len(shape) != 2:
             return None
-        b = self._buffers.get(name)
-        if b is None or b.shape != tuple(shape):
-            b = self._buffers[name] = np.empty(shape, dtype=np.float32)
+        key = (name, tuple(shape))  # per shape: the closed loop alternates frames and crops
+        b = self._buffers.get(key)
+        if b is None:
+            if len(self._buffers) >= 8:
+                self._buffers.clear()
+            b = self._buffers[key] = np.empty(shape, dtype=np.float32)
         return b
 
     def _scope_path(self, img: np.ndarray, cand: _Candidate) -> np.ndarray:

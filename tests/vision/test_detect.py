@@ -215,3 +215,15 @@ def test_saturation_distance_in_a_box_matches_the_whole_frame():
     assert box.shape == ref.shape and np.allclose(box[ref <= 8], ref[ref <= 8])
     far = detect._saturation_distance(small, (44, 30, 10, 12), margin=8)
     assert far.min() > 2.0  # no white within the margin: not an entry
+
+
+def test_reused_buffers_do_not_leak_between_frames_and_crops():
+    """The detector's work arrays are reused; alternating frame sizes gives the same results."""
+    det = detect.TipDetector("classic")
+    tube = _band_frame(0.45, 0.45, 7)
+    first = det.detect(tube)
+    crop = det.detect(np.ascontiguousarray(tube[160:416, 128:384]))
+    det.detect(_band_frame(0.45, 0.9, 7, seed=1))  # another frame of the same size in between
+    again = det.detect(tube)
+    assert first.found and again.found and np.allclose(first.uv, again.uv)
+    assert crop.found and np.allclose(crop.uv + [128, 160], first.uv, atol=0.3)

@@ -53,6 +53,8 @@ class DetectConfig(StrictModel):
     min_contrast_snr: float = 4.0
     min_end_ratio: float = 0.35
     min_confidence: float = 0.3
+    min_side_balance: float = 0.6
+    min_path_width_ratio: float = 0.9
     learned_weights: str = ""
     learned_threshold: float = 0.2
     plugin: str = ""
@@ -86,7 +88,8 @@ class TipDetection:
 class Segmenter(Protocol):
     """Step 1 of the detector: the endoscope's pixels.
 
-    ``segment`` takes a normalised frame (H, W) float32 in [0, 1], scope dark, and returns a
+    ``segment`` takes a normalised frame (H, W) float32 in [0, 1], scope dark (a buffer the
+    detector reuses for the next frame: copy it to keep it), and returns a
     mask (h, w) (bool, or float probabilities thresholded at 0.5) at the same or a reduced
     resolution with the same aspect ratio (``W / w`` is the scale). It may contain several
     components; the detector chooses with the shape prior.
@@ -98,10 +101,12 @@ class Segmenter(Protocol):
 
 
 # --------------------------------------------------------------------------- image handling
-def normalise_image(image: np.ndarray, *, invert: bool = False) -> np.ndarray:
+def normalise_image(image: np.ndarray, *, invert: bool = False, out: np.ndarray | None = None
+                    ) -> np.ndarray:
     """(H, W) float32 in [0, 1] (robust 0.1-99.9 percentile stretch), scope dark.
 
-    Raises :class:`CtendoError` for images that are not 2-D, too small, non-finite or constant.
+    ``out``: an (H, W) float32 array to write into (a detector reuses one per frame size:
+    writing a fresh 1 MB array costs more than the arithmetic, in page faults). Raises :class:`CtendoError` for images that are not 2-D, too small, non-finite or constant.
     """
     a = np.asarray(image)
     if a.ndim != 2:
@@ -111,9 +116,9 @@ def normalise_image(image: np.ndarray, *, invert: bool = False) -> np.ndarray:
     if not np.issubdtype(a.dtype, np.number):
         raise CtendoError(f"image has non-numeric dtype {a.dtype}")
     a = a.astype(np.float32, copy=False)
-    if not np.isfinite(float(a.sum(dtype=np.float64))) and not np.all(np.isfinite(a)):
-        raise CtendoError("image contains NaN or Inf")
-    if not np.isfinite(float(a.sum(dtype=np.float64))):
+    if not np.isfinite(float(a.sum(dtype=np.float64))):  # one pass; the check below only on failure
+        if not np.all(np.isfinite(a)):
+            raise CtendoError("image contains NaN or Inf")
         raise CtendoError("image values overflow")
     sub = a[::4, ::4].ravel()
     k_lo, k_hi = int(0.001 * (sub.size - 1)), int(0.999 * (sub.size - 1))
@@ -121,10 +126,13 @@ def normalise_image(image: np.ndarray, *, invert: bool = False) -> np.ndarray:
     lo, hi = float(part[k_lo]), float(part[k_hi])
     if hi - lo <= 1e-9 * max(abs(hi), 1.0):
         raise CtendoError("image is empty (constant)")
-    out = (a - np.float32(lo)) * np.float32(1.0 / (hi - lo))
+    if out is None or out.shape != a.shape or out.dtype != np.float32:
+        out = np.empty(a.shape, dtype=np.float32)
+    np.subtract(a, np.float32(lo), out=out)  # in place from here
+    np.multiply(out, np.float32(1.0 / (hi - lo)), out=out)
     np.clip(out, 0.0, 1.0, out=out)
     if invert:
-        out = 1.0 - out
+        np.subtract(np.float32(1.0), out, out=out)
     return out
 
 
@@ -144,6 +152,7 @@ class ClassicSegmenter:
     def __init__(self, config: DetectConfig | None = None) -> None:
         self.config = config if config is not None else load_detect_config()
         self.last_response: np.ndarray | None = None
+        self.last_blurred: np.ndarray | None = None
 
     def segment(self, image: np.ndarray) -> np.ndarray:
         import cv2
@@ -152,11 +161,14 @@ class ClassicSegmenter:
         s = max(int(cfg.classic_scale), 1)
         h, w = image.shape
         small = cv2.resize(image, (w // s, h // s), interpolation=cv2.INTER_AREA) if s > 1 else image
-        g = cv2.GaussianBlur(small, (0, 0), cfg.ridge_sigma_px)
+        blur1 = cv2.GaussianBlur(small, (0, 0), 1.0)
+        g = blur1 if cfg.ridge_sigma_px == 1.0 else cv2.GaussianBlur(small, (0, 0), cfg.ridge_sigma_px)
+        # The detector's shape prior reads the frame at the mask's resolution, blurred (sigma 1).
+        self.last_blurred = blur1
         resp = bar_response(g, self.bar_offset_px)
         # Noise per 32 x 32 block (quantum noise varies with attenuation): MAD of the
         # high-pass of the unsmoothed image, scaled to the smoothed response.
-        noise = _block_noise(small - cv2.GaussianBlur(small, (0, 0), 1.0), 32)
+        noise = _block_noise(small - blur1, 32)
         noise = cv2.resize(noise, (small.shape[1], small.shape[0]), interpolation=cv2.INTER_LINEAR)
         noise *= 0.6 / max(cfg.ridge_sigma_px, 0.5)
         floor = 0.015
@@ -167,7 +179,7 @@ class ClassicSegmenter:
         if n <= 1:
             return np.zeros_like(low, dtype=bool)
         seeded = np.zeros(n, dtype=bool)
-        seeded[np.unique(labels[high])] = True
+        seeded[np.bincount(labels[high], minlength=n) > 0] = True
         seeded[0] = False
         # Drop specks early: the scope's component is long.
         extent = np.maximum(stats[:, cv2.CC_STAT_WIDTH], stats[:, cv2.CC_STAT_HEIGHT])
@@ -210,10 +222,13 @@ def bar_response(g: np.ndarray, d: int) -> np.ndarray:
     pad = cv2.copyMakeBorder(g, d, d, d, d, cv2.BORDER_REPLICATE)
     e = int(round(d / np.sqrt(2.0)))
     out = np.zeros_like(g)
+    tmp = np.empty_like(g)  # one temporary for all directions (fresh arrays cost page faults)
     for du, dv in ((d, 0), (0, d), (e, e), (e, -e)):
         a = pad[d + dv:d + dv + h, d + du:d + du + w]
         b = pad[d - dv:d - dv + h, d - du:d - du + w]
-        np.maximum(out, np.minimum(a, b) - g, out=out)
+        np.minimum(a, b, out=tmp)
+        np.subtract(tmp, g, out=tmp)
+        np.maximum(out, tmp, out=out)
     return out
 
 
@@ -251,8 +266,9 @@ class _Candidate:
 
 def _skeleton_graph(comp: np.ndarray):
     """Skeleton of a component (h, w) bool as a graph: rows vs, columns us (K,), degrees (K,)
-    and the 8-neighbour adjacency (K, K) sparse; None for fewer than 3 skeleton pixels."""
-    from scipy.sparse import coo_matrix
+    and the 8-neighbour lists (K lists of ascending pixel indices); None for fewer than 3
+    skeleton pixels. (Plain lists: a skeleton has a few hundred pixels, for which a Python
+    breadth-first search beats building a sparse matrix for scipy.)"""
     from skimage.morphology import skeletonize
 
     sk = skeletonize(comp)
@@ -261,16 +277,28 @@ def _skeleton_graph(comp: np.ndarray):
         return None
     idx = np.full((sk.shape[0] + 2, sk.shape[1] + 2), -1, dtype=np.int64)
     idx[vs + 1, us + 1] = np.arange(len(vs))
-    rows, cols = [], []
-    for dv, du in _NEIGH:
-        j = idx[vs + 1 + dv, us + 1 + du]
-        ok = j >= 0
-        rows.append(np.flatnonzero(ok))
-        cols.append(j[ok])
-    rows_a, cols_a = np.concatenate(rows), np.concatenate(cols)
-    deg = np.bincount(rows_a, minlength=len(vs))
-    graph = coo_matrix((np.ones(len(rows_a)), (rows_a, cols_a)), shape=(len(vs), len(vs))).tocsr()
-    return vs, us, deg, graph
+    nb = np.sort(np.stack([idx[vs + 1 + dv, us + 1 + du] for dv, du in _NEIGH], axis=1), axis=1)
+    deg = (nb >= 0).sum(axis=1)
+    neighbours = [[j for j in row if j >= 0] for row in nb.tolist()]
+    return vs, us, deg, neighbours
+
+
+def _bfs(neighbours: list[list[int]], source: int) -> tuple[np.ndarray, np.ndarray]:
+    """Unweighted geodesic distances (K,) (-1: unreachable) and parents (K,) (-1: none) from
+    ``source`` over neighbour lists (the first-found parent, as scipy's breadth-first search)."""
+    n = len(neighbours)
+    dist, par = [-1] * n, [-1] * n
+    dist[source] = 0
+    queue = deque([source])
+    while queue:
+        i = queue.popleft()
+        d = dist[i] + 1
+        for j in neighbours[i]:
+            if dist[j] < 0:
+                dist[j] = d
+                par[j] = i
+                queue.append(j)
+    return np.array(dist, dtype=float), np.array(par, dtype=np.int64)
 
 
 def _entries(cost: np.ndarray, us: np.ndarray, vs: np.ndarray, *, slack: float = 2.0,
@@ -321,13 +349,7 @@ def _paths_from(entry: int, vs: np.ndarray, us: np.ndarray, deg: np.ndarray, gra
                 dark: np.ndarray | None) -> list[np.ndarray]:
     """Skeleton paths (M, 2) (u, v) from skeleton pixel ``entry``: to the paper's end (the
     farthest, fewest neighbours), then to up to ``n_paths - 1`` other ends, darkest first."""
-    from scipy.sparse.csgraph import shortest_path
-
-    dist, pred = shortest_path(graph, directed=False, unweighted=True, indices=entry,
-                               return_predecessors=True)
-    dist = np.where(np.isfinite(dist), dist, -1.0)
-    parent = np.where(pred >= 0, pred, -1)
-    parent[entry] = -1
+    dist, parent = _bfs(graph, entry)
     ends = np.flatnonzero((deg <= 1) & (dist >= 0) & (np.arange(len(vs)) != entry))
     pool = ends if len(ends) else np.flatnonzero(dist >= 0)
     far = dist[pool].max()
@@ -354,30 +376,46 @@ def _paths_from(entry: int, vs: np.ndarray, us: np.ndarray, deg: np.ndarray, gra
     return paths
 
 
-def _entry_distance(small: np.ndarray | None, shape: tuple[int, int]
-                    ) -> tuple[np.ndarray, np.ndarray | None]:
-    """Distances (h, w) px of the mask grid to where the scope can enter the field.
+def _border_distance(shape: tuple[int, int]) -> np.ndarray:
+    """Distance (h, w) px of each pixel of the mask grid to the image border (0 on it)."""
+    h, w = shape
+    dv = np.minimum(np.arange(h), np.arange(h)[::-1]).astype(float)
+    du = np.minimum(np.arange(w), np.arange(w)[::-1]).astype(float)
+    return np.minimum(dv[:, None], du[None, :])
 
-    Returns the distance to the image border and, when the frame is given (``small``:
-    normalised, blurred, at the mask's resolution), the distance to saturated white (else
-    None): air outside the head is often clipped to white, which hides the shaft there, so the
-    visible scope then starts at the edge of that region instead of at the border. (Only for
-    pieces that do not reach the border: along a shaft visible in the air every pixel is near
-    the white, which would make any of them the entry.)
+
+def _saturation_distance(small: np.ndarray, box: tuple[int, int, int, int] | None = None,
+                         margin: int = 8) -> np.ndarray:
+    """Distance (h, w) px of the mask grid to the image border or to saturated white.
+
+    ``small``: the normalised frame, blurred, at the mask's resolution. Air outside the head is
+    often clipped to white, which hides the shaft there, so the visible scope then starts at
+    the edge of that region instead of at the border. (Only for pieces that do not reach the
+    border: along a shaft visible in the air every pixel is near the white, which would make
+    any of them the entry.)
+
+    With ``box`` = (x0, y0, width, height) only that box (bh, bw), computed over the box grown
+    by ``margin`` px: exact up to ``margin`` px, which is all the entry test and the entry
+    ranking read (distances <= 2 px and within a few px of the least), at a fraction of the cost.
     """
     import cv2
 
-    h, w = shape
-    free = np.ones((h, w), dtype=np.uint8)
-    free[0, :] = free[-1, :] = free[:, 0] = free[:, -1] = 0
-    border = cv2.distanceTransform(free, cv2.DIST_L2, 3).astype(float)
-    if small is None:
-        return border, None
-    sat = (small >= SATURATED).astype(np.uint8)
+    H, W = small.shape
+    x0, y0, bw, bh = box if box is not None else (0, 0, W, H)
+    X0, Y0 = max(x0 - margin, 0), max(y0 - margin, 0)
+    X1, Y1 = min(x0 + bw + margin, W), min(y0 + bh + margin, H)
+    free = np.ones((Y1 - Y0, X1 - X0), dtype=np.uint8)
+    # The image border, where it lies inside the region.
+    free[[i for i in (0, Y1 - Y0 - 1) if (Y0 + i) in (0, H - 1)], :] = 0
+    free[:, [j for j in (0, X1 - X0 - 1) if (X0 + j) in (0, W - 1)]] = 0
+    sat = (small[Y0:Y1, X0:X1] >= SATURATED).astype(np.uint8)
     # Only sizeable white regions (open the small specks that noise leaves at the clip).
     sat = cv2.morphologyEx(sat, cv2.MORPH_OPEN, np.ones((3, 3), np.uint8))
     free[sat > 0] = 0
-    return border, cv2.distanceTransform(free, cv2.DIST_L2, 3).astype(float)
+    if free.all():
+        return np.full((bh, bw), float(margin + max(bw, bh)))  # nothing within the margin
+    dist = cv2.distanceTransform(free, cv2.DIST_L2, 3).astype(float)
+    return dist[y0 - Y0:y0 - Y0 + bh, x0 - X0:x0 - X0 + bw]
 
 
 #: Normalised grey level (after a sigma-1 blur) treated as clipped white: the scope is invisible
@@ -387,23 +425,26 @@ SATURATED = 0.985
 
 def _candidates(mask: np.ndarray, scale: float, full_shape: tuple[int, int],
                 config: DetectConfig, prior_uv: np.ndarray | None, max_n: int = 3,
-                image: np.ndarray | None = None) -> list[_Candidate]:
+                image: np.ndarray | None = None, blurred: np.ndarray | None = None
+                ) -> list[_Candidate]:
     """Components of ``mask`` ranked by the shape prior, each with its main branch (full res).
 
     A component that does not reach the border is joined to a border-reaching one when it
     continues that one's free end (gap <= 30 px, directions within ~40 deg): an occluder or a
     low-contrast stretch (e.g. the skin line) can break the scope's mask in two.
+    ``image``: the normalised full frame; ``blurred``: that frame at the mask's resolution
+    blurred with sigma 1 (made here from ``image`` when not given).
     """
     import cv2
 
     m = mask.astype(np.uint8)
     n, labels, stats, _ = cv2.connectedComponentsWithStats(m, connectivity=8)
     h, w = m.shape
-    small = None
-    if image is not None:
+    small = blurred if blurred is not None and blurred.shape == (h, w) else None
+    if small is None and image is not None:
         small = cv2.resize(image, (w, h), interpolation=cv2.INTER_AREA) if image.shape != (h, w) else image
         small = cv2.GaussianBlur(small, (0, 0), 1.0)
-    border_dist, sat_dist = _entry_distance(small, (h, w))
+    border_dist = _border_distance((h, w))
     pieces = []
     order = np.argsort(-stats[1:, cv2.CC_STAT_AREA]) + 1 if n > 1 else []
     for lab in order[:6]:
@@ -411,16 +452,15 @@ def _candidates(mask: np.ndarray, scale: float, full_shape: tuple[int, int],
         if max(bw, bh) * scale < 0.3 * config.min_length_px:
             continue
         crop = labels[y0:y0 + bh, x0:x0 + bw] == lab
-        yy, xx = np.mgrid[y0:y0 + bh, x0:x0 + bw]
         bdist = border_dist[y0:y0 + bh, x0:x0 + bw]
-        if bdist[crop].min() > 2 and sat_dist is not None:
-            bdist = sat_dist[y0:y0 + bh, x0:x0 + bw]
-        pieces.append((int(lab), (x0, y0), crop, xx, yy, bool(bdist[crop].min() <= 2), bdist))
+        if bdist[crop].min() > 2 and small is not None:
+            bdist = _saturation_distance(small, (int(x0), int(y0), int(bw), int(bh)))
+        pieces.append((int(lab), (x0, y0), crop, bool(bdist[crop].min() <= 2), bdist))
     out: list[_Candidate] = []
     border_branches = []
     unlinked = []
     alternates: dict[int, list] = {}
-    for lab, (x0, y0), crop, xx, yy, touches, bdist in pieces:
+    for lab, (x0, y0), crop, touches, bdist in pieces:
         if not touches:
             continue
         dark = None if small is None else small[y0:y0 + crop.shape[0], x0:x0 + crop.shape[1]]
@@ -439,13 +479,14 @@ def _candidates(mask: np.ndarray, scale: float, full_shape: tuple[int, int],
                 continue
         border_branches.append(paths[0])
         alternates[len(border_branches) - 1] = paths[1:]
-    for lab, (x0, y0), crop, xx, yy, touches, bdist in pieces:
+    for lab, (x0, y0), crop, touches, bdist in pieces:
         if touches:
             continue
         for k, bb in enumerate(border_branches):
             end = (bb[-1] + 0.5) / scale - 0.5  # analysis px
             back = bb[max(len(bb) - 8, 0)]
             d_end = bb[-1] - back
+            yy, xx = np.ogrid[y0:y0 + crop.shape[0], x0:x0 + crop.shape[1]]
             cost = np.hypot(xx - end[0], yy - end[1])
             if cost[crop].min() * scale > 30.0:
                 continue
@@ -516,8 +557,12 @@ def _recentre(sm: np.ndarray, pts: np.ndarray, r_px: float, step: float = 1.0) -
     return pts + shift[:, None] * nrm
 
 
+#: The most :func:`find_scope_end` extends a branch beyond the mask's end, px.
+MAX_EXTEND_PX = 16.0
+
+
 def find_scope_end(image: np.ndarray, branch: np.ndarray, config: DetectConfig, *,
-                   max_extend_px: float = 16.0, smoothed: np.ndarray | None = None,
+                   max_extend_px: float = MAX_EXTEND_PX, smoothed: np.ndarray | None = None,
                    max_eval_px: float = np.inf) -> np.ndarray:
     """Cut or extend a branch (M, 2) so that it ends where the scope ends (full-res px).
 
@@ -615,6 +660,75 @@ def find_scope_end(image: np.ndarray, branch: np.ndarray, config: DetectConfig, 
 #: Cut the branch where the centre's rise plus the darkness lost exceeds this fraction of the
 #: shaft's darkness (:func:`find_scope_end`).
 CUT_CHANGE = 0.5
+
+
+def path_sections(sm: np.ndarray, path: np.ndarray, r_px: float, *, step: float = 3.0,
+                  skip_tip_px: float = 0.0) -> dict[str, np.ndarray]:
+    """Tube cross-sections along a whole path (M, 2) (u, v), entry -> tip, full-res px.
+
+    ``sm``: the frame blurred with sigma 1.5 px. Sections every ``step`` px of arc length (those
+    within ``skip_tip_px`` of the tip's end and those whose profile leaves the image are
+    dropped), each a profile across the path's local normal. Returns arrays (K,): ``t`` (arc
+    length from the entry, px), ``dip`` (the darkest sample within one radius + 2 px of the
+    path), ``left`` / ``right`` (mean grey level beyond 1.6 radii on either side) and ``width``
+    (px below half way from the dip to the darker side, around the dip: the FWHM for a tube).
+    """
+    import cv2
+
+    pts = _resample_polyline(path, step)
+    cum = np.arange(len(pts)) * step
+    keep = cum <= cum[-1] - skip_tip_px
+    k = max(int(round(2 * r_px / step)), 1)
+    tang = np.gradient(pts, axis=0)
+    tang = cv2.blur(tang[:, None, :].astype(np.float32), (1, 2 * k + 1))[:, 0, :].astype(float)
+    tang /= np.maximum(np.linalg.norm(tang, axis=1, keepdims=True), 1e-9)
+    nrm = np.column_stack([-tang[:, 1], tang[:, 0]])
+    half = 2.2 * r_px + 3.0
+    s_lat = np.arange(-half, half + 0.01, 0.25)
+    h, w = sm.shape
+    reach = pts[:, None, :] + half * np.stack([nrm, -nrm], axis=1)
+    inside = np.all((reach >= 0) & (reach <= [w - 1, h - 1]), axis=(1, 2))
+    keep &= inside
+    pts, nrm, cum = pts[keep], nrm[keep], cum[keep]
+    uu = pts[:, 0:1] + s_lat[None] * nrm[:, 0:1]
+    vv = pts[:, 1:2] + s_lat[None] * nrm[:, 1:2]
+    prof = _bilinear(sm, uu, vv)  # (K, S)
+    core = np.abs(s_lat) <= r_px + 2.0
+    dip = prof[:, core].min(axis=1)
+    left = prof[:, s_lat < -1.6 * r_px].mean(axis=1)
+    right = prof[:, s_lat > 1.6 * r_px].mean(axis=1)
+    level = dip + 0.5 * (np.minimum(left, right) - dip)
+    width = 0.25 * ((prof <= level[:, None]) & (np.abs(s_lat) <= 2.0 * r_px)[None]).sum(axis=1)
+    return {"t": cum, "dip": dip, "left": left, "right": right, "width": width}
+
+
+def verify_scope_path(sm: np.ndarray, path: np.ndarray, config: DetectConfig) -> str:
+    """The whole-path test of an accepted tip: "" if the path (M, 2) (u, v), entry -> tip, full-res
+    px, looks like the scope along its length, else the reason.
+
+    A real scope is a uniform tube of known width from the border to the tip, darker than the
+    background on *both* sides of every cross-section (:func:`path_sections`, on ``sm``, the
+    frame blurred with sigma 1.5 px). Two things that pass the tip's local checks fail here:
+    the dark rim of a bright structure (an edge: one side far brighter than the other, so the
+    median of min(side contrast) / max(side contrast) is low) and a thin wire (the widest tenth
+    of its cross-sections is still narrower than the tube).
+    """
+    r_px = config.scope_radius_mm / config.pixel_mm
+    sec = path_sections(sm, path, r_px, step=5.0, skip_tip_px=2.0 * r_px)
+    if len(sec["t"]) < MIN_SECTIONS:
+        return ""  # too short a path to judge (a small region of interest): the tip checks decide
+    d_l, d_r = sec["left"] - sec["dip"], sec["right"] - sec["dip"]
+    balance = float(np.median(np.minimum(d_l, d_r) / np.maximum(np.maximum(d_l, d_r), 1e-6)))
+    if balance < config.min_side_balance:
+        return f"one-sided dark line along the path (side balance {balance:.2f}), not a tube"
+    w90 = float(np.percentile(sec["width"], 90)) / (2.0 * 0.866 * r_px)
+    if w90 < config.min_path_width_ratio:
+        return f"thinner than the scope along its path (width ratio {w90:.2f})"
+    return ""
+
+
+#: Fewest cross-sections along a path for :func:`verify_scope_path` to judge it.
+MIN_SECTIONS = 8
 
 
 def _straight_start(branch: np.ndarray, config: DetectConfig, scale: float = 1.0) -> bool:
@@ -899,16 +1013,40 @@ class TipDetector:
         else:
             self.segmenter = method
         self.method = getattr(self.segmenter, "name", type(self.segmenter).__name__)
+        self._buffers: dict[tuple, np.ndarray] = {}  # work arrays kept between frames (_buffer)
+
+    def _buffer(self, name: str, shape: tuple) -> np.ndarray | None:
+        """A float32 work array of ``shape`` kept between frames (None for non-2-D shapes).
+
+        Full-resolution arrays are reused because writing fresh memory (page faults) costs
+        about as much as the filters themselves; the normalised frame handed to the segmenter
+        is therefore overwritten by the next frame (a segmenter that keeps it must copy).
+        """
+        if len(shape) != 2:
+            return None
+        key = (name, tuple(shape))  # per shape: the closed loop alternates frames and crops
+        b = self._buffers.get(key)
+        if b is None:
+            if len(self._buffers) >= 8:
+                self._buffers.clear()
+            b = self._buffers[key] = np.empty(shape, dtype=np.float32)
+        return b
 
     def _scope_path(self, img: np.ndarray, cand: _Candidate) -> np.ndarray:
         """The candidate's skeleton path that stays on the scope longest (after the end cut)."""
         import cv2
 
         if self._smoothed is None:
-            self._smoothed = cv2.GaussianBlur(img, (0, 0), 1.5)
+            self._smoothed = cv2.GaussianBlur(img, (0, 0), 1.5, dst=self._buffer("smoothed", img.shape))
+        paths = [cand.branch, *cand.alternates]
+        raw = [float(np.linalg.norm(np.diff(p, axis=0), axis=1).sum()) for p in paths]
         best, best_len = None, -1.0
-        for br in [cand.branch, *cand.alternates]:
-            cut = find_scope_end(img, br, self.config, smoothed=self._smoothed)
+        # Longest first (ties: the paper's branch first). The end cut only shortens a path and the
+        # extension adds at most MAX_EXTEND_PX, so a path that short cannot win.
+        for i in sorted(range(len(paths)), key=lambda i: -raw[i]):
+            if raw[i] + MAX_EXTEND_PX <= best_len + 2.0:
+                break
+            cut = find_scope_end(img, paths[i], self.config, smoothed=self._smoothed)
             length = float(np.linalg.norm(np.diff(cut, axis=0), axis=1).sum())
             if length > best_len + 2.0:
                 best, best_len = cut, length
@@ -916,7 +1054,8 @@ class TipDetector:
 
     def detect(self, image: np.ndarray, *, prior_uv: np.ndarray | None = None) -> TipDetection:
         t0 = time.perf_counter()
-        img = normalise_image(image, invert=self.config.invert)
+        img = normalise_image(image, invert=self.config.invert,
+                              out=self._buffer("frame", np.shape(image)))
         self._smoothed = None  # blurred frame, made on first use by _scope_path
         mask = np.asarray(self.segmenter.segment(img))
         if mask.dtype != bool:
@@ -930,8 +1069,10 @@ class TipDetector:
         if hint is not None and not np.all(np.isfinite(hint)):
             hint = None
         best: TipDetection | None = None
+        blurred = getattr(self.segmenter, "last_blurred", None)
         for cand in _candidates(mask, scale, img.shape, self.config,
-                                prior_uv if prior_uv is not None else hint, image=img):
+                                prior_uv if prior_uv is not None else hint, image=img,
+                                blurred=blurred):
             path = self._scope_path(img, cand)
             uv, conf, width, axis, reason = refine_tip(img, path, self.config)
             if hint is not None and (reason or np.linalg.norm(uv - hint) > HINT_GUARD_PX):
@@ -948,6 +1089,10 @@ class TipDetector:
                             axis = path[j] - path[max(j - 8, 0)]
                             axis = axis / max(np.linalg.norm(axis), 1e-9)
             found = reason == "" and conf >= self.config.min_confidence
+            if found:
+                reason = verify_scope_path(self._smoothed, path, self.config)
+                found = reason == ""
+                conf = conf if found else min(conf, 0.5 * self.config.min_confidence)
             det = TipDetection(found, uv, conf, 0.0, width, axis, reason)
             if found:
                 best = det

@@ -753,11 +753,14 @@ def _bilinear(img: np.ndarray, u: np.ndarray, v: np.ndarray) -> np.ndarray:
     h, w = img.shape
     u = np.clip(u, 0.0, w - 1.001)
     v = np.clip(v, 0.0, h - 1.001)
-    u0 = np.floor(u).astype(np.intp)
-    v0 = np.floor(v).astype(np.intp)
+    u0 = u.astype(np.intp)  # u, v >= 0: truncation is the floor
+    v0 = v.astype(np.intp)
     fu, fv = u - u0, v - v0
-    a = img[v0, u0] * (1 - fu) + img[v0, u0 + 1] * fu
-    b = img[v0 + 1, u0] * (1 - fu) + img[v0 + 1, u0 + 1] * fu
+    # Gathers from the flat image (one index array) are cheaper than 2-D fancy indexing.
+    flat = img.ravel()
+    i = v0 * w + u0
+    a = flat.take(i) * (1 - fu) + flat.take(i + 1) * fu
+    b = flat.take(i + w) * (1 - fu) + flat.take(i + w + 1) * fu
     return a * (1 - fv) + b * fv
 
 

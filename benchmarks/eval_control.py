@@ -36,12 +36,13 @@ CONFIGS = {
 }
 
 
-#: ``--config FILE.toml`` passed to every run-control (``[control]`` overrides), or None.
+#: ``--config FILE.toml`` passed to every stage (e.g. ``[control]`` or ``[register.simulate]``
+#: overrides), or None.
 RUN_CONFIG: str | None = None
 
 
 def sh(args: list[str]) -> None:
-    pre = ["--config", RUN_CONFIG] if RUN_CONFIG and args[0] == "run-control" else []
+    pre = ["--config", RUN_CONFIG] if RUN_CONFIG else []
     r = subprocess.run([CTENDO, "--quiet", *pre, *args], capture_output=True, text=True)
     if r.returncode != 0:
         raise RuntimeError(f"{' '.join(args[:2])}: exit {r.returncode}: {r.stderr.strip()[-400:]}")
@@ -87,6 +88,19 @@ def run(d: Path, seed: int, name: str, solver: str) -> dict:
     return json.loads((out / "run.json").read_text())
 
 
+def registration_out_of_plane_mm(run_npz: Path, path_json: Path) -> float:
+    """Registration error at the target along gamma_p's normal, mm (truth minus estimate).
+
+    The single C-arm view cannot see this part; the controller's margin must cover it.
+    """
+    from ctendo_cli.planning.path_io import load_path
+
+    z = np.load(run_npz)
+    target = np.r_[np.asarray(load_path(path_json).waypoints_plane)[-1], 0.0, 1.0]
+    true_from_est = np.linalg.inv(z["base_from_phantom_true"]) @ z["base_from_phantom_est"]
+    return float((true_from_est @ target)[2])
+
+
 def trial(work: Path, seed: int, names: list[str], solver: str) -> list[dict]:
     d = work / f"seed-{seed}"
     t0 = time.perf_counter()
@@ -110,7 +124,9 @@ def trial(work: Path, seed: int, names: list[str], solver: str) -> list[dict]:
                      "velocity_limit_violation_ticks": s["velocity_limit_violation_ticks"],
                      "tip_estimate_rmse_mm": s.get("tip_estimate_rmse_phantom_mm"),
                      "outliers_gated": s["detection"]["outliers"],
-                     "faults": s["faults_injected"], "wall_s": s["wall_time_s"]})
+                     "faults": s["faults_injected"], "wall_s": s["wall_time_s"],
+                     "registration_out_of_plane_mm": registration_out_of_plane_mm(
+                         d / f"run-{n}" / "run.npz", d / "plan/path.json")})
     print(f"seed {seed}: {time.perf_counter() - t0:.0f} s", file=sys.stderr, flush=True)
     return rows
 
@@ -134,7 +150,8 @@ def main() -> None:
     ap.add_argument("--work", type=Path, default=Path("out/eval_control"))
     ap.add_argument("--configs", default=",".join(CONFIGS))
     ap.add_argument("--solver", default="clarabel")
-    ap.add_argument("--config", help="TOML file with a [control] table for every run-control")
+    ap.add_argument("--config", help="TOML config passed to every stage (tables per stage, "
+                    "e.g. [control.qp] or [register.simulate])")
     args = ap.parse_args()
     global RUN_CONFIG
     RUN_CONFIG = args.config
@@ -144,7 +161,7 @@ def main() -> None:
     with ThreadPoolExecutor(max_workers=args.jobs) as ex:
         rows = [r for rs in ex.map(lambda s: trial(args.work, s, names, args.solver), seeds) for r in rs]
     print(f"{'seed':>4} {'config':<13}{'ok':>3} {'status':<24}{'t (s)':>7}{'final':>7}{'wp RMSE':>8}"
-          f"{'min clr':>8}{'clr viol':>9}{'lim viol':>9}{'gated':>6}")
+          f"{'min clr':>8}{'clr viol':>9}{'lim viol':>9}{'gated':>6}{'reg z':>7}")
     for r in sorted(rows, key=lambda r: (names.index(r["config"]), r["seed"])):
         if "error" in r:
             print(f"{r['seed']:>4} {r['config']:<13} ERROR {r['error'][:90]}")
@@ -154,7 +171,7 @@ def main() -> None:
               f"{r['final_error_mm']:>7.2f}{r['waypoint_rmse_mm']:>8.2f}"
               f"{_fmt(r['min_clearance_mm']):>8}{r['clearance_violation_ticks']:>9d}"
               f"{r['joint_limit_violation_ticks'] + r['velocity_limit_violation_ticks']:>9d}"
-              f"{r['outliers_gated']:>6d}")
+              f"{r['outliers_gated']:>6d}{r['registration_out_of_plane_mm']:>+7.2f}")
     summary = {}
     print(f"\n{'config':<13}{'success':>9}{'wp RMSE':>9}{'final':>7}{'min clr':>9}{'runs clr<d_o':>13}"
           f"{'lim viol':>9}{'t target':>10}   (paper: 81 s, RMSE 1.48 mm)")

@@ -6,6 +6,10 @@ synthetic heads 400-405, frame seed 7, with noise, blur, contrast, gamma and occ
 per frame and a fraction of frames without a scope.
 
     .venv/bin/python benchmarks/eval_detect.py --n 600 [--methods classic,learned]
+
+The development set the detector was tuned on (never the held-out one) is the same script with
+``--phantom-seeds 500,501,502,503,504,505 --synthetic-seeds 600,601,602,603,604,605 --seed 11``;
+many frames without a scope: ``--no-scope-fraction 1 --n 400 --seed 13`` over those seeds.
 """
 
 from __future__ import annotations
@@ -33,6 +37,8 @@ def main() -> None:
     ap.add_argument("--no-scope-fraction", type=float, default=0.15)
     ap.add_argument("--phantom-seeds", default="300,301,302,303,304,305")
     ap.add_argument("--synthetic-seeds", default="400,401,402,403,404,405")
+    ap.add_argument("--learned-weights", default="", help="weights for the learned method "
+                    "(default: the shipped ones)")
     ap.add_argument("--json", default=None, help="write the figures here too")
     a = ap.parse_args()
 
@@ -47,11 +53,15 @@ def main() -> None:
     pool = training.simulator_pool([int(s) for s in a.phantom_seeds.split(",") if s],
                                    synthetic_seeds=[int(s) for s in a.synthetic_seeds.split(",") if s])
     frames = list(training.simulated_frames(pool, a.n, a.seed, no_scope_fraction=a.no_scope_fraction))
-    print(f"held-out set: {len(frames)} frames over {len(pool)} phantoms "
+    held_out = (a.phantom_seeds, a.synthetic_seeds, a.seed) == (
+        ap.get_default("phantom_seeds"), ap.get_default("synthetic_seeds"), ap.get_default("seed"))
+    print(f"{'held-out' if held_out else 'custom'} set: {len(frames)} frames over {len(pool)} phantoms "
           f"({sum(f.has_scope for f in frames)} with a scope), simulated in {time.perf_counter() - t0:.0f} s")
     results = {}
     for method in a.methods.split(","):
-        det = detect.TipDetector(method)
+        cfg = detect.load_detect_config({"learned_weights": a.learned_weights}
+                                        if a.learned_weights else None)
+        det = detect.TipDetector(method, config=cfg)
         errs, along, false_found, times = [], [], 0, []
         for f in frames:
             d = det.detect(f.image)
@@ -63,20 +73,22 @@ def main() -> None:
                     along.append(float((d.uv - f.tip_uv) @ d.axis))
             elif d.found:
                 false_found += 1
-        errs_a = np.array(errs)
+        errs_a = np.array(errs) if errs else np.array([np.nan])  # a set without a scope
         n_none = sum(not f.has_scope for f in frames)
         r = {"frames_with_scope": len(errs), "success_rate": float(np.mean(errs_a <= 3.0)),
              "median_error_px": float(np.median(errs_a)),
              # a miss counts as an infinite error: p95 is None (a miss) when more than 5 % are missed
-             "p95_error_px": _finite_or_none(np.percentile(np.where(np.isfinite(errs_a), errs_a,
-                                                                      np.inf), 95,
-                                                             method="higher")),
-             "not_found_rate": float(np.mean(~np.isfinite(errs_a))),
+             "p95_error_px": _finite_or_none(np.percentile(errs_a, 95, method="higher")),
+             "not_found_rate": float(np.mean(np.isinf(errs_a))),
              "frames_without_scope": n_none,
              "false_found_rate": false_found / max(n_none, 1),
              "along_axis_bias_px": float(np.median(along)) if along else float("nan"),
              "median_time_ms": 1e3 * float(np.median(times))}
         results[method] = r
+        if not errs:  # frames without a scope only: false found is the one figure
+            print(f"{method:8s} false found {100 * r['false_found_rate']:.2f}% of {n_none} (<= 1%)  "
+                  f"-> {'PASS' if r['false_found_rate'] <= 0.01 else 'FAIL'}")
+            continue
         ok = r["success_rate"] >= 0.99 and r["median_error_px"] <= 0.5 and r["false_found_rate"] <= 0.01
         print(f"{method:8s} success {100 * r['success_rate']:.1f}% (>= 99%)  median {r['median_error_px']:.3f} px "
               f"(<= 0.5)  p95 {_px(r['p95_error_px'])}  not found {100 * r['not_found_rate']:.1f}%  "

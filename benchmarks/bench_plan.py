@@ -116,7 +116,7 @@ def main() -> int:
         return 0
     from ctendo_cli.errors import CtendoError
     from ctendo_cli.kinematics.endoscope_config import load_endoscope_config
-    from ctendo_cli.planning.planner import PlanConfig, plan_path
+    from ctendo_cli.planning.planner import plan_path
     from ctendo_cli.planning.reference import reference_path
 
     endo = load_endoscope_config()
@@ -169,8 +169,6 @@ def main() -> int:
 
 
 def report(stats: dict, budget: float) -> None:
-    from ctendo_cli.planning.planner import PlanConfig
-
     planners = list(stats)
     default = configured().planner
     print()

@@ -15,7 +15,6 @@ import numpy as np
 from pydantic import Field
 
 from ctendo_cli.config import StrictModel, load_section
-from ctendo_cli.errors import CtendoError
 from ctendo_cli.evaluation import figures, metrics
 from ctendo_cli.evaluation.inputs import PathForEvaluation
 from ctendo_cli.evaluation.report import render_report

@@ -89,11 +89,11 @@ def test_simulate_image_points(cli_inputs, tmp_path):
     px, mm = np.array(doc["image_px"]), np.array(doc["plane_mm"])
     assert px.shape == mm.shape and len(px) >= 20 and sum(doc["outlier_truth"]) == 3
     r2 = _run("simulate", "image-points", "--path", str(path), "--seed", "0", "--out", str(tmp_path / "b.json"))
+    assert r2.returncode == 0, r2.stderr
     assert json.loads((tmp_path / "b.json").read_text())["image_px"] == doc["image_px"]
 
 
 def test_detect_tip_reads_multiframe_dicom(xray_dir, tmp_path):
-    import pydicom
     from pydicom.dataset import FileDataset, FileMetaDataset
     from pydicom.uid import ExplicitVRLittleEndian, generate_uid
 

@@ -619,12 +619,20 @@ def find_scope_end(image: np.ndarray, branch: np.ndarray, config: DetectConfig, 
         change = (c[ii] - levels + dlev - dark[ii]) / dlev
         bad = ((c[ii] > levels + 0.5 * (bg[ii] - levels)) | (bg[ii] - c[ii] < 0.25 * (bg[ii] - levels))
                | (change > CUT_CHANGE))
-        run = 0
-        for j, b_ in enumerate(bad):
-            run = run + 1 if b_ else 0
+        # A bad stretch after which the path returns to the shaft's level and darkness is a
+        # transient (the shaft crossing a bright structure), not the end.
+        run, j = 0, 0
+        while j < len(bad):
+            run = run + 1 if bad[j] else 0
             if run >= need:
-                end = int(ii[j]) - run + 1
-                break
+                j0 = j - run + 1  # the bad stretch's start (index into ii)
+                ret = _returns_to_shaft(c[ii], bg[ii], dark[ii], bad, levels[j0], dlev[j0], j0,
+                                        need, int(round(RETURN_WITHIN_PX / step)))
+                if ret is None:
+                    end = int(ii[j0])
+                    break
+                run, j = 0, ret
+            j += 1
     out = branch[:max(end, 8)]
     if end < len(branch) or len(out) < win:
         return np.vstack([head, out]) if len(head) else out
@@ -656,6 +664,36 @@ def find_scope_end(image: np.ndarray, branch: np.ndarray, config: DetectConfig, 
         pts.append(q)
     return np.vstack([head, np.array(pts)]) if len(head) else np.array(pts)
 
+
+def _returns_to_shaft(c: np.ndarray, bg: np.ndarray, dark: np.ndarray, bad: np.ndarray,
+                      level: float, dlev: float, start: int, need: int, within: int) -> int | None:
+    """Whether the bad stretch of path samples from ``start`` (the (N,) centre, background,
+    darkness and bad flags of :func:`find_scope_end`) is a transient: the index where the path
+    is back on the shaft for ``need`` samples running, within ``within`` samples; None if not.
+
+    A transient (the shaft crossing a bright structure) keeps a tube darker than both its sides
+    (darkness >= :data:`RETURN_DARK_DURING` of the shaft's ``dlev``) all along the stretch;
+    then the centre returns to within :data:`RETURN_RISE` of the way from the shaft's ``level``
+    (before the stretch) to the background, with at least :data:`RETURN_DARK` of its darkness.
+    A wall or rim past the tip stays fainter than the scope, and a junction with a dark
+    structure is not a tube.
+    """
+    stop = start
+    while stop < len(bad) and bad[stop]:
+        stop += 1
+    if dark[start:stop].min() < RETURN_DARK_DURING * dlev:
+        return None
+    ok = (c <= level + RETURN_RISE * (bg - level)) & (dark >= RETURN_DARK * dlev)
+    run = 0
+    for j in range(stop, min(start + within, len(c))):
+        run = run + 1 if ok[j] else 0
+        if run >= need:
+            return j
+    return None
+
+
+#: :func:`find_scope_end`'s test for the shaft after a bad stretch (see :func:`_returns_to_shaft`).
+RETURN_RISE, RETURN_DARK, RETURN_DARK_DURING, RETURN_WITHIN_PX = 0.1, 0.75, 0.5, 80.0
 
 #: Cut the branch where the centre's rise plus the darkness lost exceeds this fraction of the
 #: shaft's darkness (:func:`find_scope_end`).
@@ -734,17 +772,20 @@ MIN_SECTIONS = 8
 def _straight_start(branch: np.ndarray, config: DetectConfig, scale: float = 1.0) -> bool:
     """The shape prior's rigid shaft: the first ``straight_shaft_px`` of the branch from the
     border deviate at most ``straight_tol_px`` from their chord (a skull contour does not);
-    the tolerance grows with the mask's pixel (``scale`` full-res px), whose skeleton is jagged."""
+    the tolerance grows with the mask's pixel (``scale`` full-res px), whose skeleton is jagged.
+    The first ``2 scale`` px are left out: a skeleton hooks where its mask meets the border."""
     cum = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(branch, axis=0), axis=1))])
     n = int(np.searchsorted(cum, min(config.straight_shaft_px, 0.6 * cum[-1])))
-    if n < 3:
+    i0 = min(int(np.searchsorted(cum, 2.0 * scale)), max(n - 2, 0))
+    if n - i0 < 2:
         return True
-    a, b = branch[0], branch[n]
+    a, b = branch[i0], branch[n]
     d = b - a
     L = float(np.linalg.norm(d))
     if L < 1e-6:
         return False
-    dev = np.abs((branch[:n + 1, 0] - a[0]) * d[1] - (branch[:n + 1, 1] - a[1]) * d[0]) / L
+    seg = branch[i0:n + 1]
+    dev = np.abs((seg[:, 0] - a[0]) * d[1] - (seg[:, 1] - a[1]) * d[0]) / L
     return float(dev.max()) <= max(config.straight_tol_px, 1.6 * scale)
 
 
@@ -1036,30 +1077,48 @@ class TipDetector:
         return b
 
     def _scope_path(self, img: np.ndarray, cand: _Candidate) -> np.ndarray:
-        """The candidate's skeleton path that stays on the scope longest (after the end cut)."""
+        """The candidate's skeleton path that stays on the scope longest (after the end cut),
+        preferring paths that pass :func:`verify_scope_path` (a contour merged with the scope
+        can be the longest path: it continues a faint shaft in air as a dark line does)."""
         import cv2
 
         if self._smoothed is None:
             self._smoothed = cv2.GaussianBlur(img, (0, 0), 1.5, dst=self._buffer("smoothed", img.shape))
         paths = [cand.branch, *cand.alternates]
         raw = [float(np.linalg.norm(np.diff(p, axis=0), axis=1).sum()) for p in paths]
-        best, best_len = None, -1.0
-        # Longest first (ties: the paper's branch first). The end cut only shortens a path and the
-        # extension adds at most MAX_EXTEND_PX, so a path that short cannot win.
-        for i in sorted(range(len(paths)), key=lambda i: -raw[i]):
-            if raw[i] + MAX_EXTEND_PX <= best_len + 2.0:
-                break
-            cut = find_scope_end(img, paths[i], self.config, smoothed=self._smoothed)
-            length = float(np.linalg.norm(np.diff(cut, axis=0), axis=1).sum())
-            if length > best_len + 2.0:
-                best, best_len = cut, length
-        return best
+        order = sorted(range(len(paths)), key=lambda i: -raw[i])  # ties: the paper's branch first
+        cuts: dict[int, np.ndarray] = {}
+        rejected: list[int] = []
+        first = None
+        while True:
+            best, best_i, best_len = None, -1, -1.0
+            # Longest first. The end cut only shortens a path and the extension adds at most
+            # MAX_EXTEND_PX, so a path that short cannot win.
+            for i in order:
+                if i in rejected:
+                    continue
+                if raw[i] + MAX_EXTEND_PX <= best_len + 2.0:
+                    break
+                if i not in cuts:
+                    cuts[i] = find_scope_end(img, paths[i], self.config, smoothed=self._smoothed)
+                length = float(np.linalg.norm(np.diff(cuts[i], axis=0), axis=1).sum())
+                if length > best_len + 2.0:
+                    best, best_i, best_len = cuts[i], i, length
+            if best is None:
+                return first
+            first = best if first is None else first
+            reason = verify_scope_path(self._smoothed, best, self.config)
+            self._verified = (best, reason)
+            if not reason:
+                return best
+            rejected.append(best_i)
 
     def detect(self, image: np.ndarray, *, prior_uv: np.ndarray | None = None) -> TipDetection:
         t0 = time.perf_counter()
         img = normalise_image(image, invert=self.config.invert,
                               out=self._buffer("frame", np.shape(image)))
         self._smoothed = None  # blurred frame, made on first use by _scope_path
+        self._verified: tuple = (None, "")  # (path, verify_scope_path's reason) of the last check
         mask = np.asarray(self.segmenter.segment(img))
         if mask.dtype != bool:
             mask = mask > 0.5
@@ -1093,7 +1152,8 @@ class TipDetector:
                             axis = axis / max(np.linalg.norm(axis), 1e-9)
             found = reason == "" and conf >= self.config.min_confidence
             if found:
-                reason = verify_scope_path(self._smoothed, path, self.config)
+                v_path, v_reason = self._verified
+                reason = v_reason if v_path is path else verify_scope_path(self._smoothed, path, self.config)
                 found = reason == ""
                 conf = conf if found else min(conf, 0.5 * self.config.min_confidence)
             det = TipDetection(found, uv, conf, 0.0, width, axis, reason)

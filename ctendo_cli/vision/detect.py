@@ -106,7 +106,9 @@ def normalise_image(image: np.ndarray, *, invert: bool = False, out: np.ndarray 
     """(H, W) float32 in [0, 1] (robust 0.1-99.9 percentile stretch), scope dark.
 
     ``out``: an (H, W) float32 array to write into (a detector reuses one per frame size:
-    writing a fresh 1 MB array costs more than the arithmetic, in page faults). Raises :class:`CtendoError` for images that are not 2-D, too small, non-finite or constant.
+    writing a fresh 1 MB array costs more than the arithmetic, in page faults; other dtypes are
+    converted into it). Raises :class:`CtendoError` for images that are not 2-D, too small,
+    non-finite or constant.
     """
     a = np.asarray(image)
     if a.ndim != 2:
@@ -115,19 +117,22 @@ def normalise_image(image: np.ndarray, *, invert: bool = False, out: np.ndarray 
         raise CtendoError(f"image {a.shape[1]}x{a.shape[0]} is too small (at least 32x32)")
     if not np.issubdtype(a.dtype, np.number):
         raise CtendoError(f"image has non-numeric dtype {a.dtype}")
-    a = a.astype(np.float32, copy=False)
-    if not np.isfinite(float(a.sum(dtype=np.float64))):  # one pass; the check below only on failure
-        if not np.all(np.isfinite(a)):
-            raise CtendoError("image contains NaN or Inf")
-        raise CtendoError("image values overflow")
+    if out is None or out.shape != a.shape or out.dtype != np.float32:
+        out = np.empty(a.shape, dtype=np.float32)
+    integer = np.issubdtype(a.dtype, np.integer)
+    if a.dtype != np.float32:
+        out[...] = a  # the float32 conversion goes into the output buffer, not a fresh copy
+        a = out
+    # Integers are always finite (also as float32); for floats min and max are two fast passes
+    # that propagate NaN and show Inf.
+    if not integer and not (np.isfinite(a.min()) and np.isfinite(a.max())):
+        raise CtendoError("image contains NaN or Inf")
     sub = a[::4, ::4].ravel()
     k_lo, k_hi = int(0.001 * (sub.size - 1)), int(0.999 * (sub.size - 1))
     part = np.partition(sub, [k_lo, k_hi])
     lo, hi = float(part[k_lo]), float(part[k_hi])
     if hi - lo <= 1e-9 * max(abs(hi), 1.0):
         raise CtendoError("image is empty (constant)")
-    if out is None or out.shape != a.shape or out.dtype != np.float32:
-        out = np.empty(a.shape, dtype=np.float32)
     np.subtract(a, np.float32(lo), out=out)  # in place from here
     np.multiply(out, np.float32(1.0 / (hi - lo)), out=out)
     np.clip(out, 0.0, 1.0, out=out)
@@ -172,35 +177,36 @@ class ClassicSegmenter:
         noise = cv2.resize(noise, (small.shape[1], small.shape[0]), interpolation=cv2.INTER_LINEAR)
         noise *= 0.6 / max(cfg.ridge_sigma_px, 0.5)
         floor = 0.015
-        high = resp > np.maximum(cfg.ridge_high * noise, 2 * floor)
-        low = (resp > np.maximum(cfg.ridge_low * noise, floor)).astype(np.uint8)
+        thr = np.multiply(noise, cfg.ridge_low)
+        low = resp > np.maximum(thr, floor, out=thr)
         self.last_response = resp
-        n, labels, stats, _ = cv2.connectedComponentsWithStats(low, connectivity=8)
+        # BBDT gives the same labels as the default (Spaghetti: both scan 2 x 2 blocks in raster
+        # order) at half the cost when statistics are wanted.
+        n, labels, stats, _ = cv2.connectedComponentsWithStatsWithAlgorithm(
+            low.view(np.uint8), 8, cv2.CV_32S, cv2.CCL_BBDT)
         if n <= 1:
             return np.zeros_like(low, dtype=bool)
-        seeded = np.zeros(n, dtype=bool)
-        seeded[np.bincount(labels[high], minlength=n) > 0] = True
+        # From here only the weak (low) pixels are read, a few per cent of the frame, as flat
+        # lists (full-resolution lookups cost more than the work). The strong (seed) pixels are
+        # among them: with noise > 0 their threshold is at least the weak one.
+        idx = np.flatnonzero(low)
+        lab, val = labels.ravel()[idx], resp.ravel()[idx]
+        high = val > np.maximum(cfg.ridge_high * noise.ravel()[idx], 2 * floor)
+        seeded = np.bincount(lab[high], minlength=n) > 0
         seeded[0] = False
         # Drop specks early: the scope's component is long.
         extent = np.maximum(stats[:, cv2.CC_STAT_WIDTH], stats[:, cv2.CC_STAT_HEIGHT])
         seeded &= extent * s >= 0.5 * cfg.min_length_px
-        mask = seeded[labels]
+        keep = seeded[lab]
         # Second pass per component: keep what is at least half as strong as the component's
         # strong core. The scope's contrast is constant along it (log domain), so this cuts
         # weaker lines (bone walls, the skin) that touch it without breaking the scope.
-        # Per-component median of the strong (seed) responses, by one sort.
-        sel = high & mask
-        lab, val = labels[sel], resp[sel]
-        if lab.size:
-            order = np.lexsort((val, lab))
-            lab, val = lab[order], val[order]
-            counts = np.bincount(lab, minlength=n)
-            starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
-            core = np.zeros(n, dtype=np.float32)
-            has = counts > 0
-            core[has] = val[starts[has] + counts[has] // 2]
-            mask &= resp >= self.core_fraction * core[labels]
-        return mask
+        sel = high & keep
+        if sel.any():
+            keep &= val >= self.core_fraction * _label_medians(lab[sel], val[sel], n)[lab]
+        mask = np.zeros(low.size, dtype=bool)
+        mask[idx[keep]] = True
+        return mask.reshape(low.shape)
 
     @property
     def bar_offset_px(self) -> int:
@@ -210,7 +216,7 @@ class ClassicSegmenter:
 
 
 def bar_response(g: np.ndarray, d: int) -> np.ndarray:
-    """Dark-bar response (H, W): max over 4 directions of min(side_+, side_-) - centre.
+    """Dark-bar response (H, W): max over 4 directions of min(side_+, side_-) - centre, at least 0.
 
     The two samples ``d`` px either side of a pixel along a direction must both be brighter
     than it, so step edges (one bright side) give ~0 and only thin dark lines (width < ~2d)
@@ -221,14 +227,34 @@ def bar_response(g: np.ndarray, d: int) -> np.ndarray:
     h, w = g.shape
     pad = cv2.copyMakeBorder(g, d, d, d, d, cv2.BORDER_REPLICATE)
     e = int(round(d / np.sqrt(2.0)))
-    out = np.zeros_like(g)
-    tmp = np.empty_like(g)  # one temporary for all directions (fresh arrays cost page faults)
+    out = tmp = None  # one temporary for all directions (fresh arrays cost page faults)
     for du, dv in ((d, 0), (0, d), (e, e), (e, -e)):
         a = pad[d + dv:d + dv + h, d + du:d + du + w]
         b = pad[d - dv:d - dv + h, d - du:d - du + w]
-        np.minimum(a, b, out=tmp)
-        np.subtract(tmp, g, out=tmp)
-        np.maximum(out, tmp, out=out)
+        # cv2 reads the strided views of the padded image 3x faster than numpy.
+        if out is None:
+            out = cv2.min(a, b)
+        else:
+            tmp = cv2.min(a, b, dst=tmp)
+            out = cv2.max(out, tmp, dst=out)
+    # The centre is subtracted once, after the max: x - g rounds monotonically in x, so this
+    # equals the max of the per-direction differences.
+    np.subtract(out, g, out=out)
+    return np.maximum(out, 0.0, out=out)
+
+
+def _label_medians(lab: np.ndarray, val: np.ndarray, n: int) -> np.ndarray:
+    """Per-label median (n,) float32 (the upper one for even counts; 0 for absent labels) of
+    positive float32 values ``val`` with labels ``lab`` (int, in [0, n)).
+
+    One sort of int64 keys (label, value bits): positive floats order as their bit patterns.
+    """
+    key = np.sort((lab.astype(np.int64) << 31) | val.astype(np.float32).view(np.int32))
+    counts = np.bincount(lab, minlength=n)
+    starts = np.cumsum(counts) - counts
+    has = counts > 0
+    out = np.zeros(n, dtype=np.float32)
+    out[has] = (key[starts[has] + counts[has] // 2] & 0x7FFFFFFF).astype(np.int32).view(np.float32)
     return out
 
 
@@ -245,8 +271,10 @@ def _block_noise(hp: np.ndarray, block: int) -> np.ndarray:
     hb, wb = max(h // block, 1), max(w // block, 1)
     a = np.abs(hp[: hb * block, : wb * block])
     t = cv2.resize(a, (wb, hb), interpolation=cv2.INTER_AREA)
-    cap = cv2.resize(2.0 * t, (wb * block, hb * block), interpolation=cv2.INTER_NEAREST)
-    t = cv2.resize(np.minimum(a, cap), (wb, hb), interpolation=cv2.INTER_AREA)
+    # Clipped in place, the cap broadcast over each tile (no full-size cap image).
+    tiles = a.reshape(hb, a.shape[0] // hb, wb, a.shape[1] // wb)
+    np.minimum(tiles, (2.0 * t)[:, None, :, None], out=tiles)
+    t = cv2.resize(a, (wb, hb), interpolation=cv2.INTER_AREA)
     return (1.2533 * 1.1 * t).astype(np.float32) + 1e-4
 
 

@@ -23,7 +23,6 @@ Pixel coordinates are (u, v) = (column, row), full-resolution pixels.
 from __future__ import annotations
 
 import time
-from collections import deque
 from dataclasses import dataclass, field
 from typing import Callable, Protocol, runtime_checkable
 
@@ -303,11 +302,14 @@ def _skeleton_graph(comp: np.ndarray):
     vs, us = np.nonzero(sk)
     if len(vs) < 3:
         return None
-    idx = np.full((sk.shape[0] + 2, sk.shape[1] + 2), -1, dtype=np.int64)
-    idx[vs + 1, us + 1] = np.arange(len(vs))
-    nb = np.sort(np.stack([idx[vs + 1 + dv, us + 1 + du] for dv, du in _NEIGH], axis=1), axis=1)
+    wp = sk.shape[1] + 2  # a padded index grid: the neighbours of every pixel exist
+    idx = np.full((sk.shape[0] + 2) * wp, -1, dtype=np.int64)
+    flat = (vs + 1) * wp + us + 1
+    idx[flat] = np.arange(len(vs))
+    nb = np.sort(idx.take(flat[:, None] + np.array([dv * wp + du for dv, du in _NEIGH])), axis=1)
     deg = (nb >= 0).sum(axis=1)
-    neighbours = [[j for j in row if j >= 0] for row in nb.tolist()]
+    # Sorted, so the -1 (no neighbour) entries come first.
+    neighbours = [row[8 - d:] for row, d in zip(nb.tolist(), deg.tolist())]
     return vs, us, deg, neighbours
 
 
@@ -317,9 +319,8 @@ def _bfs(neighbours: list[list[int]], source: int) -> tuple[np.ndarray, np.ndarr
     n = len(neighbours)
     dist, par = [-1] * n, [-1] * n
     dist[source] = 0
-    queue = deque([source])
-    while queue:
-        i = queue.popleft()
+    queue = [source]
+    for i in queue:  # the loop also visits what is appended while it runs: a FIFO queue
         d = dist[i] + 1
         for j in neighbours[i]:
             if dist[j] < 0:
@@ -385,7 +386,7 @@ def _paths_from(entry: int, vs: np.ndarray, us: np.ndarray, deg: np.ndarray, gra
     tip = int(cand[np.argmin(deg[cand])])
     # The paper's rule gives the main end; the next farthest ends are kept as alternatives
     # (a bone wall merged with the scope can be the geodesically longest path).
-    rest = np.array([int(e) for e in pool if e != tip], dtype=int)
+    rest = pool[pool != tip]
     if dark is not None and len(rest):
         # Alternatives: the darkest ends (the scope's core is the darkest thing), then the farthest.
         order = np.lexsort((-dist[rest], dark[vs[rest], us[rest]]))
@@ -395,20 +396,28 @@ def _paths_from(entry: int, vs: np.ndarray, us: np.ndarray, deg: np.ndarray, gra
     paths = []
     par = parent.tolist()
     for end in [tip] + others:
-        path = [end]
-        while par[path[-1]] >= 0:
-            path.append(par[path[-1]])
-        path.reverse()
+        path, j = [end], par[end]
+        while j >= 0:
+            path.append(j)
+            j = par[j]
         if len(path) >= 3:
+            path = np.array(path[::-1])
             paths.append(np.column_stack([us[path], vs[path]]).astype(np.float64))
     return paths
 
 
-def _border_distance(shape: tuple[int, int]) -> np.ndarray:
-    """Distance (h, w) px of each pixel of the mask grid to the image border (0 on it)."""
+def _border_distance(shape: tuple[int, int], box: tuple[int, int, int, int] | None = None
+                     ) -> np.ndarray:
+    """Distance (h, w) px of each pixel of the mask grid to the image border (0 on it).
+
+    With ``box`` = (x0, y0, width, height) only that box (height, width) (what a component's
+    crop reads, without building the whole grid).
+    """
     h, w = shape
-    dv = np.minimum(np.arange(h), np.arange(h)[::-1]).astype(float)
-    du = np.minimum(np.arange(w), np.arange(w)[::-1]).astype(float)
+    x0, y0, bw, bh = box if box is not None else (0, 0, w, h)
+    rows, cols = np.arange(y0, y0 + bh), np.arange(x0, x0 + bw)
+    dv = np.minimum(rows, h - 1 - rows).astype(float)
+    du = np.minimum(cols, w - 1 - cols).astype(float)
     return np.minimum(dv[:, None], du[None, :])
 
 
@@ -466,13 +475,13 @@ def _candidates(mask: np.ndarray, scale: float, full_shape: tuple[int, int],
     import cv2
 
     m = mask.astype(np.uint8)
-    n, labels, stats, _ = cv2.connectedComponentsWithStats(m, connectivity=8)
+    # BBDT: the default's (Spaghetti's) labels at half the cost (see ClassicSegmenter.segment).
+    n, labels, stats, _ = cv2.connectedComponentsWithStatsWithAlgorithm(m, 8, cv2.CV_32S, cv2.CCL_BBDT)
     h, w = m.shape
     small = blurred if blurred is not None and blurred.shape == (h, w) else None
     if small is None and image is not None:
         small = cv2.resize(image, (w, h), interpolation=cv2.INTER_AREA) if image.shape != (h, w) else image
         small = cv2.GaussianBlur(small, (0, 0), 1.0)
-    border_dist = _border_distance((h, w))
     pieces = []
     order = np.argsort(-stats[1:, cv2.CC_STAT_AREA]) + 1 if n > 1 else []
     for lab in order[:6]:
@@ -480,7 +489,7 @@ def _candidates(mask: np.ndarray, scale: float, full_shape: tuple[int, int],
         if max(bw, bh) * scale < 0.3 * config.min_length_px:
             continue
         crop = labels[y0:y0 + bh, x0:x0 + bw] == lab
-        bdist = border_dist[y0:y0 + bh, x0:x0 + bw]
+        bdist = _border_distance((h, w), (x0, y0, bw, bh))
         if bdist[crop].min() > 2 and small is not None:
             bdist = _saturation_distance(small, (int(x0), int(y0), int(bw), int(bh)))
         pieces.append((int(lab), (x0, y0), crop, bool(bdist[crop].min() <= 2), bdist))
@@ -502,7 +511,7 @@ def _candidates(mask: np.ndarray, scale: float, full_shape: tuple[int, int],
             # The rigid-shaft prior per path: a contour merged with the scope can own the
             # entry or the farthest end while another path is the scope.
             paths = [pth for pth in paths if _straight_start(pth, config, scale)
-                     and np.linalg.norm(np.diff(pth, axis=0), axis=1).sum() >= config.min_length_px]
+                     and _segment_lengths(pth).sum() >= config.min_length_px]
             if not paths:
                 continue
         border_branches.append(paths[0])
@@ -531,7 +540,7 @@ def _candidates(mask: np.ndarray, scale: float, full_shape: tuple[int, int],
                 unlinked.append(bb)  # still a candidate if the joined piece is not the scope
                 break
     for ib, br in enumerate(border_branches + unlinked):
-        length = float(np.linalg.norm(np.diff(br, axis=0), axis=1).sum())
+        length = float(_segment_lengths(br).sum())
         # The rigid-shaft prior needs a whole frame (a small region of interest may show only
         # the bent end).
         whole = min(full_shape) >= 256
@@ -555,9 +564,17 @@ def _side_samples(sm: np.ndarray, pts: np.ndarray, nrm: np.ndarray, off: float
     return c, 0.5 * (a + b)
 
 
+def _segment_lengths(pts: np.ndarray) -> np.ndarray:
+    """Segment lengths (M - 1,) of a polyline (M, 2): the values of
+    ``np.linalg.norm(np.diff(pts, axis=0), axis=1)`` (the same sum of squares and square root,
+    so bit for bit), without its overhead (paths are short and measured often)."""
+    du, dv = pts[1:, 0] - pts[:-1, 0], pts[1:, 1] - pts[:-1, 1]
+    return np.sqrt(du * du + dv * dv)
+
+
 def _resample_polyline(pts: np.ndarray, step: float) -> np.ndarray:
     """The polyline (M, 2) resampled every ``step`` px of arc length."""
-    seg = np.linalg.norm(np.diff(pts, axis=0), axis=1)
+    seg = _segment_lengths(pts)
     cum = np.concatenate([[0.0], np.cumsum(seg)])
     if cum[-1] < 2 * step:
         return pts
@@ -763,7 +780,7 @@ def _straight_start(branch: np.ndarray, config: DetectConfig, scale: float = 1.0
     """The shape prior's rigid shaft: the first ``straight_shaft_px`` of the branch from the
     border deviate at most ``straight_tol_px`` from their chord (a skull contour does not);
     the tolerance grows with the mask's pixel (``scale`` full-res px), whose skeleton is jagged."""
-    cum = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(branch, axis=0), axis=1))])
+    cum = np.concatenate([[0.0], np.cumsum(_segment_lengths(branch))])
     n = int(np.searchsorted(cum, min(config.straight_shaft_px, 0.6 * cum[-1])))
     if n < 3:
         return True
@@ -1070,7 +1087,7 @@ class TipDetector:
         if self._smoothed is None:
             self._smoothed = cv2.GaussianBlur(img, (0, 0), 1.5, dst=self._buffer("smoothed", img.shape))
         paths = [cand.branch, *cand.alternates]
-        raw = [float(np.linalg.norm(np.diff(p, axis=0), axis=1).sum()) for p in paths]
+        raw = [float(_segment_lengths(p).sum()) for p in paths]
         best, best_len = None, -1.0
         # Longest first (ties: the paper's branch first). The end cut only shortens a path and the
         # extension adds at most MAX_EXTEND_PX, so a path that short cannot win.
@@ -1078,7 +1095,7 @@ class TipDetector:
             if raw[i] + MAX_EXTEND_PX <= best_len + 2.0:
                 break
             cut = find_scope_end(img, paths[i], self.config, smoothed=self._smoothed)
-            length = float(np.linalg.norm(np.diff(cut, axis=0), axis=1).sum())
+            length = float(_segment_lengths(cut).sum())
             if length > best_len + 2.0:
                 best, best_len = cut, length
         return best

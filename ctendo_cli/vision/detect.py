@@ -337,13 +337,15 @@ def _entries(cost: np.ndarray, us: np.ndarray, vs: np.ndarray, *, slack: float =
     reaches the border can hold the least-cost pixel, the scope another)."""
     near = np.flatnonzero(cost <= cost.min() + slack)
     near = near[np.argsort(cost[near], kind="stable")]
-    out: list[int] = []
-    for i in near:
-        if all(np.hypot(us[i] - us[j], vs[i] - vs[j]) > spacing for j in out):
-            out.append(int(i))
-            if len(out) >= max_n:
+    # Which of them are far enough apart, all pairs at once (the greedy pick below reads it).
+    apart = (np.hypot(us[near, None] - us[None, near], vs[near, None] - vs[None, near]) > spacing).tolist()
+    chosen: list[int] = []  # positions in near
+    for a in range(len(near)):
+        if all(apart[a][b] for b in chosen):
+            chosen.append(a)
+            if len(chosen) >= max_n:
                 break
-    return out
+    return [int(near[a]) for a in chosen]
 
 
 def _skeleton_branch(comp: np.ndarray, entry_cost: np.ndarray | None, n_paths: int = 1,
@@ -441,13 +443,17 @@ def _saturation_distance(small: np.ndarray, box: tuple[int, int, int, int] | Non
     x0, y0, bw, bh = box if box is not None else (0, 0, W, H)
     X0, Y0 = max(x0 - margin, 0), max(y0 - margin, 0)
     X1, Y1 = min(x0 + bw + margin, W), min(y0 + bh + margin, H)
-    free = np.ones((Y1 - Y0, X1 - X0), dtype=np.uint8)
     # The image border, where it lies inside the region.
-    free[[i for i in (0, Y1 - Y0 - 1) if (Y0 + i) in (0, H - 1)], :] = 0
-    free[:, [j for j in (0, X1 - X0 - 1) if (X0 + j) in (0, W - 1)]] = 0
-    sat = (small[Y0:Y1, X0:X1] >= SATURATED).astype(np.uint8)
+    rows = [i for i in (0, Y1 - Y0 - 1) if (Y0 + i) in (0, H - 1)]
+    cols = [j for j in (0, X1 - X0 - 1) if (X0 + j) in (0, W - 1)]
+    sat = small[Y0:Y1, X0:X1] >= SATURATED
+    if not rows and not cols and not sat.any():  # the usual case: neither within the margin
+        return np.full((bh, bw), float(margin + max(bw, bh)))
+    free = np.ones((Y1 - Y0, X1 - X0), dtype=np.uint8)
+    free[rows, :] = 0
+    free[:, cols] = 0
     # Only sizeable white regions (open the small specks that noise leaves at the clip).
-    sat = cv2.morphologyEx(sat, cv2.MORPH_OPEN, np.ones((3, 3), np.uint8))
+    sat = cv2.morphologyEx(sat.view(np.uint8), cv2.MORPH_OPEN, np.ones((3, 3), np.uint8))
     free[sat > 0] = 0
     if free.all():
         return np.full((bh, bw), float(margin + max(bw, bh)))  # nothing within the margin
@@ -796,16 +802,23 @@ def _straight_start(branch: np.ndarray, config: DetectConfig, scale: float = 1.0
 def _bilinear(img: np.ndarray, u: np.ndarray, v: np.ndarray) -> np.ndarray:
     """Bilinear samples of img at (u, v) (any shape), edge-clamped."""
     h, w = img.shape
-    u = np.clip(u, 0.0, w - 1.001)
-    v = np.clip(v, 0.0, h - 1.001)
+    # Called often on small arrays: plain ufuncs (np.clip's Python wrapper costs more) and
+    # in-place updates, in the same arithmetic order as the textbook formula.
+    u = np.minimum(np.maximum(u, 0.0), w - 1.001)
+    v = np.minimum(np.maximum(v, 0.0), h - 1.001)
     u0 = u.astype(np.intp)  # u, v >= 0: truncation is the floor
     v0 = v.astype(np.intp)
     fu, fv = u - u0, v - v0
+    gu = 1 - fu
     # Gathers from the flat image (one index array) are cheaper than 2-D fancy indexing.
     flat = img.ravel()
-    i = v0 * w + u0
-    a = flat.take(i) * (1 - fu) + flat.take(i + 1) * fu
-    b = flat.take(i + w) * (1 - fu) + flat.take(i + w + 1) * fu
+    i = v0 * w
+    i += u0
+    a = flat.take(i) * gu
+    a += flat.take(i + 1) * fu
+    i += w
+    b = flat.take(i) * gu
+    b += flat.take(i + 1) * fu
     return a * (1 - fv) + b * fv
 
 

@@ -337,15 +337,15 @@ def _entries(cost: np.ndarray, us: np.ndarray, vs: np.ndarray, *, slack: float =
     reaches the border can hold the least-cost pixel, the scope another)."""
     near = np.flatnonzero(cost <= cost.min() + slack)
     near = near[np.argsort(cost[near], kind="stable")]
-    # Which of them are far enough apart, all pairs at once (the greedy pick below reads it).
-    apart = (np.hypot(us[near, None] - us[None, near], vs[near, None] - vs[None, near]) > spacing).tolist()
-    chosen: list[int] = []  # positions in near
-    for a in range(len(near)):
-        if all(apart[a][b] for b in chosen):
-            chosen.append(a)
-            if len(chosen) >= max_n:
+    out: list[int] = []
+    apart: list[list[bool]] = []  # per chosen pixel: is each of near far enough from it
+    for a, i in enumerate(near.tolist()):
+        if all(far[a] for far in apart):
+            out.append(i)
+            if len(out) >= max_n:
                 break
-    return [int(near[a]) for a in chosen]
+            apart.append((np.hypot(us[near] - us[i], vs[near] - vs[i]) > spacing).tolist())
+    return out
 
 
 def _skeleton_branch(comp: np.ndarray, entry_cost: np.ndarray | None, n_paths: int = 1,
@@ -447,14 +447,16 @@ def _saturation_distance(small: np.ndarray, box: tuple[int, int, int, int] | Non
     rows = [i for i in (0, Y1 - Y0 - 1) if (Y0 + i) in (0, H - 1)]
     cols = [j for j in (0, X1 - X0 - 1) if (X0 + j) in (0, W - 1)]
     sat = small[Y0:Y1, X0:X1] >= SATURATED
-    if not rows and not cols and not sat.any():  # the usual case: neither within the margin
+    any_sat = bool(sat.any())
+    if not rows and not cols and not any_sat:  # the usual case: neither within the margin
         return np.full((bh, bw), float(margin + max(bw, bh)))
     free = np.ones((Y1 - Y0, X1 - X0), dtype=np.uint8)
     free[rows, :] = 0
     free[:, cols] = 0
-    # Only sizeable white regions (open the small specks that noise leaves at the clip).
-    sat = cv2.morphologyEx(sat.view(np.uint8), cv2.MORPH_OPEN, np.ones((3, 3), np.uint8))
-    free[sat > 0] = 0
+    if any_sat:  # (the opening of an empty mask is empty)
+        # Only sizeable white regions (open the small specks that noise leaves at the clip).
+        sat = cv2.morphologyEx(sat.view(np.uint8), cv2.MORPH_OPEN, np.ones((3, 3), np.uint8))
+        free[sat > 0] = 0
     if free.all():
         return np.full((bh, bw), float(margin + max(bw, bh)))  # nothing within the margin
     dist = cv2.distanceTransform(free, cv2.DIST_L2, 3).astype(float)
@@ -529,7 +531,14 @@ def _candidates(mask: np.ndarray, scale: float, full_shape: tuple[int, int],
             end = (bb[-1] + 0.5) / scale - 0.5  # analysis px
             back = bb[max(len(bb) - 8, 0)]
             d_end = bb[-1] - back
-            yy, xx = np.ogrid[y0:y0 + crop.shape[0], x0:x0 + crop.shape[1]]
+            # The distance to the piece's box bounds the distance to its pixels from below:
+            # most pieces are far from the end (the margin covers rounding).
+            gap_u = max(x0 - end[0], end[0] - (x0 + crop.shape[1] - 1), 0.0)
+            gap_v = max(y0 - end[1], end[1] - (y0 + crop.shape[0] - 1), 0.0)
+            if float(np.hypot(gap_u, gap_v)) * scale > 30.0 + 1e-6:
+                continue
+            yy = np.arange(y0, y0 + crop.shape[0])[:, None]
+            xx = np.arange(x0, x0 + crop.shape[1])[None, :]
             cost = np.hypot(xx - end[0], yy - end[1])
             if cost[crop].min() * scale > 30.0:
                 continue

@@ -291,16 +291,16 @@ class _Candidate:
     alternates: list = field(default_factory=list)  # paths to other skeleton ends
 
 
-def _skeleton_graph(comp: np.ndarray):
+def _skeleton_graph(comp: np.ndarray, min_pixels: int = 3):
     """Skeleton of a component (h, w) bool as a graph: rows vs, columns us (K,), degrees (K,)
-    and the 8-neighbour lists (K lists of ascending pixel indices); None for fewer than 3
-    skeleton pixels. (Plain lists: a skeleton has a few hundred pixels, for which a Python
-    breadth-first search beats building a sparse matrix for scipy.)"""
+    and the 8-neighbour lists (K lists of ascending pixel indices); None for fewer than
+    ``min_pixels`` (at least 3) skeleton pixels. (Plain lists: a skeleton has a few hundred
+    pixels, for which a Python breadth-first search beats building a sparse matrix for scipy.)"""
     from skimage.morphology import skeletonize
 
     sk = skeletonize(comp)
     vs, us = np.nonzero(sk)
-    if len(vs) < 3:
+    if len(vs) < max(min_pixels, 3):
         return None
     wp = sk.shape[1] + 2  # a padded index grid: the neighbours of every pixel exist
     idx = np.full((sk.shape[0] + 2) * wp, -1, dtype=np.int64)
@@ -349,7 +349,7 @@ def _entries(cost: np.ndarray, us: np.ndarray, vs: np.ndarray, *, slack: float =
 
 
 def _skeleton_branch(comp: np.ndarray, entry_cost: np.ndarray | None, n_paths: int = 1,
-                     dark: np.ndarray | None = None, n_entries: int = 1):
+                     dark: np.ndarray | None = None, n_entries: int = 1, min_length: float = 0.0):
     """Main branch (M, 2) (u, v), entry -> tip, of one component's skeleton (component pixels).
 
     Entry: the skeleton pixel of least ``entry_cost`` (per pixel of the crop: the distance to the
@@ -358,8 +358,14 @@ def _skeleton_branch(comp: np.ndarray, entry_cost: np.ndarray | None, n_paths: i
     as in the paper). With ``n_paths`` > 1 a list: the main branch, then paths to the darkest
     other ends (grey levels ``dark`` of the crop), then the same from up to ``n_entries - 1``
     other entry candidates (:func:`_entries`).
+
+    ``min_length`` (crop px): None at once when the skeleton has too few pixels for any path
+    that long (a path of M pixels is at most (M - 1) sqrt(2) long), for callers that drop
+    shorter paths; most small pieces at the border end here, before the graph is built.
     """
-    g = _skeleton_graph(comp)
+    # (1 - 1e-9): a path exactly that long is kept, whatever the rounding.
+    reach = np.ceil(min_length / np.sqrt(2.0) * (1.0 - 1e-9)) if min_length > 0 else 0.0
+    g = _skeleton_graph(comp, min_pixels=int(reach) + 1)
     if g is None:
         return None
     vs, us, deg, graph = g
@@ -397,14 +403,14 @@ def _paths_from(entry: int, vs: np.ndarray, us: np.ndarray, deg: np.ndarray, gra
     others = [int(e) for e in rest[order]][: max(n_paths - 1, 0)]
     paths = []
     par = parent.tolist()
+    uv = np.column_stack([us, vs]).astype(np.float64)
     for end in [tip] + others:
         path, j = [end], par[end]
         while j >= 0:
             path.append(j)
             j = par[j]
         if len(path) >= 3:
-            path = np.array(path[::-1])
-            paths.append(np.column_stack([us[path], vs[path]]).astype(np.float64))
+            paths.append(uv[path[::-1]])
     return paths
 
 
@@ -501,6 +507,9 @@ def _candidates(mask: np.ndarray, scale: float, full_shape: tuple[int, int],
         if bdist[crop].min() > 2 and small is not None:
             bdist = _saturation_distance(small, (int(x0), int(y0), int(bw), int(bh)))
         pieces.append((int(lab), (x0, y0), crop, bool(bdist[crop].min() <= 2), bdist))
+    # The rigid-shaft prior needs a whole frame (a small region of interest may show only the
+    # bent end).
+    whole = min(full_shape) >= 256
     out: list[_Candidate] = []
     border_branches = []
     unlinked = []
@@ -510,12 +519,13 @@ def _candidates(mask: np.ndarray, scale: float, full_shape: tuple[int, int],
             continue
         dark = None if small is None else small[y0:y0 + crop.shape[0], x0:x0 + crop.shape[1]]
         paths = _skeleton_branch(crop, bdist, n_paths=1 + config.alternate_paths, dark=dark,
-                                 n_entries=config.entry_candidates)
+                                 n_entries=config.entry_candidates,
+                                 min_length=config.min_length_px / scale if whole else 0.0)
         paths = paths if isinstance(paths, list) or paths is None else [paths]
         if paths is None:
             continue
         paths = [(pth + [x0, y0] + 0.5) * scale - 0.5 for pth in paths]
-        if min(full_shape) >= 256:
+        if whole:
             # The rigid-shaft prior per path: a contour merged with the scope can own the
             # entry or the farthest end while another path is the scope.
             paths = [pth for pth in paths if _straight_start(pth, config, scale)
@@ -524,6 +534,8 @@ def _candidates(mask: np.ndarray, scale: float, full_shape: tuple[int, int],
                 continue
         border_branches.append(paths[0])
         alternates[len(border_branches) - 1] = paths[1:]
+    # Branches that passed the prior above (those not joined below need no second test).
+    tested = list(border_branches) if whole else []
     for lab, (x0, y0), crop, touches, bdist in pieces:
         if touches:
             continue
@@ -556,10 +568,8 @@ def _candidates(mask: np.ndarray, scale: float, full_shape: tuple[int, int],
                 break
     for ib, br in enumerate(border_branches + unlinked):
         length = float(_segment_lengths(br).sum())
-        # The rigid-shaft prior needs a whole frame (a small region of interest may show only
-        # the bent end).
-        whole = min(full_shape) >= 256
-        if length < config.min_length_px or (whole and not _straight_start(br, config, scale)):
+        if length < config.min_length_px or (whole and not any(br is t for t in tested)
+                                              and not _straight_start(br, config, scale)):
             continue
         score = length * (0.8 if any(br is u for u in unlinked) else 1.0)
         if prior_uv is not None and np.all(np.isfinite(prior_uv)):

@@ -442,6 +442,8 @@ def _saturation_distance(small: np.ndarray, box: tuple[int, int, int, int] | Non
     With ``box`` = (x0, y0, width, height) only that box (bh, bw), computed over the box grown
     by ``margin`` px: exact up to ``margin`` px, which is all the entry test and the entry
     ranking read (distances <= 2 px and within a few px of the least), at a fraction of the cost.
+    Without saturated white in that region it is the exact distance to the border
+    (:func:`_border_distance`) instead of the chamfer estimate, with no image work.
     """
     import cv2
 
@@ -453,16 +455,16 @@ def _saturation_distance(small: np.ndarray, box: tuple[int, int, int, int] | Non
     rows = [i for i in (0, Y1 - Y0 - 1) if (Y0 + i) in (0, H - 1)]
     cols = [j for j in (0, X1 - X0 - 1) if (X0 + j) in (0, W - 1)]
     sat = small[Y0:Y1, X0:X1] >= SATURATED
-    any_sat = bool(sat.any())
-    if not rows and not cols and not any_sat:  # the usual case: neither within the margin
-        return np.full((bh, bw), float(margin + max(bw, bh)))
+    if not sat.any():  # the usual case (and then only the border can be near)
+        if not rows and not cols:
+            return np.full((bh, bw), float(margin + max(bw, bh)))  # nothing within the margin
+        return _border_distance((H, W), (x0, y0, bw, bh))
     free = np.ones((Y1 - Y0, X1 - X0), dtype=np.uint8)
     free[rows, :] = 0
     free[:, cols] = 0
-    if any_sat:  # (the opening of an empty mask is empty)
-        # Only sizeable white regions (open the small specks that noise leaves at the clip).
-        sat = cv2.morphologyEx(sat.view(np.uint8), cv2.MORPH_OPEN, np.ones((3, 3), np.uint8))
-        free[sat > 0] = 0
+    # Only sizeable white regions (open the small specks that noise leaves at the clip).
+    sat = cv2.morphologyEx(sat.view(np.uint8), cv2.MORPH_OPEN, np.ones((3, 3), np.uint8))
+    free[sat > 0] = 0
     if free.all():
         return np.full((bh, bw), float(margin + max(bw, bh)))  # nothing within the margin
     dist = cv2.distanceTransform(free, cv2.DIST_L2, 3).astype(float)

@@ -23,7 +23,6 @@ Pixel coordinates are (u, v) = (column, row), full-resolution pixels.
 from __future__ import annotations
 
 import time
-from collections import deque
 from dataclasses import dataclass, field
 from typing import Callable, Protocol, runtime_checkable
 
@@ -106,7 +105,9 @@ def normalise_image(image: np.ndarray, *, invert: bool = False, out: np.ndarray 
     """(H, W) float32 in [0, 1] (robust 0.1-99.9 percentile stretch), scope dark.
 
     ``out``: an (H, W) float32 array to write into (a detector reuses one per frame size:
-    writing a fresh 1 MB array costs more than the arithmetic, in page faults). Raises :class:`CtendoError` for images that are not 2-D, too small, non-finite or constant.
+    writing a fresh 1 MB array costs more than the arithmetic, in page faults; other dtypes are
+    converted into it). Raises :class:`CtendoError` for images that are not 2-D, too small,
+    non-finite or constant.
     """
     a = np.asarray(image)
     if a.ndim != 2:
@@ -115,19 +116,22 @@ def normalise_image(image: np.ndarray, *, invert: bool = False, out: np.ndarray 
         raise CtendoError(f"image {a.shape[1]}x{a.shape[0]} is too small (at least 32x32)")
     if not np.issubdtype(a.dtype, np.number):
         raise CtendoError(f"image has non-numeric dtype {a.dtype}")
-    a = a.astype(np.float32, copy=False)
-    if not np.isfinite(float(a.sum(dtype=np.float64))):  # one pass; the check below only on failure
-        if not np.all(np.isfinite(a)):
-            raise CtendoError("image contains NaN or Inf")
-        raise CtendoError("image values overflow")
+    if out is None or out.shape != a.shape or out.dtype != np.float32:
+        out = np.empty(a.shape, dtype=np.float32)
+    integer = np.issubdtype(a.dtype, np.integer)
+    if a.dtype != np.float32:
+        out[...] = a  # the float32 conversion goes into the output buffer, not a fresh copy
+        a = out
+    # Integers are always finite (also as float32); for floats min and max are two fast passes
+    # that propagate NaN and show Inf.
+    if not integer and not (np.isfinite(a.min()) and np.isfinite(a.max())):
+        raise CtendoError("image contains NaN or Inf")
     sub = a[::4, ::4].ravel()
     k_lo, k_hi = int(0.001 * (sub.size - 1)), int(0.999 * (sub.size - 1))
     part = np.partition(sub, [k_lo, k_hi])
     lo, hi = float(part[k_lo]), float(part[k_hi])
     if hi - lo <= 1e-9 * max(abs(hi), 1.0):
         raise CtendoError("image is empty (constant)")
-    if out is None or out.shape != a.shape or out.dtype != np.float32:
-        out = np.empty(a.shape, dtype=np.float32)
     np.subtract(a, np.float32(lo), out=out)  # in place from here
     np.multiply(out, np.float32(1.0 / (hi - lo)), out=out)
     np.clip(out, 0.0, 1.0, out=out)
@@ -172,35 +176,36 @@ class ClassicSegmenter:
         noise = cv2.resize(noise, (small.shape[1], small.shape[0]), interpolation=cv2.INTER_LINEAR)
         noise *= 0.6 / max(cfg.ridge_sigma_px, 0.5)
         floor = 0.015
-        high = resp > np.maximum(cfg.ridge_high * noise, 2 * floor)
-        low = (resp > np.maximum(cfg.ridge_low * noise, floor)).astype(np.uint8)
+        thr = np.multiply(noise, cfg.ridge_low)
+        low = resp > np.maximum(thr, floor, out=thr)
         self.last_response = resp
-        n, labels, stats, _ = cv2.connectedComponentsWithStats(low, connectivity=8)
+        # BBDT gives the same labels as the default (Spaghetti: both scan 2 x 2 blocks in raster
+        # order) at half the cost when statistics are wanted.
+        n, labels, stats, _ = cv2.connectedComponentsWithStatsWithAlgorithm(
+            low.view(np.uint8), 8, cv2.CV_32S, cv2.CCL_BBDT)
         if n <= 1:
             return np.zeros_like(low, dtype=bool)
-        seeded = np.zeros(n, dtype=bool)
-        seeded[np.bincount(labels[high], minlength=n) > 0] = True
+        # From here only the weak (low) pixels are read, a few per cent of the frame, as flat
+        # lists (full-resolution lookups cost more than the work). The strong (seed) pixels are
+        # among them: with noise > 0 their threshold is at least the weak one.
+        idx = np.flatnonzero(low)
+        lab, val = labels.ravel()[idx], resp.ravel()[idx]
+        high = val > np.maximum(cfg.ridge_high * noise.ravel()[idx], 2 * floor)
+        seeded = np.bincount(lab[high], minlength=n) > 0
         seeded[0] = False
         # Drop specks early: the scope's component is long.
         extent = np.maximum(stats[:, cv2.CC_STAT_WIDTH], stats[:, cv2.CC_STAT_HEIGHT])
         seeded &= extent * s >= 0.5 * cfg.min_length_px
-        mask = seeded[labels]
+        keep = seeded[lab]
         # Second pass per component: keep what is at least half as strong as the component's
         # strong core. The scope's contrast is constant along it (log domain), so this cuts
         # weaker lines (bone walls, the skin) that touch it without breaking the scope.
-        # Per-component median of the strong (seed) responses, by one sort.
-        sel = high & mask
-        lab, val = labels[sel], resp[sel]
-        if lab.size:
-            order = np.lexsort((val, lab))
-            lab, val = lab[order], val[order]
-            counts = np.bincount(lab, minlength=n)
-            starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
-            core = np.zeros(n, dtype=np.float32)
-            has = counts > 0
-            core[has] = val[starts[has] + counts[has] // 2]
-            mask &= resp >= self.core_fraction * core[labels]
-        return mask
+        sel = high & keep
+        if sel.any():
+            keep &= val >= self.core_fraction * _label_medians(lab[sel], val[sel], n)[lab]
+        mask = np.zeros(low.size, dtype=bool)
+        mask[idx[keep]] = True
+        return mask.reshape(low.shape)
 
     @property
     def bar_offset_px(self) -> int:
@@ -210,7 +215,7 @@ class ClassicSegmenter:
 
 
 def bar_response(g: np.ndarray, d: int) -> np.ndarray:
-    """Dark-bar response (H, W): max over 4 directions of min(side_+, side_-) - centre.
+    """Dark-bar response (H, W): max over 4 directions of min(side_+, side_-) - centre, at least 0.
 
     The two samples ``d`` px either side of a pixel along a direction must both be brighter
     than it, so step edges (one bright side) give ~0 and only thin dark lines (width < ~2d)
@@ -221,14 +226,34 @@ def bar_response(g: np.ndarray, d: int) -> np.ndarray:
     h, w = g.shape
     pad = cv2.copyMakeBorder(g, d, d, d, d, cv2.BORDER_REPLICATE)
     e = int(round(d / np.sqrt(2.0)))
-    out = np.zeros_like(g)
-    tmp = np.empty_like(g)  # one temporary for all directions (fresh arrays cost page faults)
+    out = tmp = None  # one temporary for all directions (fresh arrays cost page faults)
     for du, dv in ((d, 0), (0, d), (e, e), (e, -e)):
         a = pad[d + dv:d + dv + h, d + du:d + du + w]
         b = pad[d - dv:d - dv + h, d - du:d - du + w]
-        np.minimum(a, b, out=tmp)
-        np.subtract(tmp, g, out=tmp)
-        np.maximum(out, tmp, out=out)
+        # cv2 reads the strided views of the padded image 3x faster than numpy.
+        if out is None:
+            out = cv2.min(a, b)
+        else:
+            tmp = cv2.min(a, b, dst=tmp)
+            out = cv2.max(out, tmp, dst=out)
+    # The centre is subtracted once, after the max: x - g rounds monotonically in x, so this
+    # equals the max of the per-direction differences.
+    np.subtract(out, g, out=out)
+    return np.maximum(out, 0.0, out=out)
+
+
+def _label_medians(lab: np.ndarray, val: np.ndarray, n: int) -> np.ndarray:
+    """Per-label median (n,) float32 (the upper one for even counts; 0 for absent labels) of
+    positive float32 values ``val`` with labels ``lab`` (int, in [0, n)).
+
+    One sort of int64 keys (label, value bits): positive floats order as their bit patterns.
+    """
+    key = np.sort((lab.astype(np.int64) << 31) | val.astype(np.float32).view(np.int32))
+    counts = np.bincount(lab, minlength=n)
+    starts = np.cumsum(counts) - counts
+    has = counts > 0
+    out = np.zeros(n, dtype=np.float32)
+    out[has] = (key[starts[has] + counts[has] // 2] & 0x7FFFFFFF).astype(np.int32).view(np.float32)
     return out
 
 
@@ -245,8 +270,10 @@ def _block_noise(hp: np.ndarray, block: int) -> np.ndarray:
     hb, wb = max(h // block, 1), max(w // block, 1)
     a = np.abs(hp[: hb * block, : wb * block])
     t = cv2.resize(a, (wb, hb), interpolation=cv2.INTER_AREA)
-    cap = cv2.resize(2.0 * t, (wb * block, hb * block), interpolation=cv2.INTER_NEAREST)
-    t = cv2.resize(np.minimum(a, cap), (wb, hb), interpolation=cv2.INTER_AREA)
+    # Clipped in place, the cap broadcast over each tile (no full-size cap image).
+    tiles = a.reshape(hb, a.shape[0] // hb, wb, a.shape[1] // wb)
+    np.minimum(tiles, (2.0 * t)[:, None, :, None], out=tiles)
+    t = cv2.resize(a, (wb, hb), interpolation=cv2.INTER_AREA)
     return (1.2533 * 1.1 * t).astype(np.float32) + 1e-4
 
 
@@ -264,22 +291,25 @@ class _Candidate:
     alternates: list = field(default_factory=list)  # paths to other skeleton ends
 
 
-def _skeleton_graph(comp: np.ndarray):
+def _skeleton_graph(comp: np.ndarray, min_pixels: int = 3):
     """Skeleton of a component (h, w) bool as a graph: rows vs, columns us (K,), degrees (K,)
-    and the 8-neighbour lists (K lists of ascending pixel indices); None for fewer than 3
-    skeleton pixels. (Plain lists: a skeleton has a few hundred pixels, for which a Python
-    breadth-first search beats building a sparse matrix for scipy.)"""
+    and the 8-neighbour lists (K lists of ascending pixel indices); None for fewer than
+    ``min_pixels`` (at least 3) skeleton pixels. (Plain lists: a skeleton has a few hundred
+    pixels, for which a Python breadth-first search beats building a sparse matrix for scipy.)"""
     from skimage.morphology import skeletonize
 
     sk = skeletonize(comp)
     vs, us = np.nonzero(sk)
-    if len(vs) < 3:
+    if len(vs) < max(min_pixels, 3):
         return None
-    idx = np.full((sk.shape[0] + 2, sk.shape[1] + 2), -1, dtype=np.int64)
-    idx[vs + 1, us + 1] = np.arange(len(vs))
-    nb = np.sort(np.stack([idx[vs + 1 + dv, us + 1 + du] for dv, du in _NEIGH], axis=1), axis=1)
+    wp = sk.shape[1] + 2  # a padded index grid: the neighbours of every pixel exist
+    idx = np.full((sk.shape[0] + 2) * wp, -1, dtype=np.int64)
+    flat = (vs + 1) * wp + us + 1
+    idx[flat] = np.arange(len(vs))
+    nb = np.sort(idx.take(flat[:, None] + np.array([dv * wp + du for dv, du in _NEIGH])), axis=1)
     deg = (nb >= 0).sum(axis=1)
-    neighbours = [[j for j in row if j >= 0] for row in nb.tolist()]
+    # Sorted, so the -1 (no neighbour) entries come first.
+    neighbours = [row[8 - d:] for row, d in zip(nb.tolist(), deg.tolist())]
     return vs, us, deg, neighbours
 
 
@@ -289,9 +319,8 @@ def _bfs(neighbours: list[list[int]], source: int) -> tuple[np.ndarray, np.ndarr
     n = len(neighbours)
     dist, par = [-1] * n, [-1] * n
     dist[source] = 0
-    queue = deque([source])
-    while queue:
-        i = queue.popleft()
+    queue = [source]
+    for i in queue:  # the loop also visits what is appended while it runs: a FIFO queue
         d = dist[i] + 1
         for j in neighbours[i]:
             if dist[j] < 0:
@@ -309,16 +338,18 @@ def _entries(cost: np.ndarray, us: np.ndarray, vs: np.ndarray, *, slack: float =
     near = np.flatnonzero(cost <= cost.min() + slack)
     near = near[np.argsort(cost[near], kind="stable")]
     out: list[int] = []
-    for i in near:
-        if all(np.hypot(us[i] - us[j], vs[i] - vs[j]) > spacing for j in out):
-            out.append(int(i))
+    apart: list[list[bool]] = []  # per chosen pixel: is each of near far enough from it
+    for a, i in enumerate(near.tolist()):
+        if all(far[a] for far in apart):
+            out.append(i)
             if len(out) >= max_n:
                 break
+            apart.append((np.hypot(us[near] - us[i], vs[near] - vs[i]) > spacing).tolist())
     return out
 
 
 def _skeleton_branch(comp: np.ndarray, entry_cost: np.ndarray | None, n_paths: int = 1,
-                     dark: np.ndarray | None = None, n_entries: int = 1):
+                     dark: np.ndarray | None = None, n_entries: int = 1, min_length: float = 0.0):
     """Main branch (M, 2) (u, v), entry -> tip, of one component's skeleton (component pixels).
 
     Entry: the skeleton pixel of least ``entry_cost`` (per pixel of the crop: the distance to the
@@ -327,8 +358,14 @@ def _skeleton_branch(comp: np.ndarray, entry_cost: np.ndarray | None, n_paths: i
     as in the paper). With ``n_paths`` > 1 a list: the main branch, then paths to the darkest
     other ends (grey levels ``dark`` of the crop), then the same from up to ``n_entries - 1``
     other entry candidates (:func:`_entries`).
+
+    ``min_length`` (crop px): None at once when the skeleton has too few pixels for any path
+    that long (a path of M pixels is at most (M - 1) sqrt(2) long), for callers that drop
+    shorter paths; most small pieces at the border end here, before the graph is built.
     """
-    g = _skeleton_graph(comp)
+    # (1 - 1e-9): a path exactly that long is kept, whatever the rounding.
+    reach = np.ceil(min_length / np.sqrt(2.0) * (1.0 - 1e-9)) if min_length > 0 else 0.0
+    g = _skeleton_graph(comp, min_pixels=int(reach) + 1)
     if g is None:
         return None
     vs, us, deg, graph = g
@@ -357,7 +394,7 @@ def _paths_from(entry: int, vs: np.ndarray, us: np.ndarray, deg: np.ndarray, gra
     tip = int(cand[np.argmin(deg[cand])])
     # The paper's rule gives the main end; the next farthest ends are kept as alternatives
     # (a bone wall merged with the scope can be the geodesically longest path).
-    rest = np.array([int(e) for e in pool if e != tip], dtype=int)
+    rest = pool[pool != tip]
     if dark is not None and len(rest):
         # Alternatives: the darkest ends (the scope's core is the darkest thing), then the farthest.
         order = np.lexsort((-dist[rest], dark[vs[rest], us[rest]]))
@@ -366,21 +403,29 @@ def _paths_from(entry: int, vs: np.ndarray, us: np.ndarray, deg: np.ndarray, gra
     others = [int(e) for e in rest[order]][: max(n_paths - 1, 0)]
     paths = []
     par = parent.tolist()
+    uv = np.column_stack([us, vs]).astype(np.float64)
     for end in [tip] + others:
-        path = [end]
-        while par[path[-1]] >= 0:
-            path.append(par[path[-1]])
-        path.reverse()
+        path, j = [end], par[end]
+        while j >= 0:
+            path.append(j)
+            j = par[j]
         if len(path) >= 3:
-            paths.append(np.column_stack([us[path], vs[path]]).astype(np.float64))
+            paths.append(uv[path[::-1]])
     return paths
 
 
-def _border_distance(shape: tuple[int, int]) -> np.ndarray:
-    """Distance (h, w) px of each pixel of the mask grid to the image border (0 on it)."""
+def _border_distance(shape: tuple[int, int], box: tuple[int, int, int, int] | None = None
+                     ) -> np.ndarray:
+    """Distance (h, w) px of each pixel of the mask grid to the image border (0 on it).
+
+    With ``box`` = (x0, y0, width, height) only that box (height, width) (what a component's
+    crop reads, without building the whole grid).
+    """
     h, w = shape
-    dv = np.minimum(np.arange(h), np.arange(h)[::-1]).astype(float)
-    du = np.minimum(np.arange(w), np.arange(w)[::-1]).astype(float)
+    x0, y0, bw, bh = box if box is not None else (0, 0, w, h)
+    rows, cols = np.arange(y0, y0 + bh), np.arange(x0, x0 + bw)
+    dv = np.minimum(rows, h - 1 - rows).astype(float)
+    du = np.minimum(cols, w - 1 - cols).astype(float)
     return np.minimum(dv[:, None], du[None, :])
 
 
@@ -397,6 +442,8 @@ def _saturation_distance(small: np.ndarray, box: tuple[int, int, int, int] | Non
     With ``box`` = (x0, y0, width, height) only that box (bh, bw), computed over the box grown
     by ``margin`` px: exact up to ``margin`` px, which is all the entry test and the entry
     ranking read (distances <= 2 px and within a few px of the least), at a fraction of the cost.
+    Without saturated white in that region it is the exact distance to the border
+    (:func:`_border_distance`) instead of the chamfer estimate, with no image work.
     """
     import cv2
 
@@ -404,13 +451,19 @@ def _saturation_distance(small: np.ndarray, box: tuple[int, int, int, int] | Non
     x0, y0, bw, bh = box if box is not None else (0, 0, W, H)
     X0, Y0 = max(x0 - margin, 0), max(y0 - margin, 0)
     X1, Y1 = min(x0 + bw + margin, W), min(y0 + bh + margin, H)
-    free = np.ones((Y1 - Y0, X1 - X0), dtype=np.uint8)
     # The image border, where it lies inside the region.
-    free[[i for i in (0, Y1 - Y0 - 1) if (Y0 + i) in (0, H - 1)], :] = 0
-    free[:, [j for j in (0, X1 - X0 - 1) if (X0 + j) in (0, W - 1)]] = 0
-    sat = (small[Y0:Y1, X0:X1] >= SATURATED).astype(np.uint8)
+    rows = [i for i in (0, Y1 - Y0 - 1) if (Y0 + i) in (0, H - 1)]
+    cols = [j for j in (0, X1 - X0 - 1) if (X0 + j) in (0, W - 1)]
+    sat = small[Y0:Y1, X0:X1] >= SATURATED
+    if not sat.any():  # the usual case (and then only the border can be near)
+        if not rows and not cols:
+            return np.full((bh, bw), float(margin + max(bw, bh)))  # nothing within the margin
+        return _border_distance((H, W), (x0, y0, bw, bh))
+    free = np.ones((Y1 - Y0, X1 - X0), dtype=np.uint8)
+    free[rows, :] = 0
+    free[:, cols] = 0
     # Only sizeable white regions (open the small specks that noise leaves at the clip).
-    sat = cv2.morphologyEx(sat, cv2.MORPH_OPEN, np.ones((3, 3), np.uint8))
+    sat = cv2.morphologyEx(sat.view(np.uint8), cv2.MORPH_OPEN, np.ones((3, 3), np.uint8))
     free[sat > 0] = 0
     if free.all():
         return np.full((bh, bw), float(margin + max(bw, bh)))  # nothing within the margin
@@ -438,13 +491,13 @@ def _candidates(mask: np.ndarray, scale: float, full_shape: tuple[int, int],
     import cv2
 
     m = mask.astype(np.uint8)
-    n, labels, stats, _ = cv2.connectedComponentsWithStats(m, connectivity=8)
+    # BBDT: the default's (Spaghetti's) labels at half the cost (see ClassicSegmenter.segment).
+    n, labels, stats, _ = cv2.connectedComponentsWithStatsWithAlgorithm(m, 8, cv2.CV_32S, cv2.CCL_BBDT)
     h, w = m.shape
     small = blurred if blurred is not None and blurred.shape == (h, w) else None
     if small is None and image is not None:
         small = cv2.resize(image, (w, h), interpolation=cv2.INTER_AREA) if image.shape != (h, w) else image
         small = cv2.GaussianBlur(small, (0, 0), 1.0)
-    border_dist = _border_distance((h, w))
     pieces = []
     order = np.argsort(-stats[1:, cv2.CC_STAT_AREA]) + 1 if n > 1 else []
     for lab in order[:6]:
@@ -452,10 +505,13 @@ def _candidates(mask: np.ndarray, scale: float, full_shape: tuple[int, int],
         if max(bw, bh) * scale < 0.3 * config.min_length_px:
             continue
         crop = labels[y0:y0 + bh, x0:x0 + bw] == lab
-        bdist = border_dist[y0:y0 + bh, x0:x0 + bw]
+        bdist = _border_distance((h, w), (x0, y0, bw, bh))
         if bdist[crop].min() > 2 and small is not None:
             bdist = _saturation_distance(small, (int(x0), int(y0), int(bw), int(bh)))
         pieces.append((int(lab), (x0, y0), crop, bool(bdist[crop].min() <= 2), bdist))
+    # The rigid-shaft prior needs a whole frame (a small region of interest may show only the
+    # bent end).
+    whole = min(full_shape) >= 256
     out: list[_Candidate] = []
     border_branches = []
     unlinked = []
@@ -465,20 +521,23 @@ def _candidates(mask: np.ndarray, scale: float, full_shape: tuple[int, int],
             continue
         dark = None if small is None else small[y0:y0 + crop.shape[0], x0:x0 + crop.shape[1]]
         paths = _skeleton_branch(crop, bdist, n_paths=1 + config.alternate_paths, dark=dark,
-                                 n_entries=config.entry_candidates)
+                                 n_entries=config.entry_candidates,
+                                 min_length=config.min_length_px / scale if whole else 0.0)
         paths = paths if isinstance(paths, list) or paths is None else [paths]
         if paths is None:
             continue
         paths = [(pth + [x0, y0] + 0.5) * scale - 0.5 for pth in paths]
-        if min(full_shape) >= 256:
+        if whole:
             # The rigid-shaft prior per path: a contour merged with the scope can own the
             # entry or the farthest end while another path is the scope.
             paths = [pth for pth in paths if _straight_start(pth, config, scale)
-                     and np.linalg.norm(np.diff(pth, axis=0), axis=1).sum() >= config.min_length_px]
+                     and _segment_lengths(pth).sum() >= config.min_length_px]
             if not paths:
                 continue
         border_branches.append(paths[0])
         alternates[len(border_branches) - 1] = paths[1:]
+    # Branches that passed the prior above (those not joined below need no second test).
+    tested = list(border_branches) if whole else []
     for lab, (x0, y0), crop, touches, bdist in pieces:
         if touches:
             continue
@@ -486,7 +545,14 @@ def _candidates(mask: np.ndarray, scale: float, full_shape: tuple[int, int],
             end = (bb[-1] + 0.5) / scale - 0.5  # analysis px
             back = bb[max(len(bb) - 8, 0)]
             d_end = bb[-1] - back
-            yy, xx = np.ogrid[y0:y0 + crop.shape[0], x0:x0 + crop.shape[1]]
+            # The distance to the piece's box bounds the distance to its pixels from below:
+            # most pieces are far from the end (the margin covers rounding).
+            gap_u = max(x0 - end[0], end[0] - (x0 + crop.shape[1] - 1), 0.0)
+            gap_v = max(y0 - end[1], end[1] - (y0 + crop.shape[0] - 1), 0.0)
+            if float(np.hypot(gap_u, gap_v)) * scale > 30.0 + 1e-6:
+                continue
+            yy = np.arange(y0, y0 + crop.shape[0])[:, None]
+            xx = np.arange(x0, x0 + crop.shape[1])[None, :]
             cost = np.hypot(xx - end[0], yy - end[1])
             if cost[crop].min() * scale > 30.0:
                 continue
@@ -503,11 +569,9 @@ def _candidates(mask: np.ndarray, scale: float, full_shape: tuple[int, int],
                 unlinked.append(bb)  # still a candidate if the joined piece is not the scope
                 break
     for ib, br in enumerate(border_branches + unlinked):
-        length = float(np.linalg.norm(np.diff(br, axis=0), axis=1).sum())
-        # The rigid-shaft prior needs a whole frame (a small region of interest may show only
-        # the bent end).
-        whole = min(full_shape) >= 256
-        if length < config.min_length_px or (whole and not _straight_start(br, config, scale)):
+        length = float(_segment_lengths(br).sum())
+        if length < config.min_length_px or (whole and not any(br is t for t in tested)
+                                              and not _straight_start(br, config, scale)):
             continue
         score = length * (0.8 if any(br is u for u in unlinked) else 1.0)
         if prior_uv is not None and np.all(np.isfinite(prior_uv)):
@@ -527,9 +591,17 @@ def _side_samples(sm: np.ndarray, pts: np.ndarray, nrm: np.ndarray, off: float
     return c, 0.5 * (a + b)
 
 
+def _segment_lengths(pts: np.ndarray) -> np.ndarray:
+    """Segment lengths (M - 1,) of a polyline (M, 2): the values of
+    ``np.linalg.norm(np.diff(pts, axis=0), axis=1)`` (the same sum of squares and square root,
+    so bit for bit), without its overhead (paths are short and measured often)."""
+    du, dv = pts[1:, 0] - pts[:-1, 0], pts[1:, 1] - pts[:-1, 1]
+    return np.sqrt(du * du + dv * dv)
+
+
 def _resample_polyline(pts: np.ndarray, step: float) -> np.ndarray:
     """The polyline (M, 2) resampled every ``step`` px of arc length."""
-    seg = np.linalg.norm(np.diff(pts, axis=0), axis=1)
+    seg = _segment_lengths(pts)
     cum = np.concatenate([[0.0], np.cumsum(seg)])
     if cum[-1] < 2 * step:
         return pts
@@ -774,7 +846,7 @@ def _straight_start(branch: np.ndarray, config: DetectConfig, scale: float = 1.0
     border deviate at most ``straight_tol_px`` from their chord (a skull contour does not);
     the tolerance grows with the mask's pixel (``scale`` full-res px), whose skeleton is jagged.
     The first ``2 scale`` px are left out: a skeleton hooks where its mask meets the border."""
-    cum = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(branch, axis=0), axis=1))])
+    cum = np.concatenate([[0.0], np.cumsum(_segment_lengths(branch))])
     n = int(np.searchsorted(cum, min(config.straight_shaft_px, 0.6 * cum[-1])))
     i0 = min(int(np.searchsorted(cum, 2.0 * scale)), max(n - 2, 0))
     if n - i0 < 2:
@@ -792,16 +864,23 @@ def _straight_start(branch: np.ndarray, config: DetectConfig, scale: float = 1.0
 def _bilinear(img: np.ndarray, u: np.ndarray, v: np.ndarray) -> np.ndarray:
     """Bilinear samples of img at (u, v) (any shape), edge-clamped."""
     h, w = img.shape
-    u = np.clip(u, 0.0, w - 1.001)
-    v = np.clip(v, 0.0, h - 1.001)
+    # Called often on small arrays: plain ufuncs (np.clip's Python wrapper costs more) and
+    # in-place updates, in the same arithmetic order as the textbook formula.
+    u = np.minimum(np.maximum(u, 0.0), w - 1.001)
+    v = np.minimum(np.maximum(v, 0.0), h - 1.001)
     u0 = u.astype(np.intp)  # u, v >= 0: truncation is the floor
     v0 = v.astype(np.intp)
     fu, fv = u - u0, v - v0
+    gu = 1 - fu
     # Gathers from the flat image (one index array) are cheaper than 2-D fancy indexing.
     flat = img.ravel()
-    i = v0 * w + u0
-    a = flat.take(i) * (1 - fu) + flat.take(i + 1) * fu
-    b = flat.take(i + w) * (1 - fu) + flat.take(i + w + 1) * fu
+    i = v0 * w
+    i += u0
+    a = flat.take(i) * gu
+    a += flat.take(i + 1) * fu
+    i += w
+    b = flat.take(i) * gu
+    b += flat.take(i + 1) * fu
     return a * (1 - fv) + b * fv
 
 
@@ -1085,7 +1164,7 @@ class TipDetector:
         if self._smoothed is None:
             self._smoothed = cv2.GaussianBlur(img, (0, 0), 1.5, dst=self._buffer("smoothed", img.shape))
         paths = [cand.branch, *cand.alternates]
-        raw = [float(np.linalg.norm(np.diff(p, axis=0), axis=1).sum()) for p in paths]
+        raw = [float(_segment_lengths(p).sum()) for p in paths]
         order = sorted(range(len(paths)), key=lambda i: -raw[i])  # ties: the paper's branch first
         cuts: dict[int, np.ndarray] = {}
         rejected: list[int] = []
@@ -1101,7 +1180,7 @@ class TipDetector:
                     break
                 if i not in cuts:
                     cuts[i] = find_scope_end(img, paths[i], self.config, smoothed=self._smoothed)
-                length = float(np.linalg.norm(np.diff(cuts[i], axis=0), axis=1).sum())
+                length = float(_segment_lengths(cuts[i]).sum())
                 if length > best_len + 2.0:
                     best, best_i, best_len = cuts[i], i, length
             if best is None:

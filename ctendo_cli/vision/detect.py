@@ -585,10 +585,32 @@ def _candidates(mask: np.ndarray, scale: float, full_shape: tuple[int, int],
 def _side_samples(sm: np.ndarray, pts: np.ndarray, nrm: np.ndarray, off: float
                   ) -> tuple[np.ndarray, np.ndarray]:
     """Centre values and mean of the two side values ``off`` px along the normals."""
-    c = _bilinear(sm, pts[:, 0], pts[:, 1])
-    a = _bilinear(sm, pts[:, 0] + off * nrm[:, 0], pts[:, 1] + off * nrm[:, 1])
-    b = _bilinear(sm, pts[:, 0] - off * nrm[:, 0], pts[:, 1] - off * nrm[:, 1])
-    return c, 0.5 * (a + b)
+    n = len(pts)
+    u = np.concatenate([pts[:, 0], pts[:, 0] + off * nrm[:, 0], pts[:, 0] - off * nrm[:, 0]])
+    v = np.concatenate([pts[:, 1], pts[:, 1] + off * nrm[:, 1], pts[:, 1] - off * nrm[:, 1]])
+    vals = _bilinear(sm, u, v)  # one call for the three lines: the calls' overhead dominates
+    return vals[:n], 0.5 * (vals[n:2 * n] + vals[2 * n:])
+
+
+def _tangents(pts: np.ndarray) -> np.ndarray:
+    """``np.gradient(pts, axis=0)`` of a polyline (M, 2), M >= 2 (the same values: central
+    differences inside, one-sided at the ends), without its overhead."""
+    g = np.empty_like(pts, dtype=float)
+    g[1:-1] = (pts[2:] - pts[:-2]) / 2.0
+    g[0] = pts[1] - pts[0]
+    g[-1] = pts[-1] - pts[-2]
+    return g
+
+
+def _running_median(x: np.ndarray, win: int) -> np.ndarray:
+    """Medians (N - win + 1,) of every ``win`` consecutive values of ``x`` (N,) (``np.median``
+    of the sliding windows, the same values, by one partition)."""
+    w = np.lib.stride_tricks.sliding_window_view(x, win)
+    k = win // 2
+    if win % 2:
+        return np.partition(w, k, axis=1)[:, k]
+    part = np.partition(w, [k - 1, k], axis=1)
+    return 0.5 * (part[:, k - 1] + part[:, k])
 
 
 def _segment_lengths(pts: np.ndarray) -> np.ndarray:
@@ -616,7 +638,7 @@ def _recentre(sm: np.ndarray, pts: np.ndarray, r_px: float, step: float = 1.0) -
     import cv2
 
     k = max(int(round(r_px / step)), 2)
-    tang = np.gradient(pts, axis=0)
+    tang = _tangents(pts)
     tang = cv2.blur(tang[:, None, :].astype(np.float32), (1, 4 * k + 1))[:, 0, :].astype(float)
     tang /= np.maximum(np.linalg.norm(tang, axis=1, keepdims=True), 1e-9)
     nrm = np.column_stack([-tang[:, 1], tang[:, 0]])
@@ -628,6 +650,21 @@ def _recentre(sm: np.ndarray, pts: np.ndarray, r_px: float, step: float = 1.0) -
     shift = cv2.blur(shift[:, None].astype(np.float32), (1, 2 * k + 1))[:, 0].astype(float)
     return pts + shift[:, None] * nrm
 
+
+def smooth_frame(image: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
+    """The frame (H, W) blurred with a Gaussian of sigma :data:`SMOOTH_SIGMA_PX`, the image the
+    path steps sample (:func:`find_scope_end`, :func:`verify_scope_path`).
+
+    The kernel is cut at 2.7 sigma (9 taps instead of OpenCV's default 13 for float images):
+    the tails hold under 1 % of the weight and the full-frame blur is the largest single
+    cost of those steps.
+    """
+    import cv2
+
+    return cv2.GaussianBlur(image, (SMOOTH_TAPS, SMOOTH_TAPS), SMOOTH_SIGMA_PX, dst=out)
+
+
+SMOOTH_SIGMA_PX, SMOOTH_TAPS = 1.5, 9
 
 #: The most :func:`find_scope_end` extends a branch beyond the mask's end, px.
 MAX_EXTEND_PX = 16.0
@@ -644,14 +681,14 @@ def find_scope_end(image: np.ndarray, branch: np.ndarray, config: DetectConfig, 
     way from the running shaft level to the local background (a fainter line continuing the
     scope: a bone wall, a second instrument), and extended by following the tube (2 px steps,
     re-centred on the cross-section's minimum) when the mask stops short of the tip.
-    ``smoothed``: the image blurred with sigma 1.5 px, if the caller has it.
+    ``smoothed``: :func:`smooth_frame` of the image, if the caller has it.
     """
     import cv2
 
     if len(branch) < 8:
         return branch
     r_px = config.scope_radius_mm / config.pixel_mm
-    sm = smoothed if smoothed is not None else cv2.GaussianBlur(image, (0, 0), 1.5)
+    sm = smoothed if smoothed is not None else smooth_frame(image)
     h, w = image.shape
     k = max(int(round(r_px)), 2)
     step = 2.0  # px between evaluated path points
@@ -664,7 +701,7 @@ def find_scope_end(image: np.ndarray, branch: np.ndarray, config: DetectConfig, 
         head = head[:-1]
     branch = _recentre(sm, _resample_polyline(branch, step), r_px, step)
     kp = max(int(round(k / step)), 2)
-    tang = np.gradient(branch, axis=0)
+    tang = _tangents(branch)
     tang = cv2.blur(tang[:, None, :].astype(np.float32), (1, 2 * kp + 1))[:, 0, :].astype(float)
     tang /= np.maximum(np.linalg.norm(tang, axis=1, keepdims=True), 1e-9)
     nrm = np.column_stack([-tang[:, 1], tang[:, 0]])
@@ -679,11 +716,11 @@ def find_scope_end(image: np.ndarray, branch: np.ndarray, config: DetectConfig, 
     end = len(branch)
     if len(branch) > first + win:
         # Running shaft level: median of the previous ``win`` centre values, at every index.
-        levels = np.median(np.lib.stride_tricks.sliding_window_view(c[first:len(c) - 1], win), axis=1)
+        levels = _running_median(c[first:len(c) - 1], win)
         ii = np.arange(first + win, len(branch))
         # Running darkness of the shaft against its own sides (bg - c), same windows.
         dark = bg - c
-        dlev = np.median(np.lib.stride_tricks.sliding_window_view(dark[first:len(c) - 1], win), axis=1)
+        dlev = _running_median(dark[first:len(c) - 1], win)
         dlev = np.maximum(dlev, 1e-3)
         # A wall or rim that the path runs onto is dark against its own sides too, but its
         # centre is brighter than the scope's and it darkens its surroundings less: the rise
@@ -693,23 +730,23 @@ def find_scope_end(image: np.ndarray, branch: np.ndarray, config: DetectConfig, 
                | (change > CUT_CHANGE))
         # A bad stretch after which the path returns to the shaft's level and darkness is a
         # transient (the shaft crossing a bright structure), not the end.
-        run, j = 0, 0
-        while j < len(bad):
-            run = run + 1 if bad[j] else 0
-            if run >= need:
-                j0 = j - run + 1  # the bad stretch's start (index into ii)
-                ret = _returns_to_shaft(c[ii], bg[ii], dark[ii], bad, levels[j0], dlev[j0], j0,
-                                        need, int(round(RETURN_WITHIN_PX / step)))
-                if ret is None:
-                    end = int(ii[j0])
-                    break
-                run, j = 0, ret
-            j += 1
+        # Starts (indices into ii) of ``need`` bad samples running, in order.
+        starts = np.flatnonzero(np.convolve(bad, np.ones(need), "valid") >= need - 0.5)
+        resume = 0
+        for j0 in starts.tolist():
+            if j0 < resume:
+                continue
+            ret = _returns_to_shaft(c[ii], bg[ii], dark[ii], bad, levels[j0], dlev[j0], j0,
+                                    need, int(round(RETURN_WITHIN_PX / step)))
+            if ret is None:
+                end = int(ii[j0])
+                break
+            resume = ret + 1
     out = branch[:max(end, 8)]
     if end < len(branch) or len(out) < win:
         return np.vstack([head, out]) if len(head) else out
     # Follow the tube beyond the mask's end while it stays as dark as the shaft.
-    level = float(np.median(c[max(len(c) - win, 0):]))
+    level = _median(c[max(len(c) - win, 0):])
     pts = [p for p in out]
     d = out[-1] - out[max(len(out) - 1 - 3 * k, 0)]
     d /= max(np.linalg.norm(d), 1e-9)
@@ -776,7 +813,7 @@ def path_sections(sm: np.ndarray, path: np.ndarray, r_px: float, *, step: float 
                   skip_tip_px: float = 0.0) -> dict[str, np.ndarray]:
     """Tube cross-sections along a whole path (M, 2) (u, v), entry -> tip, full-res px.
 
-    ``sm``: the frame blurred with sigma 1.5 px. Sections every ``step`` px of arc length (those
+    ``sm``: :func:`smooth_frame` of the frame. Sections every ``step`` px of arc length (those
     within ``skip_tip_px`` of the tip's end and those whose profile leaves the image are
     dropped), each a profile across the path's local normal. Returns arrays (K,): ``t`` (arc
     length from the entry, px), ``dip`` (the darkest sample within one radius + 2 px of the
@@ -789,7 +826,7 @@ def path_sections(sm: np.ndarray, path: np.ndarray, r_px: float, *, step: float 
     cum = np.arange(len(pts)) * step
     keep = cum <= cum[-1] - skip_tip_px
     k = max(int(round(2 * r_px / step)), 1)
-    tang = np.gradient(pts, axis=0)
+    tang = _tangents(pts)
     tang = cv2.blur(tang[:, None, :].astype(np.float32), (1, 2 * k + 1))[:, 0, :].astype(float)
     tang /= np.maximum(np.linalg.norm(tang, axis=1, keepdims=True), 1e-9)
     nrm = np.column_stack([-tang[:, 1], tang[:, 0]])
@@ -818,7 +855,7 @@ def verify_scope_path(sm: np.ndarray, path: np.ndarray, config: DetectConfig) ->
 
     A real scope is a uniform tube of known width from the border to the tip, darker than the
     background on *both* sides of every cross-section (:func:`path_sections`, on ``sm``, the
-    frame blurred with sigma 1.5 px). Two things that pass the tip's local checks fail here:
+    frame's :func:`smooth_frame`). Two things that pass the tip's local checks fail here:
     the dark rim of a bright structure (an edge: one side far brighter than the other, so the
     median of min(side contrast) / max(side contrast) is low) and a thin wire (the widest tenth
     of its cross-sections is still narrower than the tube).
@@ -828,7 +865,7 @@ def verify_scope_path(sm: np.ndarray, path: np.ndarray, config: DetectConfig) ->
     if len(sec["t"]) < MIN_SECTIONS:
         return ""  # too short a path to judge (a small region of interest): the tip checks decide
     d_l, d_r = sec["left"] - sec["dip"], sec["right"] - sec["dip"]
-    balance = float(np.median(np.minimum(d_l, d_r) / np.maximum(np.maximum(d_l, d_r), 1e-6)))
+    balance = _median(np.minimum(d_l, d_r) / np.maximum(np.maximum(d_l, d_r), 1e-6))
     if balance < config.min_side_balance:
         return f"one-sided dark line along the path (side balance {balance:.2f}), not a tube"
     w90 = float(np.percentile(sec["width"], 90)) / (2.0 * 0.866 * r_px)
@@ -884,22 +921,43 @@ def _bilinear(img: np.ndarray, u: np.ndarray, v: np.ndarray) -> np.ndarray:
     return a * (1 - fv) + b * fv
 
 
-def _crossing(prof: np.ndarray, xs: np.ndarray, i0: int, level: float, step: int) -> float:
-    """Position where ``prof`` first rises to ``level`` walking from ``i0`` by ``step`` (NaN if never)."""
-    i = i0
-    while 0 <= i + step < len(prof):
-        j = i + step
-        if prof[j] >= level > prof[i] or (prof[j] >= level and prof[i] < level):
-            f = (level - prof[i]) / (prof[j] - prof[i] + 1e-12)
-            return float(xs[i] + f * (xs[j] - xs[i]))
-        i = j
-    return float("nan")
+def _first_rise(prof: np.ndarray, xs: np.ndarray, i0: np.ndarray, level: np.ndarray, step: int
+                ) -> np.ndarray:
+    """Per row of ``prof`` (K, S): where it first rises to ``level`` (K,) walking from column
+    ``i0`` (K,) by ``step`` (+1 or -1), interpolated linearly in ``xs`` (S,); NaN if never."""
+    K, S = prof.shape
+    cols = np.arange(S)[None, :]
+    ahead = (cols - i0[:, None]) * step > 0
+    hit = ahead & (prof >= level[:, None])
+    any_hit = hit.any(axis=1)
+    # The nearest hit from i0 in the walking direction.
+    j = np.where(any_hit, np.argmax(hit, axis=1) if step > 0 else S - 1 - np.argmax(hit[:, ::-1], axis=1), 0)
+    i = np.clip(j - step, 0, S - 1)
+    rows = np.arange(K)
+    pj, pi = prof[rows, j], prof[rows, i]
+    f = (level - pi) / (pj - pi + 1e-12)
+    x = xs[i] + f * (xs[j] - xs[i])
+    return np.where(any_hit, x, np.nan)
+
+
+def _median(x) -> float:
+    """``np.median`` of a 1-D array or list (the same value), without its overhead: the
+    detector takes medians of many small arrays per frame."""
+    a = np.asarray(x, dtype=float).ravel()
+    n = a.size
+    if n == 0:
+        return float("nan")
+    k = n // 2
+    if n % 2:
+        return float(np.partition(a, k)[k])
+    part = np.partition(a, [k - 1, k])
+    return float(0.5 * (part[k - 1] + part[k]))
 
 
 def _patch_noise(patch: np.ndarray) -> float:
     """Image noise std of a raw patch: MAD of the diagonal 2 x 2 difference (robust to edges)."""
     d = patch[1:, 1:] - patch[:-1, :-1]
-    return 1.4826 * float(np.median(np.abs(d - np.median(d)))) / np.sqrt(2.0) + 1e-4
+    return 1.4826 * _median(np.abs(d - _median(d))) / np.sqrt(2.0) + 1e-4
 
 
 def _cross_sections(sm: np.ndarray, tip: np.ndarray, axis: np.ndarray, r_px: float,
@@ -915,25 +973,20 @@ def _cross_sections(sm: np.ndarray, tip: np.ndarray, axis: np.ndarray, r_px: flo
     s_lat = np.arange(-half_span, half_span + 0.01, 0.5)
     core = np.abs(s_lat) <= r_px + 2.0
     i_core = np.flatnonzero(core)
-    centres, widths, depths = [], [], []
-    for t in ts:
-        c = tip + t * axis
-        prof = _bilinear(sm, c[0] + s_lat * nrm[0], c[1] + s_lat * nrm[1])
-        i0 = int(i_core[np.argmin(prof[core])])
-        dip = float(prof[i0])
-        bg_l = float(prof[s_lat < -1.6 * r_px].mean())
-        bg_r = float(prof[s_lat > 1.6 * r_px].mean())
-        depth = min(bg_l, bg_r) - dip
-        if depth <= 0:
-            continue
-        lft = _crossing(prof, s_lat, i0, dip + 0.5 * (bg_l - dip), -1)
-        rgt = _crossing(prof, s_lat, i0, dip + 0.5 * (bg_r - dip), +1)
-        if not (np.isfinite(lft) and np.isfinite(rgt)):
-            continue
-        centres.append((t, 0.5 * (lft + rgt)))
-        widths.append(rgt - lft)
-        depths.append(depth)
-    return np.array(centres).reshape(-1, 2), widths, depths
+    cu = tip[0] + ts * axis[0]
+    cv = tip[1] + ts * axis[1]
+    prof = _bilinear(sm, cu[:, None] + s_lat[None] * nrm[0], cv[:, None] + s_lat[None] * nrm[1])
+    rows = np.arange(len(ts))
+    i0 = i_core[np.argmin(prof[:, core], axis=1)]
+    dip = prof[rows, i0]
+    bg_l = prof[:, s_lat < -1.6 * r_px].mean(axis=1)
+    bg_r = prof[:, s_lat > 1.6 * r_px].mean(axis=1)
+    depth = np.minimum(bg_l, bg_r) - dip
+    lft = _first_rise(prof, s_lat, i0, dip + 0.5 * (bg_l - dip), -1)
+    rgt = _first_rise(prof, s_lat, i0, dip + 0.5 * (bg_r - dip), +1)
+    ok = (depth > 0) & np.isfinite(lft) & np.isfinite(rgt)
+    centres = np.column_stack([ts[ok], 0.5 * (lft[ok] + rgt[ok])])
+    return centres, (rgt - lft)[ok].tolist(), depth[ok].tolist()
 
 
 def _axis_profiles(sm: np.ndarray, tip: np.ndarray, axis: np.ndarray, coef: np.ndarray,
@@ -946,14 +999,11 @@ def _axis_profiles(sm: np.ndarray, tip: np.ndarray, axis: np.ndarray, coef: np.n
     """
     nrm = np.array([-axis[1], axis[0]])
     off = np.polyval(coef, ta)
-    base_u = tip[0] + ta * axis[0]
-    base_v = tip[1] + ta * axis[1]
-    centre = np.zeros_like(ta)
-    for s_off in (-1.0, 0.0, 1.0):
-        centre += _bilinear(sm, base_u + (off + s_off) * nrm[0], base_v + (off + s_off) * nrm[1])
-    centre /= 3.0
-    side = 0.5 * (_bilinear(sm, base_u + (off + side_px) * nrm[0], base_v + (off + side_px) * nrm[1])
-                  + _bilinear(sm, base_u + (off - side_px) * nrm[0], base_v + (off - side_px) * nrm[1]))
+    lines = np.array([-1.0, 0.0, 1.0, side_px, -side_px])[:, None] + off[None, :]  # (5, T)
+    vals = _bilinear(sm, tip[0] + ta[None] * axis[0] + lines * nrm[0],
+                     tip[1] + ta[None] * axis[1] + lines * nrm[1])
+    centre = (vals[0] + vals[1] + vals[2]) / 3.0
+    side = 0.5 * (vals[3] + vals[4])
     return centre, side
 
 
@@ -973,22 +1023,21 @@ def _end_edge(ta: np.ndarray, centre: np.ndarray, side: np.ndarray, shaft: np.nd
     c_in = float(centre[i_in])
     dark = np.maximum(side - c_in, 1e-6)
     f = (centre - c_in) / dark
-    d_in = float(np.median(side[shaft] - centre[shaft]))
+    d_in = _median(side[shaft] - centre[shaft])
     f_out = 1.0
     t_edge = np.nan
     for _ in range(2):  # the level, then once more with the level measured past that edge
         level = 0.5 * f_out
-        t_edge = np.nan
-        for i in range(i_in, len(ta) - 1):
-            if f[i] < level <= f[i + 1]:
-                t_edge = ta[i] + (level - f[i]) / (f[i + 1] - f[i] + 1e-12) * (ta[i + 1] - ta[i])
-                break
-        if not np.isfinite(t_edge):
+        up = np.flatnonzero((f[i_in:-1] < level) & (f[i_in + 1:] >= level))
+        if not len(up):
+            t_edge = np.nan
             break
+        i = i_in + int(up[0])
+        t_edge = ta[i] + (level - f[i]) / (f[i + 1] - f[i] + 1e-12) * (ta[i + 1] - ta[i])
         past = (ta >= t_edge + r_px) & (ta <= t_edge + r_px + 8.0)
         if not past.any():
             break
-        f_out = float(np.clip(np.median(f[past]), 0.2, 1.0))
+        f_out = min(max(_median(f[past]), 0.2), 1.0)
     return t_edge, d_in, f_out
 
 
@@ -1042,9 +1091,9 @@ def refine_tip(image: np.ndarray, branch: np.ndarray, config: DetectConfig
                 return tip + org, 0.0, np.nan, axis, "no tube cross-section behind the tip"
             ct = np.column_stack([t_b[sel], o_b[sel]])
             # The width check still needs a measured cross-section (a thin wire is not the scope).
-            width, depth = float(np.median(widths)), float(np.median(depths))
+            width, depth = _median(widths), _median(depths)
         else:
-            width, depth = float(np.median(widths)), float(np.median(depths))
+            width, depth = _median(widths), _median(depths)
         coef = np.polyfit(ct[:, 0], ct[:, 1], 2 if len(ct) >= 4 else 1)
         centre, side = _axis_profiles(sm, tip, axis, coef, ta, 2.2 * r_px)
         shaft = (ta >= ts[0]) & (ta <= ts[-1])
@@ -1159,10 +1208,8 @@ class TipDetector:
         """The candidate's skeleton path that stays on the scope longest (after the end cut),
         preferring paths that pass :func:`verify_scope_path` (a contour merged with the scope
         can be the longest path: it continues a faint shaft in air as a dark line does)."""
-        import cv2
-
         if self._smoothed is None:
-            self._smoothed = cv2.GaussianBlur(img, (0, 0), 1.5, dst=self._buffer("smoothed", img.shape))
+            self._smoothed = smooth_frame(img, self._buffer("smoothed", img.shape))
         paths = [cand.branch, *cand.alternates]
         raw = [float(_segment_lengths(p).sum()) for p in paths]
         order = sorted(range(len(paths)), key=lambda i: -raw[i])  # ties: the paper's branch first

@@ -831,7 +831,8 @@ def path_sections(sm: np.ndarray, path: np.ndarray, r_px: float, *, step: float 
     tang /= np.maximum(np.linalg.norm(tang, axis=1, keepdims=True), 1e-9)
     nrm = np.column_stack([-tang[:, 1], tang[:, 0]])
     half = 2.2 * r_px + 3.0
-    s_lat = np.arange(-half, half + 0.01, 0.25)
+    ds = SECTION_SAMPLE_PX
+    s_lat = np.arange(-half, half + 0.01, ds)
     h, w = sm.shape
     reach = pts[:, None, :] + half * np.stack([nrm, -nrm], axis=1)
     inside = np.all((reach >= 0) & (reach <= [w - 1, h - 1]), axis=(1, 2))
@@ -845,8 +846,13 @@ def path_sections(sm: np.ndarray, path: np.ndarray, r_px: float, *, step: float 
     left = prof[:, s_lat < -1.6 * r_px].mean(axis=1)
     right = prof[:, s_lat > 1.6 * r_px].mean(axis=1)
     level = dip + 0.5 * (np.minimum(left, right) - dip)
-    width = 0.25 * ((prof <= level[:, None]) & (np.abs(s_lat) <= 2.0 * r_px)[None]).sum(axis=1)
+    width = ds * ((prof <= level[:, None]) & (np.abs(s_lat) <= 2.0 * r_px)[None]).sum(axis=1)
     return {"t": cum, "dip": dip, "left": left, "right": right, "width": width}
+
+
+#: Spacing (px) of the samples across the path in :func:`path_sections`: the width is counted in
+#: these steps, fine enough against the 0.9-tube-width test of :func:`verify_scope_path`.
+SECTION_SAMPLE_PX = 0.5
 
 
 def verify_scope_path(sm: np.ndarray, path: np.ndarray, config: DetectConfig) -> str:
@@ -956,7 +962,8 @@ def _median(x) -> float:
 
 def _patch_noise(patch: np.ndarray) -> float:
     """Image noise std of a raw patch: MAD of the diagonal 2 x 2 difference (robust to edges)."""
-    d = patch[1:, 1:] - patch[:-1, :-1]
+    # Every other row: a few thousand differences fix the MAD well enough, at half the cost.
+    d = patch[1::2, 1:] - patch[:-1:2, :-1]
     return 1.4826 * _median(np.abs(d - _median(d))) / np.sqrt(2.0) + 1e-4
 
 

@@ -128,8 +128,8 @@ def normalise_image(image: np.ndarray, *, invert: bool = False, out: np.ndarray 
         raise CtendoError("image contains NaN or Inf")
     sub = a[::4, ::4].ravel()
     k_lo, k_hi = int(0.001 * (sub.size - 1)), int(0.999 * (sub.size - 1))
-    part = np.partition(sub, [k_lo, k_hi])
-    lo, hi = float(part[k_lo]), float(part[k_hi])
+    # Two single-order partitions: numpy's partition for two orders at once is ~5x slower.
+    lo, hi = float(np.partition(sub, k_lo)[k_lo]), float(np.partition(sub, k_hi)[k_hi])
     if hi - lo <= 1e-9 * max(abs(hi), 1.0):
         raise CtendoError("image is empty (constant)")
     np.subtract(a, np.float32(lo), out=out)  # in place from here
@@ -604,13 +604,10 @@ def _tangents(pts: np.ndarray) -> np.ndarray:
 
 def _running_median(x: np.ndarray, win: int) -> np.ndarray:
     """Medians (N - win + 1,) of every ``win`` consecutive values of ``x`` (N,) (``np.median``
-    of the sliding windows, the same values, by one partition)."""
-    w = np.lib.stride_tricks.sliding_window_view(x, win)
+    of the sliding windows, the same values, by one sort)."""
+    w = np.sort(np.lib.stride_tricks.sliding_window_view(x, win), axis=1)  # short windows
     k = win // 2
-    if win % 2:
-        return np.partition(w, k, axis=1)[:, k]
-    part = np.partition(w, [k - 1, k], axis=1)
-    return 0.5 * (part[:, k - 1] + part[:, k])
+    return w[:, k] if win % 2 else 0.5 * (w[:, k - 1] + w[:, k])
 
 
 def _segment_lengths(pts: np.ndarray) -> np.ndarray:
@@ -954,10 +951,8 @@ def _median(x) -> float:
     if n == 0:
         return float("nan")
     k = n // 2
-    if n % 2:
-        return float(np.partition(a, k)[k])
-    part = np.partition(a, [k - 1, k])
-    return float(0.5 * (part[k - 1] + part[k]))
+    part = np.sort(a) if n <= 256 else np.partition(a, [k - 1, k] if n % 2 == 0 else k)
+    return float(part[k]) if n % 2 else float(0.5 * (part[k - 1] + part[k]))
 
 
 def _patch_noise(patch: np.ndarray) -> float:

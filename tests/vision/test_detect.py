@@ -227,3 +227,61 @@ def test_reused_buffers_do_not_leak_between_frames_and_crops():
     again = det.detect(tube)
     assert first.found and again.found and np.allclose(first.uv, again.uv)
     assert crop.found and np.allclose(crop.uv + [128, 160], first.uv, atol=0.3)
+
+
+def test_a_bright_structure_under_the_shaft_is_not_its_end(monkeypatch):
+    """The shaft crossing a bright strip is fainter there (bad for the end cut) but returns to
+    its level past it: the tip is found at the band's end, not at the strip."""
+    import cv2
+
+    img = np.full((512, 512), 0.45, np.float32)
+    img[150:162, :] = 0.9  # a bright structure across the shaft
+    img[:300, 253:260] = 0.05  # the scope, clipped dark
+    img[150:162, 253:260] = 0.5  # fainter where it crosses the bright strip
+    rng = np.random.default_rng(1)
+    img = cv2.GaussianBlur(img, (0, 0), 1.0) + rng.normal(0.0, 0.01, img.shape).astype(np.float32)
+    cfg = detect.load_detect_config()
+    sm = detect.smooth_frame(img)
+    path = np.column_stack([np.full(140, 256.0), np.linspace(0.0, 278.0, 140)])
+    end = detect.find_scope_end(img, path, cfg, smoothed=sm)[-1]
+    assert end[1] > 280.0  # kept (and extended) past the strip
+    monkeypatch.setattr(detect, "RETURN_WITHIN_PX", 0.0)  # no look-ahead: cut at the strip
+    assert detect.find_scope_end(img, path, cfg, smoothed=sm)[-1][1] < 152.0
+
+
+def test_a_fainter_line_after_the_end_is_still_cut():
+    """A fainter line continuing the scope never returns to the shaft's level: the cut stays."""
+    img = _band_frame(0.45, 0.45, 7, end_v=200)
+    img[200:300, 253:260] += 0.12  # fainter continuation (0.42 against the shaft's 0.3)
+    cfg = detect.load_detect_config()
+    path = np.column_stack([np.full(140, 256.0), np.linspace(0.0, 290.0, 140)])
+    end = detect.find_scope_end(img, path, cfg, smoothed=detect.smooth_frame(img))[-1]
+    assert 190.0 < end[1] < 206.0
+
+
+def test_rigid_shaft_prior_ignores_the_skeletons_border_hook():
+    """A straight shaft whose skeleton hooks at the border passes; a skull-like arc does not."""
+    cfg = detect.load_detect_config()
+    s = np.arange(2.0, 140.0, 2.0)
+    shaft = np.vstack([[[0.0, 234.0], [0.0, 236.0]], np.column_stack([s, 238.0 + 0.18 * s])])
+    assert detect._straight_start(shaft, cfg, scale=2.0)
+    a = np.linspace(0.0, 1.2, 80)
+    arc = np.column_stack([200.0 * np.sin(a), 200.0 * (1.0 - np.cos(a))])
+    assert not detect._straight_start(arc, cfg, scale=2.0)
+
+
+def test_scope_path_prefers_a_path_that_passes_verification(monkeypatch):
+    """Of a candidate's paths, the longest is a one-sided rim: the tube path is chosen."""
+    img = _band_frame(0.45, 0.45, 7, end_v=300)
+    img[:, 380:] = 0.9  # bright structure on the right ...
+    img[:450, 373:380] = 0.3  # ... with a dark rim: a longer, one-sided line
+    tube = np.column_stack([np.full(100, 256.0), np.linspace(0.0, 296.0, 100)])
+    rim = np.column_stack([np.full(150, 376.0), np.linspace(0.0, 446.0, 150)])
+    det = detect.TipDetector("classic")
+    det._smoothed, det._verified = None, (None, "")
+    cand = detect._Candidate(0, True, 446.0, 1.0, rim, [tube])
+    chosen = det._scope_path(detect.normalise_image(img), cand)
+    assert abs(chosen[-1][0] - 256.0) < 2.0 and 285.0 < chosen[-1][1] < 305.0
+    monkeypatch.setattr(detect, "verify_scope_path", lambda *a: "")  # length alone: the rim
+    det._smoothed = None
+    assert abs(det._scope_path(detect.normalise_image(img), cand)[-1][0] - 376.0) < 3.0

@@ -663,8 +663,9 @@ def smooth_frame(image: np.ndarray, out: np.ndarray | None = None) -> np.ndarray
 
 SMOOTH_SIGMA_PX, SMOOTH_TAPS = 1.5, 9
 
-#: The most :func:`find_scope_end` extends a branch beyond the mask's end, px.
-MAX_EXTEND_PX = 16.0
+#: The most :func:`find_scope_end` extends a branch beyond the mask's end, px: a mask can stop
+#: where a sharp bend over a dark background loses contrast, several tube diameters short.
+MAX_EXTEND_PX = 64.0
 
 
 def find_scope_end(image: np.ndarray, branch: np.ndarray, config: DetectConfig, *,

@@ -758,7 +758,7 @@ def find_scope_end(image: np.ndarray, branch: np.ndarray, config: DetectConfig, 
         if not (margin < q[0] < w - 1 - margin and margin < q[1] < h - 1 - margin):
             break
         cq, bq = _side_samples(sm, q[None], n[None], off)
-        if cq[0] > level + 0.3 * (bq[0] - level):
+        if cq[0] > level + EXTEND_RISE * (bq[0] - level):
             misses += 1
             if misses >= 2:
                 break
@@ -801,6 +801,10 @@ def _returns_to_shaft(c: np.ndarray, bg: np.ndarray, dark: np.ndarray, bad: np.n
 
 #: :func:`find_scope_end`'s test for the shaft after a bad stretch (see :func:`_returns_to_shaft`).
 RETURN_RISE, RETURN_DARK, RETURN_DARK_DURING, RETURN_WITHIN_PX = 0.1, 0.75, 0.5, 80.0
+
+#: :func:`find_scope_end` follows the tube past the mask while its centre stays within this
+#: fraction of the way from the shaft's level to the background beside it.
+EXTEND_RISE = 0.3
 
 #: Cut the branch where the centre's rise plus the darkness lost exceeds this fraction of the
 #: shaft's darkness (:func:`find_scope_end`).

@@ -1148,6 +1148,10 @@ def _acceptance(snr: float, width_ratio: float, end_ratio: float, config: Detect
 #: along-axis bias).
 END_OFFSET = 0.45
 
+#: Other paths of a candidate :meth:`TipDetector._scope_paths` offers when the best one's tip
+#: is rejected.
+RETRY_PATHS = 2
+
 #: A refined tip farther than this from a segmenter's own tip estimate (px) is re-examined.
 HINT_GUARD_PX = 3.0
 
@@ -1211,16 +1215,26 @@ class TipDetector:
             b = self._buffers[key] = np.empty(shape, dtype=np.float32)
         return b
 
-    def _scope_path(self, img: np.ndarray, cand: _Candidate) -> np.ndarray:
-        """The candidate's skeleton path that stays on the scope longest (after the end cut),
-        preferring paths that pass :func:`verify_scope_path` (a contour merged with the scope
-        can be the longest path: it continues a faint shaft in air as a dark line does)."""
+    def _scope_paths(self, img: np.ndarray, cand: _Candidate):
+        """The candidate's skeleton paths after the end cut, best first (a generator).
+
+        First the path that stays on the scope longest, preferring paths that pass
+        :func:`verify_scope_path` (a contour merged with the scope can be the longest path: it
+        continues a faint shaft in air as a dark line does); then, for a caller whose tip
+        checks rejected that one, up to :data:`RETRY_PATHS` of the others, longest first.
+        """
         if self._smoothed is None:
             self._smoothed = smooth_frame(img, self._buffer("smoothed", img.shape))
         paths = [cand.branch, *cand.alternates]
         raw = [float(_segment_lengths(p).sum()) for p in paths]
         order = sorted(range(len(paths)), key=lambda i: -raw[i])  # ties: the paper's branch first
         cuts: dict[int, np.ndarray] = {}
+
+        def cut(i: int) -> np.ndarray:
+            if i not in cuts:
+                cuts[i] = find_scope_end(img, paths[i], self.config, smoothed=self._smoothed)
+            return cuts[i]
+
         rejected: list[int] = []
         first = None
         while True:
@@ -1232,25 +1246,53 @@ class TipDetector:
                     continue
                 if raw[i] + MAX_EXTEND_PX <= best_len + 2.0:
                     break
-                if i not in cuts:
-                    cuts[i] = find_scope_end(img, paths[i], self.config, smoothed=self._smoothed)
-                length = float(_segment_lengths(cuts[i]).sum())
+                length = float(_segment_lengths(cut(i)).sum())
                 if length > best_len + 2.0:
                     best, best_i, best_len = cuts[i], i, length
             if best is None:
-                return first
-            first = best if first is None else first
+                break
+            first = (best, best_i) if first is None else first
             reason = verify_scope_path(self._smoothed, best, self.config)
             self._verified = (best, reason)
             if not reason:
-                return best
+                first = (best, best_i)
+                break
             rejected.append(best_i)
+        if first is None:
+            return
+        yield first[0]
+        for i in [i for i in order if i != first[1]][:RETRY_PATHS]:
+            yield cut(i)
+
+    def _tip_on(self, img: np.ndarray, path: np.ndarray, hint: np.ndarray | None) -> TipDetection:
+        """Steps 3 and the checks on one path (M, 2): the refined tip, accepted or not."""
+        uv, conf, width, axis, reason = refine_tip(img, path, self.config)
+        if hint is not None and (reason or np.linalg.norm(uv - hint) > HINT_GUARD_PX):
+            dist = np.linalg.norm(path - hint, axis=1)
+            j = int(np.argmin(dist))
+            if dist[j] <= 2 * HINT_GUARD_PX and j >= 8:
+                uv2, conf2, width2, axis2, reason2 = refine_tip(img, path[: j + 1], self.config)
+                if not reason2 and np.linalg.norm(uv2 - hint) <= HINT_GUARD_PX:
+                    uv, conf, width, axis, reason = uv2, conf2, width2, axis2, reason2
+                else:
+                    # Trust the heat map's tip, on the scope's path, with less confidence.
+                    uv, conf, reason = hint.copy(), 0.5, ""
+                    if not np.all(np.isfinite(axis)):
+                        axis = path[j] - path[max(j - 8, 0)]
+                        axis = axis / max(np.linalg.norm(axis), 1e-9)
+        found = reason == "" and conf >= self.config.min_confidence
+        if found:
+            v_path, v_reason = self._verified
+            reason = v_reason if v_path is path else verify_scope_path(self._smoothed, path, self.config)
+            found = reason == ""
+            conf = conf if found else min(conf, 0.5 * self.config.min_confidence)
+        return TipDetection(found, uv, conf, 0.0, width, axis, reason)
 
     def detect(self, image: np.ndarray, *, prior_uv: np.ndarray | None = None) -> TipDetection:
         t0 = time.perf_counter()
         img = normalise_image(image, invert=self.config.invert,
                               out=self._buffer("frame", np.shape(image)))
-        self._smoothed = None  # blurred frame, made on first use by _scope_path
+        self._smoothed = None  # blurred frame, made on first use by _scope_paths
         self._verified: tuple = (None, "")  # (path, verify_scope_path's reason) of the last check
         mask = np.asarray(self.segmenter.segment(img))
         if mask.dtype != bool:
@@ -1268,33 +1310,14 @@ class TipDetector:
         for cand in _candidates(mask, scale, img.shape, self.config,
                                 prior_uv if prior_uv is not None else hint, image=img,
                                 blurred=blurred):
-            path = self._scope_path(img, cand)
-            uv, conf, width, axis, reason = refine_tip(img, path, self.config)
-            if hint is not None and (reason or np.linalg.norm(uv - hint) > HINT_GUARD_PX):
-                dist = np.linalg.norm(path - hint, axis=1)
-                j = int(np.argmin(dist))
-                if dist[j] <= 2 * HINT_GUARD_PX and j >= 8:
-                    uv2, conf2, width2, axis2, reason2 = refine_tip(img, path[: j + 1], self.config)
-                    if not reason2 and np.linalg.norm(uv2 - hint) <= HINT_GUARD_PX:
-                        uv, conf, width, axis, reason = uv2, conf2, width2, axis2, reason2
-                    else:
-                        # Trust the heat map's tip, on the scope's path, with less confidence.
-                        uv, conf, reason = hint.copy(), 0.5, ""
-                        if not np.all(np.isfinite(axis)):
-                            axis = path[j] - path[max(j - 8, 0)]
-                            axis = axis / max(np.linalg.norm(axis), 1e-9)
-            found = reason == "" and conf >= self.config.min_confidence
-            if found:
-                v_path, v_reason = self._verified
-                reason = v_reason if v_path is path else verify_scope_path(self._smoothed, path, self.config)
-                found = reason == ""
-                conf = conf if found else min(conf, 0.5 * self.config.min_confidence)
-            det = TipDetection(found, uv, conf, 0.0, width, axis, reason)
-            if found:
-                best = det
+            for path in self._scope_paths(img, cand):
+                det = self._tip_on(img, path, hint)
+                if best is None or det.found or det.confidence > best.confidence:
+                    best = det
+                if det.found:
+                    break
+            if best is not None and best.found:
                 break
-            if best is None or conf > best.confidence:
-                best = det
         if best is None:
             best = TipDetection(False, np.full(2, np.nan), 0.0, 0.0, reason="no line-like object")
         if not best.found:

@@ -663,6 +663,11 @@ def smooth_frame(image: np.ndarray, out: np.ndarray | None = None) -> np.ndarray
 
 SMOOTH_SIGMA_PX, SMOOTH_TAPS = 1.5, 9
 
+#: Farthest (px) the path steps sample :func:`smooth_frame` from a path point: the cross-section
+#: half-width of :func:`path_sections` (2.2 radii + 3 px) for the 3 mm scope at 0.42 mm/px, and
+#: one more pixel for the bilinear neighbours.
+SAMPLE_REACH_PX = 12
+
 #: The most :func:`find_scope_end` extends a branch beyond the mask's end, px: a mask can stop
 #: where a sharp bend over a dark background loses contrast, several tube diameters short.
 MAX_EXTEND_PX = 64.0
@@ -670,7 +675,8 @@ MAX_EXTEND_PX = 64.0
 
 def find_scope_end(image: np.ndarray, branch: np.ndarray, config: DetectConfig, *,
                    max_extend_px: float = MAX_EXTEND_PX, smoothed: np.ndarray | None = None,
-                   max_eval_px: float = np.inf) -> np.ndarray:
+                   max_eval_px: float = np.inf,
+                   extend_box: tuple[int, int, int, int] | None = None) -> np.ndarray:
     """Cut or extend a branch (M, 2) so that it ends where the scope ends (full-res px).
 
     The scope is the darkest object along its own path: its centre stays at the shaft's level
@@ -679,7 +685,10 @@ def find_scope_end(image: np.ndarray, branch: np.ndarray, config: DetectConfig, 
     way from the running shaft level to the local background (a fainter line continuing the
     scope: a bone wall, a second instrument), and extended by following the tube (2 px steps,
     re-centred on the cross-section's minimum) when the mask stops short of the tip.
-    ``smoothed``: :func:`smooth_frame` of the image, if the caller has it.
+    ``smoothed``: :func:`smooth_frame` of the image, if the caller has it (valid at least
+    within :data:`SAMPLE_REACH_PX` of the branch and of ``extend_box``'s inside); the extension
+    stays :data:`SAMPLE_REACH_PX` inside ``extend_box`` = (u0, v0, u1, v1) px, end-exclusive
+    (default: the whole image).
     """
     import cv2
 
@@ -756,6 +765,10 @@ def find_scope_end(image: np.ndarray, branch: np.ndarray, config: DetectConfig, 
         prof = _bilinear(sm, p[0] + s_lat * n[0], p[1] + s_lat * n[1])
         q = p + s_lat[int(np.argmin(prof))] * n
         if not (margin < q[0] < w - 1 - margin and margin < q[1] < h - 1 - margin):
+            break
+        if extend_box is not None and not (
+                extend_box[0] + SAMPLE_REACH_PX <= q[0] <= extend_box[2] - 1 - SAMPLE_REACH_PX
+                and extend_box[1] + SAMPLE_REACH_PX <= q[1] <= extend_box[3] - 1 - SAMPLE_REACH_PX):
             break
         cq, bq = _side_samples(sm, q[None], n[None], off)
         if cq[0] > level + EXTEND_RISE * (bq[0] - level):
@@ -1148,6 +1161,9 @@ def _acceptance(snr: float, width_ratio: float, end_ratio: float, config: Detect
 #: along-axis bias).
 END_OFFSET = 0.45
 
+#: Paths this much shorter (px) than the best cut path are not cut (:meth:`TipDetector._scope_paths`).
+PRUNE_EXTEND_PX = 16.0
+
 #: Other paths of a candidate :meth:`TipDetector._scope_paths` offers when the best one's tip
 #: is rejected.
 RETRY_PATHS = 2
@@ -1223,28 +1239,29 @@ class TipDetector:
         continues a faint shaft in air as a dark line does); then, for a caller whose tip
         checks rejected that one, up to :data:`RETRY_PATHS` of the others, longest first.
         """
-        if self._smoothed is None:
-            self._smoothed = smooth_frame(img, self._buffer("smoothed", img.shape))
         paths = [cand.branch, *cand.alternates]
+        box = self._smooth_around(img, paths)
         raw = [float(_segment_lengths(p).sum()) for p in paths]
         order = sorted(range(len(paths)), key=lambda i: -raw[i])  # ties: the paper's branch first
         cuts: dict[int, np.ndarray] = {}
 
         def cut(i: int) -> np.ndarray:
             if i not in cuts:
-                cuts[i] = find_scope_end(img, paths[i], self.config, smoothed=self._smoothed)
+                cuts[i] = find_scope_end(img, paths[i], self.config, smoothed=self._smoothed,
+                                         extend_box=box)
             return cuts[i]
 
         rejected: list[int] = []
         first = None
         while True:
             best, best_i, best_len = None, -1, -1.0
-            # Longest first. The end cut only shortens a path and the extension adds at most
-            # MAX_EXTEND_PX, so a path that short cannot win.
+            # Longest first. The end cut only shortens a path; one shorter than the best by more
+            # than PRUNE_EXTEND_PX is not tried (a longer extension is rare, and it would end
+            # on the same tube the best path follows).
             for i in order:
                 if i in rejected:
                     continue
-                if raw[i] + MAX_EXTEND_PX <= best_len + 2.0:
+                if raw[i] + PRUNE_EXTEND_PX <= best_len + 2.0:
                     break
                 length = float(_segment_lengths(cut(i)).sum())
                 if length > best_len + 2.0:
@@ -1263,6 +1280,27 @@ class TipDetector:
         yield first[0]
         for i in [i for i in order if i != first[1]][:RETRY_PATHS]:
             yield cut(i)
+
+    def _smooth_around(self, img: np.ndarray, paths: list[np.ndarray]) -> tuple[int, int, int, int]:
+        """Make ``self._smoothed`` (:func:`smooth_frame` of ``img``) valid in the box (u0, v0,
+        u1, v1) around ``paths`` that :func:`find_scope_end` and :func:`verify_scope_path` may
+        read (the extension is held inside it), and return that box.
+
+        Only that region is blurred: the scope's paths cover a fraction of the frame, and the
+        full-frame blur was the largest single cost of the path steps. The region is blurred
+        with :data:`SMOOTH_TAPS` // 2 px more on each side, so its values are the full frame's.
+        """
+        h, w = img.shape
+        pts = np.vstack(paths)
+        grow = MAX_EXTEND_PX + 2 * SAMPLE_REACH_PX
+        u0, v0 = (max(int(np.floor(x - grow)), 0) for x in pts.min(axis=0))
+        u1, v1 = int(min(np.ceil(pts[:, 0].max() + grow) + 1, w)), int(min(np.ceil(pts[:, 1].max() + grow) + 1, h))
+        if self._smoothed is None:
+            self._smoothed = self._buffer("smoothed", img.shape)
+        k = SMOOTH_TAPS // 2
+        U0, V0, U1, V1 = max(u0 - k, 0), max(v0 - k, 0), min(u1 + k, w), min(v1 + k, h)
+        self._smoothed[v0:v1, u0:u1] = smooth_frame(img[V0:V1, U0:U1])[v0 - V0:v1 - V0, u0 - U0:u1 - U0]
+        return u0, v0, u1, v1
 
     def _tip_on(self, img: np.ndarray, path: np.ndarray, hint: np.ndarray | None) -> TipDetection:
         """Steps 3 and the checks on one path (M, 2): the refined tip, accepted or not."""

@@ -285,3 +285,19 @@ def test_scope_path_prefers_a_path_that_passes_verification(monkeypatch):
     monkeypatch.setattr(detect, "verify_scope_path", lambda *a: "")  # length alone: the rim
     det._smoothed = None
     assert abs(next(det._scope_paths(detect.normalise_image(img), cand))[-1][0] - 376.0) < 3.0
+
+
+def test_smoothing_around_the_paths_equals_the_whole_frames():
+    """The blur made only around a candidate's paths has the whole frame's values there, and
+    the extension stays inside the region it returns."""
+    img = detect.normalise_image(_band_frame(0.45, 0.45, 7))
+    det = detect.TipDetector("classic")
+    det._smoothed = None
+    paths = [np.column_stack([np.full(50, 256.0), np.linspace(0.0, 150.0, 50)])]
+    u0, v0, u1, v1 = det._smooth_around(img, paths)
+    full = detect.smooth_frame(img)
+    assert (u0, v0) == (256 - 88, 0) and v1 == 150 + 89
+    assert np.array_equal(det._smoothed[v0:v1, u0:u1], full[v0:v1, u0:u1])
+    cfg = detect.load_detect_config()
+    end = detect.find_scope_end(img, paths[0], cfg, smoothed=det._smoothed, extend_box=(u0, v0, u1, v1))[-1]
+    assert 150.0 < end[1] <= v1 - 1 - detect.SAMPLE_REACH_PX

@@ -889,6 +889,11 @@ def verify_scope_path(sm: np.ndarray, path: np.ndarray, config: DetectConfig) ->
     balance = _median(np.minimum(d_l, d_r) / np.maximum(np.maximum(d_l, d_r), 1e-6))
     if balance < config.min_side_balance:
         return f"one-sided dark line along the path (side balance {balance:.2f}), not a tube"
+    # The end of a path that leaves the scope onto a rim: the whole-path median is the shaft's.
+    last = sec["t"] >= sec["t"][-1] - END_STRETCH_PX
+    bal_end = _median((np.minimum(d_l, d_r) / np.maximum(np.maximum(d_l, d_r), 1e-6))[last])
+    if bal_end < END_BALANCE_FRACTION * config.min_side_balance:
+        return f"one-sided dark line at the path's end (side balance {bal_end:.2f}), not a tube"
     w90 = float(np.percentile(sec["width"], 90)) / (2.0 * 0.866 * r_px)
     if w90 < config.min_path_width_ratio:
         return f"thinner than the scope along its path (width ratio {w90:.2f})"
@@ -897,6 +902,10 @@ def verify_scope_path(sm: np.ndarray, path: np.ndarray, config: DetectConfig) ->
 
 #: Fewest cross-sections along a path for :func:`verify_scope_path` to judge it.
 MIN_SECTIONS = 8
+
+#: :func:`verify_scope_path` also tests the last ``END_STRETCH_PX`` of a path (before the tip's
+#: end cap), with the side balance relaxed to this fraction (a scope may end beside a wall).
+END_STRETCH_PX, END_BALANCE_FRACTION = 40.0, 0.4
 
 
 def _straight_start(branch: np.ndarray, config: DetectConfig, scale: float = 1.0) -> bool:

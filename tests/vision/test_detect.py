@@ -301,3 +301,17 @@ def test_smoothing_around_the_paths_equals_the_whole_frames():
     cfg = detect.load_detect_config()
     end = detect.find_scope_end(img, paths[0], cfg, smoothed=det._smoothed, extend_box=(u0, v0, u1, v1))[-1]
     assert 150.0 < end[1] <= v1 - 1 - detect.SAMPLE_REACH_PX
+
+
+def test_path_verification_rejects_a_path_ending_on_a_rim():
+    """A path on the tube that ends along a rim (bright on one side) for its last 60 px fails
+    the end-stretch test though its whole-path balance is the tube's."""
+    cfg = detect.load_detect_config()
+    path = np.column_stack([np.full(100, 256.0), np.linspace(0.0, 296.0, 100)])
+    tube = _band_frame(0.45, 0.45, 7)
+    rim = tube.copy()
+    rim[236:300, 261:] = 0.9  # a bright structure on one side of the last 60 px ...
+    rim[236:300, :252] = 0.33  # ... and the other side nearly as dark as the line
+    for img, expect in [(tube, ""), (rim, "at the path's end")]:
+        reason = detect.verify_scope_path(detect.smooth_frame(img), path, cfg)
+        assert (reason == "") if expect == "" else (expect in reason), reason

@@ -1,6 +1,6 @@
 """Speed of tip detection on 512 x 512 frames, ONE CPU core, beside the paper's 1.16 s (LISA).
 
-    .venv/bin/python benchmarks/bench_detect.py [--n 100]
+    .venv/bin/python benchmarks/bench_detect.py [--n 100] [--stages]
 
 Targets (issue #6): classic <= 5 ms per frame, learned <= 30 ms. Also times the X-ray
 renderer (the closed loop renders at 15 fps of simulated time) and the DRR set-up.
@@ -22,6 +22,9 @@ PAPER_S = 1.16
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--n", type=int, default=100)
+    ap.add_argument("--stages", action="store_true",
+                    help="also the classic detector's time per stage (ms per frame, nested stages "
+                         "counted in their callers too)")
     a = ap.parse_args()
     import cv2
     import torch
@@ -68,6 +71,47 @@ def main() -> None:
               f"cpu median {1e3 * med_cpu:6.2f} ms  (target <= {target:.0f} ms: "
               f"{'PASS' if 1e3 * min(med, med_cpu) <= target else 'FAIL'})  "
               f"paper 1.16 s -> {PAPER_S / med:.0f}x faster (wall)")
+    if a.stages:
+        _print_stages(detect, imgs)
+
+
+def _print_stages(detect, imgs: list) -> None:
+    """Time per stage of the classic detector over ``imgs``, by wrapping the module's stage
+    functions (and the segmenter's ``segment``) for one more pass."""
+    import collections
+
+    det = detect.TipDetector("classic")
+    for im in imgs[:3]:
+        det.detect(im)
+    total = collections.Counter()
+    calls = collections.Counter()
+
+    def timed(name, fn):
+        def wrapper(*args, **kwargs):
+            t = time.perf_counter()
+            try:
+                return fn(*args, **kwargs)
+            finally:
+                total[name] += time.perf_counter() - t
+                calls[name] += 1
+        return wrapper
+
+    names = ["normalise_image", "_candidates", "find_scope_end", "refine_tip", "verify_scope_path",
+             "smooth_frame"]
+    saved = {n: getattr(detect, n) for n in names}
+    seg = det.segmenter.segment
+    try:
+        for n in names:
+            setattr(detect, n, timed(n, saved[n]))
+        det.segmenter.segment = timed("segment", seg)
+        ts = [det.detect(im).time_s for im in imgs]
+    finally:
+        for n, fn in saved.items():
+            setattr(detect, n, fn)
+        del det.segmenter.segment
+    print(f"classic per stage (with the timers: median {1e3 * np.median(ts):.2f} ms per frame):")
+    for name, t in sorted(total.items(), key=lambda x: -x[1]):
+        print(f"  {name:18s} {1e3 * t / len(imgs):5.2f} ms per frame  ({calls[name] / len(imgs):.1f} calls)")
 
 
 if __name__ == "__main__":

@@ -886,12 +886,12 @@ def verify_scope_path(sm: np.ndarray, path: np.ndarray, config: DetectConfig) ->
     if len(sec["t"]) < MIN_SECTIONS:
         return ""  # too short a path to judge (a small region of interest): the tip checks decide
     d_l, d_r = sec["left"] - sec["dip"], sec["right"] - sec["dip"]
-    balance = _median(np.minimum(d_l, d_r) / np.maximum(np.maximum(d_l, d_r), 1e-6))
+    ratio = np.minimum(d_l, d_r) / np.maximum(np.maximum(d_l, d_r), 1e-6)  # per section
+    balance = _median(ratio)
     if balance < config.min_side_balance:
         return f"one-sided dark line along the path (side balance {balance:.2f}), not a tube"
     # The end of a path that leaves the scope onto a rim: the whole-path median is the shaft's.
-    last = sec["t"] >= sec["t"][-1] - END_STRETCH_PX
-    bal_end = _median((np.minimum(d_l, d_r) / np.maximum(np.maximum(d_l, d_r), 1e-6))[last])
+    bal_end = _median(ratio[sec["t"] >= sec["t"][-1] - END_STRETCH_PX])
     if bal_end < END_BALANCE_FRACTION * config.min_side_balance:
         return f"one-sided dark line at the path's end (side balance {bal_end:.2f}), not a tube"
     w90 = float(np.percentile(sec["width"], 90)) / (2.0 * 0.866 * r_px)
@@ -1246,7 +1246,8 @@ class TipDetector:
         First the path that stays on the scope longest, preferring paths that pass
         :func:`verify_scope_path` (a contour merged with the scope can be the longest path: it
         continues a faint shaft in air as a dark line does); then, for a caller whose tip
-        checks rejected that one, up to :data:`RETRY_PATHS` of the others, longest first.
+        checks rejected that one, up to :data:`RETRY_PATHS` of the others that did not fail the
+        path test, longest first.
         """
         paths = [cand.branch, *cand.alternates]
         box = self._smooth_around(img, paths)
@@ -1260,8 +1261,8 @@ class TipDetector:
                                          extend_box=box)
             return cuts[i]
 
-        rejected: list[int] = []
-        first = None
+        rejected: list[int] = []  # failed verify_scope_path
+        chosen = None  # (path, index): the first verified path, else the longest
         while True:
             best, best_i, best_len = None, -1, -1.0
             # Longest first. The end cut only shortens a path; one shorter than the best by more
@@ -1277,17 +1278,18 @@ class TipDetector:
                     best, best_i, best_len = cuts[i], i, length
             if best is None:
                 break
-            first = (best, best_i) if first is None else first
+            chosen = chosen or (best, best_i)
             reason = verify_scope_path(self._smoothed, best, self.config)
             self._verified = (best, reason)
             if not reason:
-                first = (best, best_i)
+                chosen = (best, best_i)
                 break
             rejected.append(best_i)
-        if first is None:
+        if chosen is None:
             return
-        yield first[0]
-        for i in [i for i in order if i != first[1]][:RETRY_PATHS]:
+        yield chosen[0]
+        # Paths that failed the path test would fail it again after the tip checks.
+        for i in [i for i in order if i != chosen[1] and i not in rejected][:RETRY_PATHS]:
             yield cut(i)
 
     def _smooth_around(self, img: np.ndarray, paths: list[np.ndarray]) -> tuple[int, int, int, int]:

@@ -48,6 +48,8 @@ class DetectConfig(StrictModel):
     alternate_paths: int = 5
     entry_candidates: int = 3
     straight_tol_px: float = 3.5
+    bending_length_mm: float = 28.0
+    shaft_tol_px: float = 6.0
     width_tolerance: tuple[float, float] = (0.85, 1.8)
     min_contrast_snr: float = 4.0
     min_end_ratio: float = 0.35
@@ -569,14 +571,17 @@ def _candidates(mask: np.ndarray, scale: float, full_shape: tuple[int, int],
                 unlinked.append(bb)  # still a candidate if the joined piece is not the scope
                 break
     for ib, br in enumerate(border_branches + unlinked):
+        untested = whole and not any(br is t for t in tested)
+        is_unlinked = any(br is u for u in unlinked)
+        br = _shaft_prefix(br, config)
         length = float(_segment_lengths(br).sum())
-        if length < config.min_length_px or (whole and not any(br is t for t in tested)
-                                              and not _straight_start(br, config, scale)):
+        if length < config.min_length_px or (untested and not _straight_start(br, config, scale)):
             continue
-        score = length * (0.8 if any(br is u for u in unlinked) else 1.0)
+        score = length * (0.8 if is_unlinked else 1.0)
         if prior_uv is not None and np.all(np.isfinite(prior_uv)):
             score /= 1.0 + float(np.linalg.norm(br[-1] - prior_uv)) / 20.0
         alt = alternates.get(ib, []) if ib < len(border_branches) else []
+        alt = [_shaft_prefix(a, config) for a in alt]
         out.append(_Candidate(0, True, length, score, br, alt))
     out.sort(key=lambda c: -c.score)
     return out[:max_n]
@@ -881,6 +886,10 @@ def verify_scope_path(sm: np.ndarray, path: np.ndarray, config: DetectConfig) ->
     median of min(side contrast) / max(side contrast) is low) and a thin wire (the widest tenth
     of its cross-sections is still narrower than the tube).
     """
+    dev = _shaft_deviation(path, config)
+    if dev > config.shaft_tol_px:
+        return (f"the path bends {dev:.1f} px off a straight shaft more than "
+                f"{config.bending_length_mm:g} mm before its end, not the scope")
     r_px = config.scope_radius_mm / config.pixel_mm
     sec = path_sections(sm, path, r_px, step=5.0, skip_tip_px=2.0 * r_px)
     if len(sec["t"]) < MIN_SECTIONS:
@@ -908,6 +917,15 @@ MIN_SECTIONS = 8
 END_STRETCH_PX, END_BALANCE_FRACTION = 40.0, 0.4
 
 
+def _chord_deviation(pts: np.ndarray) -> float:
+    """Largest distance (px) of the points (M, 2) from the chord through the first and last."""
+    a, d = pts[0], pts[-1] - pts[0]
+    L = float(np.linalg.norm(d))
+    if L < 1e-6:
+        return np.inf
+    return float(np.max(np.abs((pts[:, 0] - a[0]) * d[1] - (pts[:, 1] - a[1]) * d[0]))) / L
+
+
 def _straight_start(branch: np.ndarray, config: DetectConfig, scale: float = 1.0) -> bool:
     """The shape prior's rigid shaft: the first ``straight_shaft_px`` of the branch from the
     border deviate at most ``straight_tol_px`` from their chord (a skull contour does not);
@@ -918,14 +936,53 @@ def _straight_start(branch: np.ndarray, config: DetectConfig, scale: float = 1.0
     i0 = min(int(np.searchsorted(cum, 2.0 * scale)), max(n - 2, 0))
     if n - i0 < 2:
         return True
-    a, b = branch[i0], branch[n]
-    d = b - a
-    L = float(np.linalg.norm(d))
-    if L < 1e-6:
-        return False
-    seg = branch[i0:n + 1]
-    dev = np.abs((seg[:, 0] - a[0]) * d[1] - (seg[:, 1] - a[1]) * d[0]) / L
-    return float(dev.max()) <= max(config.straight_tol_px, 1.6 * scale)
+    return _chord_deviation(branch[i0:n + 1]) <= max(config.straight_tol_px, 1.6 * scale)
+
+
+#: The bending part's length in the image, over ``bending_length_mm / pixel_mm``: magnification
+#: (the scope up to ~50 mm nearer the source than gamma_p: 1.09) times the jagged skeleton's
+#: arc-length excess (up to ~8 %), rounded up.
+BEND_MARGIN = 1.35
+
+#: Shortest stretch of shaft (px) :func:`_shaft_deviation` judges.
+MIN_SHAFT_PX = 20.0
+
+
+def _shaft_prefix(path: np.ndarray, config: DetectConfig) -> np.ndarray:
+    """The longest start of ``path`` (M, 2) whose :func:`_shaft_deviation` is within
+    ``shaft_tol_px`` (the whole path when it is): a path that runs from the scope onto a
+    contour is cut back to where the scope may end.
+
+    The deviation of a prefix only grows with its length (up to the chord's wobble), so the
+    cut is found by bisection.
+    """
+    if _shaft_deviation(path, config) <= config.shaft_tol_px:
+        return path
+    lo, hi = 2, len(path)  # prefix lengths: lo passes, hi fails
+    while hi - lo > 1:
+        mid = (lo + hi) // 2
+        if _shaft_deviation(path[:mid], config) <= config.shaft_tol_px:
+            lo = mid
+        else:
+            hi = mid
+    return path[:lo]
+
+
+def _shaft_deviation(path: np.ndarray, config: DetectConfig) -> float:
+    """How far (px) the path (M, 2), entry -> end, strays from a straight line before its
+    bending part: 0 if that stretch is too short to judge.
+
+    Only the distal ``bending_length_mm`` of the scope (flexible section and wrist) bends; the
+    rest is the rigid shaft, whose projection is a straight line. A path that runs from the
+    shaft onto a contour and along it (a sinus rim, a skull edge) bends far from its end.
+    """
+    cum = np.concatenate([[0.0], np.cumsum(_segment_lengths(path))])
+    i0 = int(np.searchsorted(cum, 4.0))  # the skeleton's hook at the border (_straight_start)
+    i1 = int(np.searchsorted(cum, cum[-1] - BEND_MARGIN * config.bending_length_mm
+                             / config.pixel_mm, side="right"))
+    if i1 <= i0 + 1 or cum[i1 - 1] - cum[i0] < MIN_SHAFT_PX:
+        return 0.0
+    return _chord_deviation(path[i0:i1])
 
 
 def _bilinear(img: np.ndarray, u: np.ndarray, v: np.ndarray) -> np.ndarray:

@@ -315,3 +315,47 @@ def test_path_verification_rejects_a_path_ending_on_a_rim():
     for img, expect in [(tube, ""), (rim, "at the path's end")]:
         reason = detect.verify_scope_path(detect.smooth_frame(img), path, cfg)
         assert (reason == "") if expect == "" else (expect in reason), reason
+
+
+def _bent_path(straight_px: float, bend_px: float, after_px: float, *, turn_rad: float = 1.4
+               ) -> np.ndarray:
+    """(M, 2) path every ~1 px: ``straight_px`` down column 256, an arc of ``bend_px`` turning
+    ``turn_rad``, then ``after_px`` straight on."""
+    pts = [np.column_stack([np.full(int(straight_px), 256.0), np.arange(int(straight_px), dtype=float)])]
+    p, ang = pts[0][-1], np.pi / 2
+    out = []
+    for s in range(int(bend_px) + int(after_px)):
+        ang += turn_rad / bend_px if s < bend_px else 0.0
+        p = p + [np.cos(ang), np.sin(ang)]
+        out.append(p)
+    return np.vstack([pts[0], np.array(out)])
+
+
+def test_shaft_prior_lets_only_the_bending_part_bend():
+    """A scope bends only in its distal bending_length_mm (67 px here): a path bending within
+    that of its end passes, one that bends 100 px before its end (a rim followed from the scope)
+    fails the path test and is cut back to where the scope may end."""
+    cfg = detect.load_detect_config()
+    bend_px = cfg.bending_length_mm / cfg.pixel_mm
+    scope = _bent_path(200, 50, 10)
+    assert detect._shaft_deviation(scope, cfg) < 1.0
+    assert detect._shaft_prefix(scope, cfg) is scope
+    onto_rim = _bent_path(200, 50, 100)
+    assert detect._shaft_deviation(onto_rim, cfg) > cfg.shaft_tol_px
+    sm = detect.smooth_frame(np.full((512, 512), 0.5, np.float32))
+    assert "straight shaft" in detect.verify_scope_path(sm, onto_rim, cfg)
+    cut = detect._shaft_prefix(onto_rim, cfg)
+    length = detect._segment_lengths(cut).sum()
+    assert detect._shaft_deviation(cut, cfg) <= cfg.shaft_tol_px
+    # The cut keeps the arc (the scope may end anywhere on it) and at most the bending length
+    # (with its margin) past where the arc leaves the tolerance (~21 px into it).
+    assert 250.0 <= length <= 200.0 + 25.0 + detect.BEND_MARGIN * bend_px
+
+
+def test_bending_length_is_the_endoscopes():
+    """detect.toml's bending part is endoscope.toml's flexible section plus wrist."""
+    from ctendo_cli.kinematics.endoscope_config import load_endoscope_config
+
+    e, cfg = load_endoscope_config(), detect.load_detect_config()
+    assert cfg.bending_length_mm == pytest.approx(e.flexible_length_mm + e.wrist_d_c_mm + e.wrist_d_f_mm)
+    assert cfg.scope_radius_mm == pytest.approx(e.scope_radius_mm)

@@ -478,6 +478,13 @@ def _saturation_distance(small: np.ndarray, box: tuple[int, int, int, int] | Non
 SATURATED = 0.985
 
 
+def _whole_frame(shape: tuple[int, ...]) -> bool:
+    """Whether a frame of ``shape`` is a whole C-arm frame rather than a small region of
+    interest around the tip (which may show only the bent end: no rigid shaft from the border,
+    and less than ``min_length_px`` of the scope)."""
+    return min(shape) >= 256
+
+
 def _candidates(mask: np.ndarray, scale: float, full_shape: tuple[int, int],
                 config: DetectConfig, prior_uv: np.ndarray | None, max_n: int = 3,
                 image: np.ndarray | None = None, blurred: np.ndarray | None = None
@@ -511,9 +518,7 @@ def _candidates(mask: np.ndarray, scale: float, full_shape: tuple[int, int],
         if bdist[crop].min() > 2 and small is not None:
             bdist = _saturation_distance(small, (int(x0), int(y0), int(bw), int(bh)))
         pieces.append((int(lab), (x0, y0), crop, bool(bdist[crop].min() <= 2), bdist))
-    # The rigid-shaft prior needs a whole frame (a small region of interest may show only the
-    # bent end).
-    whole = min(full_shape) >= 256
+    whole = _whole_frame(full_shape)
     out: list[_Candidate] = []
     border_branches = []
     unlinked = []
@@ -1097,23 +1102,31 @@ def _end_edge(ta: np.ndarray, centre: np.ndarray, side: np.ndarray, shaft: np.nd
               r_px: float) -> tuple[float, float, float]:
     """The end edge along the axis: (t_edge px, shaft darkness, fraction of it lost at the end).
 
-    The profile is the fraction of the way from the shaft's level (the darkest centre on the
-    ``shaft`` samples, (T,) bool) to the local background beside the axis:
-    ``f = (centre - c_in) / (side - c_in)``, 0 on the shaft, 1 on plain background. A wall or
-    rim crossing past the tip darkens centre and sides alike, and a dark background that
-    clips the scope to black does not lower the level, so the half-way crossing stays on the
-    end cap. Where a fainter line continues the scope, ``f`` past the end stays below 1 and the
-    level is half way to it. t_edge is NaN when the profile never rises to the level.
+    The profile ``f`` is 0 on the shaft and 1 on plain background, the smaller of two
+    fractions (``shaft``: (T,) bool, the samples on the shaft):
+
+    - of the way from the shaft's level (its darkest centre, ``c_in``) to the local background
+      beside the axis, ``(centre - c_in) / (side - c_in)``: a dark background that clips the
+      scope to black does not raise it, and a wall or rim crossing past the tip darkens centre
+      and sides alike;
+    - of the shaft's darkness against its sides (``d_in``, their median over the shaft) that is
+      lost, ``1 - (side - centre) / d_in``: a shaft running from a dark background onto a
+      bright one turns lighter but not less dark than its sides, and does not raise it.
+
+    The edge is where ``f`` first crosses :data:`EDGE_LEVEL` of its level past the end
+    (``f_out``, the third value; below 1 where a fainter line continues the scope). A low level
+    holds the edge near the end cap where a partial cover at the tip, as dark as a clipped
+    scope, makes the rise to the background gradual. t_edge is NaN when ``f`` never rises to it.
     """
     i_in = int(np.flatnonzero(shaft)[np.argmin(centre[shaft])])
     c_in = float(centre[i_in])
-    dark = np.maximum(side - c_in, 1e-6)
-    f = (centre - c_in) / dark
     d_in = _median(side[shaft] - centre[shaft])
+    f = np.minimum((centre - c_in) / np.maximum(side - c_in, 1e-6),
+                   1.0 - (side - centre) / max(d_in, 1e-6))
     f_out = 1.0
     t_edge = np.nan
     for _ in range(2):  # the level, then once more with the level measured past that edge
-        level = 0.5 * f_out
+        level = EDGE_LEVEL * f_out
         up = np.flatnonzero((f[i_in:-1] < level) & (f[i_in + 1:] >= level))
         if not len(up):
             t_edge = np.nan
@@ -1134,8 +1147,8 @@ def refine_tip(image: np.ndarray, branch: np.ndarray, config: DetectConfig
     ``image``: normalised full-resolution frame, scope dark; ``branch`` (M, 2) the main branch,
     entry -> coarse tip, full-resolution px. The axis is a quadratic through the centres of
     cross-sections behind the tip (or through the branch itself where walls beside the tube
-    spoil the cross-sections); the end is the half-way crossing from the shaft's level to the
-    background beside the axis (:func:`_end_edge`), moved back by
+    spoil the cross-sections); the end is the crossing at :data:`EDGE_LEVEL` of the way from the
+    shaft to the background beside the axis (:func:`_end_edge`), moved back by
     :data:`END_OFFSET` times the tube's width.
     """
     import cv2
@@ -1220,12 +1233,16 @@ def _acceptance(snr: float, width_ratio: float, end_ratio: float, config: Detect
     return conf, ""
 
 
-#: Tip = end edge (half contrast) minus this fraction of the measured FWHM width. 0.5 for an
-#: unblurred hemispherical cap (both are 0.866 r from the axis); blur widens the cross-section
-#: more than it moves the end edge, and 0.45 removes the bias measured on simulated frames
-#: (the development set, not the held-out one; benchmarks/eval_detect.py reports the residual
-#: along-axis bias).
-END_OFFSET = 0.45
+#: Tip = end edge (:data:`EDGE_LEVEL` of the way to the background) minus this fraction of the
+#: measured FWHM width. About 0.5 for the half-way edge of an unblurred hemispherical cap (both
+#: are 0.866 r from the axis), less for a lower level (the edge lies nearer the tip); blur widens
+#: the cross-section more than it moves the edge. 0.366 removes the bias measured on simulated
+#: frames (the development set, not the held-out one; benchmarks/eval_detect.py reports the
+#: residual along-axis bias).
+END_OFFSET = 0.366
+
+#: :func:`_end_edge`'s level: the fraction of the way to the background past the end.
+EDGE_LEVEL = 0.3
 
 #: Paths this much shorter (px) than the best cut path are not cut (:meth:`TipDetector._scope_paths`).
 PRUNE_EXTEND_PX = 16.0
@@ -1387,6 +1404,11 @@ class TipDetector:
                         axis = path[j] - path[max(j - 8, 0)]
                         axis = axis / max(np.linalg.norm(axis), 1e-9)
         found = reason == "" and conf >= self.config.min_confidence
+        if found and _whole_frame(img.shape) and (
+                _segment_lengths(path).sum() < self.config.min_length_px):
+            # The end cut left less of the line than a scope shows (a blob's short skeleton).
+            found, reason = False, f"shorter than min_length_px ({self.config.min_length_px:g} px) to its end"
+            conf = min(conf, 0.5 * self.config.min_confidence)
         if found:
             v_path, v_reason = self._verified
             reason = v_reason if v_path is path else verify_scope_path(self._smoothed, path, self.config)

@@ -107,7 +107,7 @@ def test_plugin_segmenter_protocol(sim, tmp_path, monkeypatch):
 
 
 def test_end_edge_ignores_a_wall_past_the_tip_and_a_black_clipped_shaft():
-    """The half-way crossing stays on the end cap when a dark band crosses the axis beyond it."""
+    """The edge stays on the end cap when a dark band crosses the axis beyond it."""
     ta = np.arange(-13.0, 22.0, 0.25)
     side = np.full_like(ta, 0.5)
     centre = np.clip((ta - 0.0) / 4.0, 0.0, 1.0) * 0.5  # clipped black shaft, cap from 0 to 4 px
@@ -116,17 +116,29 @@ def test_end_edge_ignores_a_wall_past_the_tip_and_a_black_clipped_shaft():
     centre[wall] -= 0.3
     shaft = (ta >= -13.0) & (ta <= -3.0)
     t_edge, d_in, f_out = detect._end_edge(ta, centre, side, shaft, 3.57)
-    assert abs(t_edge - 2.0) < 0.2 and d_in == pytest.approx(0.5) and f_out > 0.9
+    assert abs(t_edge - 4.0 * detect.EDGE_LEVEL) < 0.2 and d_in == pytest.approx(0.5) and f_out > 0.9
+
+
+def test_end_edge_ignores_a_shaft_turning_lighter_over_a_brighter_background():
+    """A shaft running onto a brighter background turns lighter, as dark against its sides as
+    before: the edge is the end cap's (0 to 4 px), not on the shaft."""
+    ta = np.arange(-13.0, 22.0, 0.25)
+    side = 0.4 + 0.4 * np.clip((ta + 10.0) / 8.0, 0.0, 1.0)  # 0.4 -> 0.8 from -10 to -2 px
+    centre = np.where(ta < 0.0, side - 0.3, side - 0.3 * (1.0 - np.clip(ta / 4.0, 0.0, 1.0)))
+    shaft = (ta >= -13.0) & (ta <= -3.0)
+    t_edge, _, f_out = detect._end_edge(ta, centre, side, shaft, 3.57)
+    assert abs(t_edge - 4.0 * detect.EDGE_LEVEL) < 0.3 and f_out > 0.9
 
 
 def test_end_edge_level_halfway_to_a_fainter_continuation():
-    """A fainter line continuing the scope: the level is half way to it, not to the background."""
+    """A fainter line continuing the scope: the level is a fraction of the way to it, not to the
+    background."""
     ta = np.arange(-13.0, 22.0, 0.25)
     side = np.full_like(ta, 0.6)
     centre = 0.1 + np.clip(ta / 4.0, 0.0, 1.0) * 0.3  # shaft 0.1, a fainter line at 0.4 past the end
     t_edge, _, f_out = detect._end_edge(ta, centre, side, (ta <= -3.0), 3.57)
-    # Half way of the 0 -> 0.6 rise is t = 2 px (a level of 0.5 would give 3.3 px).
-    assert f_out == pytest.approx(0.6, abs=0.02) and abs(t_edge - 2.0) < 0.2
+    # EDGE_LEVEL of the 0 -> 0.6 rise (1.2 px), not of the way to the background (2 px).
+    assert f_out == pytest.approx(0.6, abs=0.02) and abs(t_edge - 4.0 * detect.EDGE_LEVEL) < 0.2
 
 
 def test_entry_from_saturated_air():

@@ -1099,19 +1099,21 @@ def _axis_profiles(sm: np.ndarray, tip: np.ndarray, axis: np.ndarray, coef: np.n
 
 
 def _end_edge(ta: np.ndarray, centre: np.ndarray, side: np.ndarray, shaft: np.ndarray,
-              r_px: float) -> tuple[float, float, float]:
+              r_px: float, clipped: bool = False) -> tuple[float, float, float]:
     """The end edge along the axis: (t_edge px, shaft darkness, fraction of it lost at the end).
 
-    The profile ``f`` is 0 on the shaft and 1 on plain background, the smaller of two
-    fractions (``shaft``: (T,) bool, the samples on the shaft):
+    The profile ``f`` is 0 on the shaft and 1 on plain background (``shaft``: (T,) bool, the
+    samples on the shaft):
 
-    - of the way from the shaft's level (its darkest centre, ``c_in``) to the local background
-      beside the axis, ``(centre - c_in) / (side - c_in)``: a dark background that clips the
-      scope to black does not raise it, and a wall or rim crossing past the tip darkens centre
-      and sides alike;
-    - of the shaft's darkness against its sides (``d_in``, their median over the shaft) that is
-      lost, ``1 - (side - centre) / d_in``: a shaft running from a dark background onto a
-      bright one turns lighter but not less dark than its sides, and does not raise it.
+    - the fraction of the way from the shaft's level (its darkest centre, ``c_in``) to the local
+      background beside the axis, ``(centre - c_in) / (side - c_in)``: a dark background that
+      clips the scope to black does not raise it, and a wall or rim crossing past the tip
+      darkens centre and sides alike;
+    - unless the shaft's end is ``clipped`` (black: its darkness against its sides is then only
+      a lower bound), at most the fraction of the shaft's darkness (``d_in``, the median of
+      side - centre over the shaft) that is lost, ``1 - (side - centre) / d_in``: a shaft that
+      runs from a dark background onto a bright one turns lighter but stays as dark against its
+      sides, and does not raise it.
 
     The edge is where ``f`` first crosses :data:`EDGE_LEVEL` of its level past the end
     (``f_out``, the third value; below 1 where a fainter line continues the scope). A low level
@@ -1121,8 +1123,9 @@ def _end_edge(ta: np.ndarray, centre: np.ndarray, side: np.ndarray, shaft: np.nd
     i_in = int(np.flatnonzero(shaft)[np.argmin(centre[shaft])])
     c_in = float(centre[i_in])
     d_in = _median(side[shaft] - centre[shaft])
-    f = np.minimum((centre - c_in) / np.maximum(side - c_in, 1e-6),
-                   1.0 - (side - centre) / max(d_in, 1e-6))
+    f = (centre - c_in) / np.maximum(side - c_in, 1e-6)
+    if not clipped:
+        f = np.minimum(f, 1.0 - (side - centre) / max(d_in, 1e-6))
     f_out = 1.0
     t_edge = np.nan
     for _ in range(2):  # the level, then once more with the level measured past that edge
@@ -1138,6 +1141,15 @@ def _end_edge(ta: np.ndarray, centre: np.ndarray, side: np.ndarray, shaft: np.nd
             break
         f_out = min(max(_median(f[past]), 0.2), 1.0)
     return t_edge, d_in, f_out
+
+
+def _clipped_before(patch: np.ndarray, tip: np.ndarray, axis: np.ndarray, nrm: np.ndarray) -> bool:
+    """Whether the scope is clipped to black just behind ``tip`` (patch px): at least half of
+    the unblurred samples 2-6 px behind it, on the axis and 1 px either side, are 0."""
+    t = np.array([-6.0, -5.0, -4.0, -3.0, -2.0])[:, None]
+    lat = np.array([-1.0, 0.0, 1.0])[None, :]
+    vals = _bilinear(patch, tip[0] + t * axis[0] + lat * nrm[0], tip[1] + t * axis[1] + lat * nrm[1])
+    return bool(np.mean(vals <= 1e-6) >= 0.5)
 
 
 def refine_tip(image: np.ndarray, branch: np.ndarray, config: DetectConfig
@@ -1196,7 +1208,8 @@ def refine_tip(image: np.ndarray, branch: np.ndarray, config: DetectConfig
         coef = np.polyfit(ct[:, 0], ct[:, 1], 2 if len(ct) >= 4 else 1)
         centre, side = _axis_profiles(sm, tip, axis, coef, ta, 2.2 * r_px)
         shaft = (ta >= ts[0]) & (ta <= ts[-1])
-        t_edge, d_in, f_out = _end_edge(ta, centre, side, shaft, r_px)
+        t_edge, d_in, f_out = _end_edge(ta, centre, side, shaft, r_px,
+                                        _clipped_before(patch, tip, axis, nrm))
         if not np.isfinite(t_edge) or d_in <= 0:
             return tip + org, 0.0, width, axis, "no end edge along the axis"
         # The tube's width is known; a measured width far from it means a neighbour touched the
@@ -1236,10 +1249,10 @@ def _acceptance(snr: float, width_ratio: float, end_ratio: float, config: Detect
 #: Tip = end edge (:data:`EDGE_LEVEL` of the way to the background) minus this fraction of the
 #: measured FWHM width. About 0.5 for the half-way edge of an unblurred hemispherical cap (both
 #: are 0.866 r from the axis), less for a lower level (the edge lies nearer the tip); blur widens
-#: the cross-section more than it moves the edge. 0.366 removes the bias measured on simulated
+#: the cross-section more than it moves the edge. 0.35 removes the bias measured on simulated
 #: frames (the development set, not the held-out one; benchmarks/eval_detect.py reports the
 #: residual along-axis bias).
-END_OFFSET = 0.366
+END_OFFSET = 0.35
 
 #: :func:`_end_edge`'s level: the fraction of the way to the background past the end.
 EDGE_LEVEL = 0.3

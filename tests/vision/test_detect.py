@@ -371,3 +371,22 @@ def test_bending_length_is_the_endoscopes():
     e, cfg = load_endoscope_config(), detect.load_detect_config()
     assert cfg.bending_length_mm == pytest.approx(e.flexible_length_mm + e.wrist_d_c_mm + e.wrist_d_f_mm)
     assert cfg.scope_radius_mm == pytest.approx(e.scope_radius_mm)
+
+
+def test_end_edge_of_a_black_clipped_shaft_over_a_brightening_background():
+    """A shaft clipped to black is darker against a brightening background only because the
+    background brightens: for a clipped end the edge is the end cap's (darkness lost would put
+    it 2 px further out); _clipped_before tells the clipped end from a dark unclipped one."""
+    ta = np.arange(-13.0, 22.0, 0.25)
+    side = 0.4 + 0.2 * np.clip((ta + 6.0) / 10.0, 0.0, 1.0)  # 0.4 -> 0.6 from -6 to 4 px
+    centre = side * np.clip(ta / 4.0, 0.0, 1.0)  # black to the cap (0 to 4 px), then background
+    shaft = (ta >= -13.0) & (ta <= -3.0)
+    t_clip = detect._end_edge(ta, centre, side, shaft, 3.57, clipped=True)[0]
+    t_dark = detect._end_edge(ta, centre, side, shaft, 3.57, clipped=False)[0]
+    assert abs(t_clip - 4.0 * detect.EDGE_LEVEL) < 0.2 and t_dark > t_clip + 0.5
+    patch = np.full((40, 40), 0.6, np.float32)
+    patch[18:23, :20] = 0.0  # a black tube ending at u = 20
+    tip, axis, nrm = np.array([20.0, 20.0]), np.array([1.0, 0.0]), np.array([0.0, 1.0])
+    assert detect._clipped_before(patch, tip, axis, nrm)
+    patch[18:23, :20] = 0.05 + 0.01 * np.random.default_rng(0).standard_normal((5, 20))
+    assert not detect._clipped_before(patch, tip, axis, nrm)

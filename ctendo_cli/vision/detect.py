@@ -376,18 +376,41 @@ def _skeleton_branch(comp: np.ndarray, entry_cost: np.ndarray | None, n_paths: i
     else:
         ends0 = np.flatnonzero(deg <= 1)
         entries = [int(ends0[0]) if len(ends0) else 0]
+    routes = (_darkest_routes(entries, vs, us, dark) if dark is not None and _has_loop(vs, us, deg)
+              else [None] * len(entries))
     paths = []
-    for entry in entries:
-        paths += _paths_from(entry, vs, us, deg, graph, n_paths, dark)
+    for entry, route in zip(entries, routes):
+        paths += _paths_from(entry, vs, us, deg, graph, n_paths, dark, route)
     if not paths:
         return None
     return paths if n_paths > 1 else paths[0]
 
 
+def _has_loop(vs: np.ndarray, us: np.ndarray, deg: np.ndarray) -> bool:
+    """Whether a (connected) skeleton of pixels ``vs``, ``us`` (K,) with 8-neighbour degrees
+    ``deg`` (K,) closes a loop larger than the 3-pixel ones of its own junctions.
+
+    The graph's cycle rank is E - V + 1; three mutually adjacent pixels (a 2 x 2 block holding
+    three of them) add one small cycle, a full 2 x 2 block three. An error only costs time or
+    falls back to the fewest-pixel route (:func:`_paths_from`).
+    """
+    rank = int(deg.sum()) // 2 - len(vs) + 1
+    if rank <= 0:
+        return False
+    sk = np.zeros((int(vs.max()) + 2, int(us.max()) + 2), np.uint8)
+    sk[vs, us] = 1
+    block = sk[:-1, :-1] + sk[1:, :-1] + sk[:-1, 1:] + sk[1:, 1:]
+    return rank > int((block == 3).sum()) + 3 * int((block == 4).sum())
+
+
 def _paths_from(entry: int, vs: np.ndarray, us: np.ndarray, deg: np.ndarray, graph, n_paths: int,
-                dark: np.ndarray | None) -> list[np.ndarray]:
+                dark: np.ndarray | None, routes: np.ndarray | None = None) -> list[np.ndarray]:
     """Skeleton paths (M, 2) (u, v) from skeleton pixel ``entry``: to the paper's end (the
-    farthest, fewest neighbours), then to up to ``n_paths - 1`` other ends, darkest first."""
+    farthest, fewest neighbours), then to up to ``n_paths - 1`` other ends, darkest first.
+
+    Ends are ranked by geodesic (pixel-count) distance; the route to each is the fewest-pixel
+    one, or the parents ``routes`` (K,) give it (:func:`_darkest_routes`, on a skeleton with
+    loops)."""
     dist, parent = _bfs(graph, entry)
     ends = np.flatnonzero((deg <= 1) & (dist >= 0) & (np.arange(len(vs)) != entry))
     pool = ends if len(ends) else np.flatnonzero(dist >= 0)
@@ -404,6 +427,8 @@ def _paths_from(entry: int, vs: np.ndarray, us: np.ndarray, deg: np.ndarray, gra
         order = np.argsort(-dist[rest]) if len(rest) else np.array([], dtype=int)
     others = [int(e) for e in rest[order]][: max(n_paths - 1, 0)]
     paths = []
+    if routes is not None:
+        parent = routes
     par = parent.tolist()
     uv = np.column_stack([us, vs]).astype(np.float64)
     for end in [tip] + others:
@@ -414,6 +439,43 @@ def _paths_from(entry: int, vs: np.ndarray, us: np.ndarray, deg: np.ndarray, gra
         if len(path) >= 3:
             paths.append(uv[path[::-1]])
     return paths
+
+
+def _darkest_routes(entries: list[int], vs: np.ndarray, us: np.ndarray, dark: np.ndarray
+                    ) -> np.ndarray:
+    """Parents (E, K) of the least-cost routes from each of the skeleton pixels ``entries``
+    (pixels ``vs``, ``us`` (K,), 8-neighbours joined): each step costs its length times the
+    mean grey level (``dark``, the crop's) of its two pixels plus :data:`ROUTE_GREY_FLOOR`.
+    Where a rim or wall merged with the scope closes a loop, the fewest-pixel route can cut
+    across on it; the scope is the darkest route."""
+    from scipy.sparse import csr_matrix
+    from scipy.sparse.csgraph import dijkstra
+
+    n = len(vs)
+    wp = int(us.max()) + 3
+    idx = np.full((int(vs.max()) + 3) * wp, -1, dtype=np.int64)
+    flat = (vs + 1) * wp + us + 1
+    idx[flat] = np.arange(n)
+    nb = idx.take(flat[:, None] + np.array([dv * wp + du for dv, du in _NEIGH]))  # (K, 8)
+    step = np.hypot(*np.array(_NEIGH, dtype=float).T)
+    ok = nb >= 0
+    rows = np.broadcast_to(np.arange(n)[:, None], nb.shape)[ok]
+    cols = nb[ok]  # row by row, as CSR wants
+    g = dark[vs, us].astype(np.float64) + ROUTE_GREY_FLOOR
+    w = np.broadcast_to(step[None, :], nb.shape)[ok] * 0.5 * (g[rows] + g[cols])
+    indptr = np.concatenate([[0], np.cumsum(ok.sum(axis=1))])
+    # Row-major already, and both directions of every step are in it: directed is the same
+    # search without scipy's symmetrising copy.
+    _, pred = dijkstra(csr_matrix((w, cols, indptr), shape=(n, n)), directed=True,
+                       indices=entries, return_predecessors=True)
+    pred = pred.astype(np.int64).reshape(len(entries), n)
+    pred[pred < 0] = -1
+    return pred
+
+
+#: Grey level added to every pixel's in :func:`_darkest_routes` (a black-clipped scope would
+#: otherwise cost nothing, and any detour on it be free).
+ROUTE_GREY_FLOOR = 0.05
 
 
 def _border_distance(shape: tuple[int, int], box: tuple[int, int, int, int] | None = None
@@ -576,17 +638,14 @@ def _candidates(mask: np.ndarray, scale: float, full_shape: tuple[int, int],
                 unlinked.append(bb)  # still a candidate if the joined piece is not the scope
                 break
     for ib, br in enumerate(border_branches + unlinked):
-        untested = whole and not any(br is t for t in tested)
-        is_unlinked = any(br is u for u in unlinked)
-        br = _shaft_prefix(br, config)
         length = float(_segment_lengths(br).sum())
-        if length < config.min_length_px or (untested and not _straight_start(br, config, scale)):
+        if length < config.min_length_px or (whole and not any(br is t for t in tested)
+                                              and not _straight_start(br, config, scale)):
             continue
-        score = length * (0.8 if is_unlinked else 1.0)
+        score = length * (0.8 if any(br is u for u in unlinked) else 1.0)
         if prior_uv is not None and np.all(np.isfinite(prior_uv)):
             score /= 1.0 + float(np.linalg.norm(br[-1] - prior_uv)) / 20.0
         alt = alternates.get(ib, []) if ib < len(border_branches) else []
-        alt = [_shaft_prefix(a, config) for a in alt]
         out.append(_Candidate(0, True, length, score, br, alt))
     out.sort(key=lambda c: -c.score)
     return out[:max_n]
@@ -953,26 +1012,6 @@ BEND_MARGIN = 1.35
 MIN_SHAFT_PX = 20.0
 
 
-def _shaft_prefix(path: np.ndarray, config: DetectConfig) -> np.ndarray:
-    """The longest start of ``path`` (M, 2) whose :func:`_shaft_deviation` is within
-    ``shaft_tol_px`` (the whole path when it is): a path that runs from the scope onto a
-    contour is cut back to where the scope may end.
-
-    The deviation of a prefix only grows with its length (up to the chord's wobble), so the
-    cut is found by bisection.
-    """
-    if _shaft_deviation(path, config) <= config.shaft_tol_px:
-        return path
-    lo, hi = 2, len(path)  # prefix lengths: lo passes, hi fails
-    while hi - lo > 1:
-        mid = (lo + hi) // 2
-        if _shaft_deviation(path[:mid], config) <= config.shaft_tol_px:
-            lo = mid
-        else:
-            hi = mid
-    return path[:lo]
-
-
 def _shaft_deviation(path: np.ndarray, config: DetectConfig) -> float:
     """How far (px) the path (M, 2), entry -> end, strays from a straight line before its
     bending part: 0 if that stretch is too short to judge.
@@ -1145,7 +1184,8 @@ def _end_edge(ta: np.ndarray, centre: np.ndarray, side: np.ndarray, shaft: np.nd
 
 def _clipped_before(patch: np.ndarray, tip: np.ndarray, axis: np.ndarray, nrm: np.ndarray) -> bool:
     """Whether the scope is clipped to black just behind ``tip`` (patch px): at least half of
-    the unblurred samples 2-6 px behind it, on the axis and 1 px either side, are 0."""
+    the samples 2-6 px behind it, on the axis and 1 px either side, are 0 (bilinear: all four
+    pixels around a sample are)."""
     t = np.array([-6.0, -5.0, -4.0, -3.0, -2.0])[:, None]
     lat = np.array([-1.0, 0.0, 1.0])[None, :]
     vals = _bilinear(patch, tip[0] + t * axis[0] + lat * nrm[0], tip[1] + t * axis[1] + lat * nrm[1])

@@ -345,23 +345,17 @@ def _bent_path(straight_px: float, bend_px: float, after_px: float, *, turn_rad:
 
 def test_shaft_prior_lets_only_the_bending_part_bend():
     """A scope bends only in its distal bending_length_mm (67 px here): a path bending within
-    that of its end passes, one that bends 100 px before its end (a rim followed from the scope)
-    fails the path test and is cut back to where the scope may end."""
+    that of its end passes, one that bends 100 px before its end (a rim followed from the
+    scope) fails the path test."""
     cfg = detect.load_detect_config()
-    bend_px = cfg.bending_length_mm / cfg.pixel_mm
+    sm = detect.smooth_frame(_band_frame(0.45, 0.45, 7, end_v=512))
     scope = _bent_path(200, 50, 10)
     assert detect._shaft_deviation(scope, cfg) < 1.0
-    assert detect._shaft_prefix(scope, cfg) is scope
     onto_rim = _bent_path(200, 50, 100)
     assert detect._shaft_deviation(onto_rim, cfg) > cfg.shaft_tol_px
-    sm = detect.smooth_frame(np.full((512, 512), 0.5, np.float32))
     assert "straight shaft" in detect.verify_scope_path(sm, onto_rim, cfg)
-    cut = detect._shaft_prefix(onto_rim, cfg)
-    length = detect._segment_lengths(cut).sum()
-    assert detect._shaft_deviation(cut, cfg) <= cfg.shaft_tol_px
-    # The cut keeps the arc (the scope may end anywhere on it) and at most the bending length
-    # (with its margin) past where the arc leaves the tolerance (~21 px into it).
-    assert 250.0 <= length <= 200.0 + 25.0 + detect.BEND_MARGIN * bend_px
+    # The same stretch of shaft without the rim: the prior does not reject it.
+    assert "straight shaft" not in detect.verify_scope_path(sm, onto_rim[:260], cfg)
 
 
 def test_bending_length_is_the_endoscopes():
@@ -390,3 +384,25 @@ def test_end_edge_of_a_black_clipped_shaft_over_a_brightening_background():
     assert detect._clipped_before(patch, tip, axis, nrm)
     patch[18:23, :20] = 0.05 + 0.01 * np.random.default_rng(0).standard_normal((5, 20))
     assert not detect._clipped_before(patch, tip, axis, nrm)
+
+
+def test_route_through_a_loop_follows_the_dark_scope_not_a_brighter_shortcut():
+    """A rim merged with the scope closes a loop in the skeleton: the fewest-pixel route to the
+    end cuts across on the (brighter) rim, the darkest route stays on the scope."""
+    comp = np.zeros((60, 80), bool)
+    comp[10, 2:70] = True  # the scope: along row 10 ...
+    comp[10:50, 69] = True  # ... then down to its end at row 49
+    for k in range(30):  # a rim: a diagonal shortcut from (10, 30) ...
+        comp[10 + k, 30 + k] = True
+    comp[39, 59:70] = True  # ... that joins the scope at row 39
+    dark = np.full(comp.shape, 0.6, np.float32)
+    dark[10, :] = 0.05
+    dark[:, 69] = 0.05
+    cost = np.where(comp, np.arange(80)[None, :].astype(float), np.inf)  # entry: column 2
+    path = detect._skeleton_branch(comp, cost, n_paths=2, dark=dark)[0]
+    assert path[-1][1] >= 45  # the end at the bottom of the scope
+    on_rim = [(u, v) for u, v in path if 32 <= u <= 66 and v > 12]
+    assert not on_rim
+    # Without grey levels the route is the fewest-pixel one, on the rim.
+    path = detect._skeleton_branch(comp, cost, n_paths=1)
+    assert any(32 <= u <= 66 and v > 12 for u, v in path)

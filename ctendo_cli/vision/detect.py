@@ -535,6 +535,12 @@ def _saturation_distance(small: np.ndarray, box: tuple[int, int, int, int] | Non
     return dist[y0 - Y0:y0 - Y0 + bh, x0 - X0:x0 - X0 + bw]
 
 
+#: A piece entering from saturated white must reach this far (full-res px) from the white: the
+#: scope's shaft can hide in white air and show from where the head begins, but a piece lying
+#: in the white (a polyp, a wire in the air) cannot be that scope (what shows against the white
+#: there would show the shaft too), and it stays within its own half-width of the white.
+WHITE_REACH_PX = 24.0
+
 #: Normalised grey level (after a sigma-1 blur) treated as clipped white: the scope is invisible
 #: there, so the edge of such a region counts as the field's border for the entry.
 SATURATED = 0.985
@@ -579,6 +585,8 @@ def _candidates(mask: np.ndarray, scale: float, full_shape: tuple[int, int],
         bdist = _border_distance((h, w), (x0, y0, bw, bh))
         if bdist[crop].min() > 2 and small is not None:
             bdist = _saturation_distance(small, (int(x0), int(y0), int(bw), int(bh)))
+            if bdist[crop].max() * scale < WHITE_REACH_PX:
+                bdist = np.maximum(bdist, 3.0)  # lies in the white: no entry from it
         pieces.append((int(lab), (x0, y0), crop, bool(bdist[crop].min() <= 2), bdist))
     whole = _whole_frame(full_shape)
     out: list[_Candidate] = []

@@ -406,3 +406,24 @@ def test_route_through_a_loop_follows_the_dark_scope_not_a_brighter_shortcut():
     # Without grey levels the route is the fewest-pixel one, on the rim.
     path = detect._skeleton_branch(comp, cost, n_paths=1)
     assert any(32 <= u <= 66 and v > 12 for u, v in path)
+
+
+def test_entry_from_white_air_needs_a_piece_that_leaves_the_white(monkeypatch):
+    """The shaft hidden in white air shows from the skin line: that piece enters from the
+    white. A dark blob lying in the white is no such entry (the shaft would show there too)."""
+    img = np.full((512, 512), 1.0, np.float32)
+    img[:, 256:] = 0.5  # the head from column 256; white (clipped) air left of it
+    img[250:257, 256:420] = 0.1  # the scope, visible from the skin line
+    img[96:104, 84:148] = 0.1  # a blob in the air
+    mask = np.zeros((256, 256), bool)  # half resolution, each piece's mask to the white's edge
+    mask[124:129, 126:210] = True
+    mask[46:54, 40:76] = True
+    cfg = detect.load_detect_config()
+
+    def ends():
+        return [c.branch[-1] for c in detect._candidates(mask, 2.0, img.shape, cfg, None, image=img)]
+
+    assert any(abs(e[1] - 253.0) < 6.0 and e[0] > 400.0 for e in ends())
+    assert not any(e[1] < 150.0 for e in ends())
+    monkeypatch.setattr(detect, "WHITE_REACH_PX", 0.0)  # without the test the blob enters
+    assert any(e[1] < 150.0 for e in ends())

@@ -52,7 +52,7 @@ class DetectConfig(StrictModel):
     shaft_tol_px: float = 6.0
     width_tolerance: tuple[float, float] = (0.7, 1.8)
     min_contrast_snr: float = 3.0
-    min_end_ratio: float = 0.35
+    min_end_ratio: float = 0.3
     min_confidence: float = 0.3
     min_side_balance: float = 0.6
     min_path_width_ratio: float = 0.9

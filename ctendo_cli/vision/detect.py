@@ -979,8 +979,17 @@ def verify_scope_path(sm: np.ndarray, path: np.ndarray, config: DetectConfig) ->
     w90 = float(np.percentile(sec["width"], 90)) / (2.0 * 0.866 * r_px)
     if w90 < config.min_path_width_ratio:
         return f"thinner than the scope along its path (width ratio {w90:.2f})"
+    # A wire that runs onto a wider rim: the rim's sections make the widest tenth, its own the
+    # median.
+    w50 = _median(sec["width"]) / (2.0 * 0.866 * r_px)
+    if w50 < MEDIAN_WIDTH_RATIO:
+        return f"thinner than the scope along most of its path (median width ratio {w50:.2f})"
     return ""
 
+
+#: Least median cross-section width along a path, over the tube's (:func:`verify_scope_path`):
+#: the scope's is 0.73 and more on the development sets (widths count in 0.5 px steps).
+MEDIAN_WIDTH_RATIO = 0.69
 
 #: Fewest cross-sections along a path for :func:`verify_scope_path` to judge it.
 MIN_SECTIONS = 8

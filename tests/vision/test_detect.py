@@ -439,3 +439,16 @@ def test_a_whole_frame_needs_a_scope_path_of_min_whole_path_px():
     assert det.detect(_band_frame(0.45, 0.45, 7, end_v=300)).found
     roi = det.detect(_band_frame(0.45, 0.45, 7, n=128, end_v=60))
     assert roi.found and abs(roi.uv[1] - 56.5) < 1.5
+
+
+def test_path_verification_rejects_a_wire_that_runs_onto_a_wide_band():
+    """A 1 px wire for 70 % of the path, then a 9 px band: the widest tenth is the band's (the
+    widest-tenth test passes), the median the wire's."""
+    cfg = detect.load_detect_config()
+    img = np.full((512, 512), 0.45, np.float32)
+    img[:210, 256] = 0.2  # the wire
+    img[210:300, 252:261] = 0.3  # the band it runs onto
+    path = np.column_stack([np.full(60, 256.0), np.linspace(0.0, 296.0, 60)])
+    assert "most of its path" in detect.verify_scope_path(detect.smooth_frame(img), path, cfg)
+    img[:210, 253:260] = 0.3  # a tube all along passes
+    assert detect.verify_scope_path(detect.smooth_frame(img), path, cfg) == ""

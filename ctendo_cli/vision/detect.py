@@ -51,7 +51,7 @@ class DetectConfig(StrictModel):
     straight_tol_px: float = 3.5
     bending_length_mm: float = 28.0
     shaft_tol_px: float = 6.0
-    width_tolerance: tuple[float, float] = (0.7, 2.0)
+    width_tolerance: tuple[float, float] = (0.8, 2.0)
     min_contrast_snr: float = 3.0
     min_end_ratio: float = 0.3
     min_confidence: float = 0.3

@@ -982,14 +982,18 @@ def verify_scope_path(sm: np.ndarray, path: np.ndarray, config: DetectConfig) ->
     # A wire that runs onto a wider rim: the rim's sections make the widest tenth, its own the
     # median.
     w50 = _median(sec["width"]) / (2.0 * 0.866 * r_px)
-    if w50 < MEDIAN_WIDTH_RATIO:
+    if w50 < MEDIAN_WIDTH_RATIO[0]:
         return f"thinner than the scope along most of its path (median width ratio {w50:.2f})"
+    if w50 > MEDIAN_WIDTH_RATIO[1]:
+        return f"wider than the scope along most of its path (median width ratio {w50:.2f})"
     return ""
 
 
-#: Least median cross-section width along a path, over the tube's (:func:`verify_scope_path`):
-#: the scope's is 0.73 and more on the development sets (widths count in 0.5 px steps).
-MEDIAN_WIDTH_RATIO = 0.69
+#: Bounds of the median cross-section width along a path, over the unblurred tube's FWHM
+#: (:func:`verify_scope_path`; widths count in 0.5 px steps). The scope's is 0.73-1.29 on the
+#: development sets; blur cannot widen it past ~1.3 (the detector's sigma <= 1.4 px and
+#: smooth_frame's 1.5 px on a 7 px tube), and a dark bone slab at the border reads 1.9.
+MEDIAN_WIDTH_RATIO = (0.69, 1.45)
 
 #: Fewest cross-sections along a path for :func:`verify_scope_path` to judge it.
 MIN_SECTIONS = 8

@@ -452,3 +452,12 @@ def test_path_verification_rejects_a_wire_that_runs_onto_a_wide_band():
     assert "most of its path" in detect.verify_scope_path(detect.smooth_frame(img), path, cfg)
     img[:210, 253:260] = 0.3  # a tube all along passes
     assert detect.verify_scope_path(detect.smooth_frame(img), path, cfg) == ""
+
+
+def test_path_verification_rejects_a_band_wider_than_blur_can_make_the_tube():
+    """A dark band 13 px wide (a bone slab at the border) is no 3 mm tube: blur widens the
+    tube's FWHM by 1.3 at most."""
+    cfg = detect.load_detect_config()
+    path = np.column_stack([np.full(60, 256.0), np.linspace(0.0, 290.0, 60)])
+    reason = detect.verify_scope_path(detect.smooth_frame(_band_frame(0.45, 0.45, 13)), path, cfg)
+    assert "wider than the scope" in reason

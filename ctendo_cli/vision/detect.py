@@ -952,12 +952,16 @@ def verify_scope_path(sm: np.ndarray, path: np.ndarray, config: DetectConfig) ->
     """The whole-path test of an accepted tip: "" if the path (M, 2) (u, v), entry -> tip, full-res
     px, looks like the scope along its length, else the reason.
 
-    A real scope is a uniform tube of known width from the border to the tip, darker than the
-    background on *both* sides of every cross-section (:func:`path_sections`, on ``sm``, the
-    frame's :func:`smooth_frame`). Two things that pass the tip's local checks fail here:
-    the dark rim of a bright structure (an edge: one side far brighter than the other, so the
-    median of min(side contrast) / max(side contrast) is low) and a thin wire (the widest tenth
-    of its cross-sections is still narrower than the tube).
+    A real scope is a uniform tube of known width from the border to the tip, straight but for
+    its distal ``bending_length_mm`` (:func:`_shaft_deviation`), darker than the background on
+    *both* sides of every cross-section (:func:`path_sections`, on ``sm``, the frame's
+    :func:`smooth_frame`). What passes the tip's local checks and fails here: a path that runs
+    from the scope onto a contour (it bends too early), the dark rim of a bright structure (an
+    edge: one side far brighter than the other, so the median of min(side contrast) /
+    max(side contrast) is low, over the whole path or its last :data:`END_STRETCH_PX`), a thin
+    wire (the widest tenth of its cross-sections is still narrower than the tube; or its
+    median, where it runs onto a wider rim) and a band wider than blur can make the tube
+    (:data:`MEDIAN_WIDTH_RATIO`).
     """
     dev = _shaft_deviation(path, config)
     if dev > config.shaft_tol_px:

@@ -10,6 +10,11 @@ per frame and a fraction of frames without a scope.
 The development set the detector was tuned on (never the held-out one) is the same script with
 ``--phantom-seeds 500,501,502,503,504,505 --synthetic-seeds 600,601,602,603,604,605 --seed 11``;
 many frames without a scope: ``--no-scope-fraction 1 --n 400 --seed 13`` over those seeds.
+More development sets (600 frames each): phantoms 510-515 / heads 610-615 seed 12 ("dev2"),
+520-525 / 620-625 seed 15 ("dev3"); without a scope (``--no-scope-fraction 1``): 510-515 /
+610-615 seed 14 (400 frames), 530-535 / 630-635 seed 16, 540-545 / 640-645 seed 17, 550-555 /
+650-655 seed 18. ``--failures FILE`` lists every miss and false find, ``--save-set FILE`` keeps
+the frames, for diagnosis (on development sets).
 """
 
 from __future__ import annotations
@@ -23,6 +28,10 @@ import numpy as np
 
 def _finite_or_none(x: float) -> float | None:
     return float(x) if np.isfinite(x) else None
+
+
+def _finite_or_none_list(v) -> list:
+    return [_finite_or_none(float(x)) for x in np.asarray(v, dtype=float)]
 
 
 def _px(x: float | None) -> str:
@@ -40,6 +49,11 @@ def main() -> None:
     ap.add_argument("--learned-weights", default="", help="weights for the learned method "
                     "(default: the shipped ones)")
     ap.add_argument("--json", default=None, help="write the figures here too")
+    ap.add_argument("--failures", default=None, help="write every miss and false find here "
+                    "(JSON: method, frame index, phantom, truth, detection, error, reason), for "
+                    "diagnosis on development sets")
+    ap.add_argument("--save-set", default=None, help="write the simulated set here (NPZ: images, "
+                    "tips, has, phantom) to study its frames without simulating them again")
     a = ap.parse_args()
 
     import cv2
@@ -57,13 +71,19 @@ def main() -> None:
         ap.get_default("phantom_seeds"), ap.get_default("synthetic_seeds"), ap.get_default("seed"))
     print(f"{'held-out' if held_out else 'custom'} set: {len(frames)} frames over {len(pool)} phantoms "
           f"({sum(f.has_scope for f in frames)} with a scope), simulated in {time.perf_counter() - t0:.0f} s")
+    if a.save_set:
+        np.savez_compressed(a.save_set, images=np.stack([f.image for f in frames]),
+                            tips=np.stack([f.tip_uv for f in frames]),
+                            has=np.array([f.has_scope for f in frames]),
+                            phantom=np.array([f.phantom for f in frames]))
     results = {}
+    failures = []
     for method in a.methods.split(","):
         cfg = detect.load_detect_config({"learned_weights": a.learned_weights}
                                         if a.learned_weights else None)
         det = detect.TipDetector(method, config=cfg)
         errs, along, false_found, times = [], [], 0, []
-        for f in frames:
+        for k, f in enumerate(frames):
             d = det.detect(f.image)
             times.append(d.time_s)
             if f.has_scope:
@@ -73,6 +93,12 @@ def main() -> None:
                     along.append(float((d.uv - f.tip_uv) @ d.axis))
             elif d.found:
                 false_found += 1
+            if (f.has_scope and not e <= 3) or (not f.has_scope and d.found):
+                failures.append({"method": method, "frame": k, "phantom": f.phantom,
+                                 "truth_uv": _finite_or_none_list(f.tip_uv),
+                                 "found": bool(d.found), "uv": _finite_or_none_list(d.uv),
+                                 "error_px": _finite_or_none(e) if f.has_scope else None,
+                                 "reason": d.reason or ("false found" if not f.has_scope else "")})
         errs_a = np.array(errs) if errs else np.array([np.nan])  # a set without a scope
         n_none = sum(not f.has_scope for f in frames)
         r = {"frames_with_scope": len(errs), "success_rate": float(np.mean(errs_a <= 3.0)),
@@ -97,6 +123,10 @@ def main() -> None:
     if a.json:
         with open(a.json, "w") as fh:
             json.dump(results, fh, indent=2)
+    if a.failures:
+        with open(a.failures, "w") as fh:
+            json.dump(failures, fh, indent=1)
+        print(f"{len(failures)} misses and false finds: {a.failures}")
 
 
 if __name__ == "__main__":

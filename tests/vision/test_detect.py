@@ -130,7 +130,7 @@ def test_end_edge_ignores_a_shaft_turning_lighter_over_a_brighter_background():
     assert abs(t_edge - 4.0 * detect.EDGE_LEVEL) < 0.3 and f_out > 0.9
 
 
-def test_end_edge_level_halfway_to_a_fainter_continuation():
+def test_end_edge_level_is_relative_to_a_fainter_continuation():
     """A fainter line continuing the scope: the level is a fraction of the way to it, not to the
     background."""
     ta = np.arange(-13.0, 22.0, 0.25)

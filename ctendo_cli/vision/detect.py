@@ -44,7 +44,7 @@ class DetectConfig(StrictModel):
     ridge_high: float = 6.0
     ridge_low: float = 3.0
     min_length_px: float = 40.0
-    min_whole_path_px: float = 80.0
+    min_whole_path_mm: float = 34.0
     straight_shaft_px: float = 100.0
     alternate_paths: int = 5
     entry_candidates: int = 3
@@ -550,7 +550,7 @@ SATURATED = 0.985
 def _whole_frame(shape: tuple[int, ...]) -> bool:
     """Whether a frame of ``shape`` is a whole C-arm frame rather than a small region of
     interest around the tip (which may show only the bent end: no rigid shaft from the border,
-    and less of the scope than ``min_whole_path_px``)."""
+    and less of the scope than ``min_whole_path_mm``)."""
     return min(shape) >= 256
 
 
@@ -1483,12 +1483,12 @@ class TipDetector:
                         axis = path[j] - path[max(j - 8, 0)]
                         axis = axis / max(np.linalg.norm(axis), 1e-9)
         found = reason == "" and conf >= self.config.min_confidence
-        if found and _whole_frame(img.shape) and (
-                _segment_lengths(path).sum() < self.config.min_whole_path_px):
+        min_whole_px = self.config.min_whole_path_mm / self.config.pixel_mm
+        if found and _whole_frame(img.shape) and _segment_lengths(path).sum() < min_whole_px:
             # Less of the line than a scope shows in a whole frame (a blob's short skeleton, a
             # contour's fragment; too short for the path test to judge).
-            found, reason = False, (f"path shorter than min_whole_path_px "
-                                    f"({self.config.min_whole_path_px:g} px) to its end")
+            found, reason = False, (f"path shorter than min_whole_path_mm "
+                                    f"({self.config.min_whole_path_mm:g} mm) to its end")
             conf = min(conf, 0.5 * self.config.min_confidence)
         if found:
             v_path, v_reason = self._verified

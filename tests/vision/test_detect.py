@@ -429,13 +429,13 @@ def test_entry_from_white_air_needs_a_piece_that_leaves_the_white(monkeypatch):
     assert any(e[1] < 150.0 for e in ends())
 
 
-def test_a_whole_frame_needs_a_scope_path_of_min_whole_path_px():
+def test_a_whole_frame_needs_a_scope_path_of_min_whole_path_mm():
     """In a whole frame a 60 px line from the border (a blob's or a contour fragment's length)
     is not the scope; the same line in a 128 px region of interest (the bent end near the
     predicted tip) is."""
     det = detect.TipDetector("classic")
     short = det.detect(_band_frame(0.45, 0.45, 7, end_v=60))
-    assert not short.found and "min_whole_path_px" in short.reason
+    assert not short.found and "min_whole_path_mm" in short.reason
     assert det.detect(_band_frame(0.45, 0.45, 7, end_v=300)).found
     roi = det.detect(_band_frame(0.45, 0.45, 7, n=128, end_v=60))
     assert roi.found and abs(roi.uv[1] - 56.5) < 1.5

@@ -86,6 +86,7 @@ def main() -> None:
         for k, f in enumerate(frames):
             d = det.detect(f.image)
             times.append(d.time_s)
+            e = None
             if f.has_scope:
                 e = float(np.linalg.norm(d.uv - f.tip_uv)) if d.found else float("inf")
                 errs.append(e)
@@ -93,11 +94,11 @@ def main() -> None:
                     along.append(float((d.uv - f.tip_uv) @ d.axis))
             elif d.found:
                 false_found += 1
-            if (f.has_scope and not e <= 3) or (not f.has_scope and d.found):
+            if (e is not None and not e <= 3) or (e is None and d.found):
                 failures.append({"method": method, "frame": k, "phantom": f.phantom,
                                  "truth_uv": _finite_or_none_list(f.tip_uv),
                                  "found": bool(d.found), "uv": _finite_or_none_list(d.uv),
-                                 "error_px": _finite_or_none(e) if f.has_scope else None,
+                                 "error_px": None if e is None else _finite_or_none(e),
                                  "reason": d.reason or ("false found" if not f.has_scope else "")})
         errs_a = np.array(errs) if errs else np.array([np.nan])  # a set without a scope
         n_none = sum(not f.has_scope for f in frames)

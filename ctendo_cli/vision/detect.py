@@ -305,15 +305,21 @@ def _skeleton_graph(comp: np.ndarray, min_pixels: int = 3):
     vs, us = np.nonzero(sk)
     if len(vs) < max(min_pixels, 3):
         return None
-    wp = sk.shape[1] + 2  # a padded index grid: the neighbours of every pixel exist
-    idx = np.full((sk.shape[0] + 2) * wp, -1, dtype=np.int64)
-    flat = (vs + 1) * wp + us + 1
-    idx[flat] = np.arange(len(vs))
-    nb = np.sort(idx.take(flat[:, None] + np.array([dv * wp + du for dv, du in _NEIGH])), axis=1)
+    nb = np.sort(_neighbour_table(vs, us), axis=1)
     deg = (nb >= 0).sum(axis=1)
     # Sorted, so the -1 (no neighbour) entries come first.
     neighbours = [row[8 - d:] for row, d in zip(nb.tolist(), deg.tolist())]
     return vs, us, deg, neighbours
+
+
+def _neighbour_table(vs: np.ndarray, us: np.ndarray) -> np.ndarray:
+    """(K, 8) indices of each pixel's 8-neighbours among the pixels ``vs``, ``us`` (K,), in
+    :data:`_NEIGH` order, -1 where there is none."""
+    wp = int(us.max()) + 3  # a padded index grid: the neighbours of every pixel exist
+    idx = np.full((int(vs.max()) + 3) * wp, -1, dtype=np.int64)
+    flat = (vs + 1) * wp + us + 1
+    idx[flat] = np.arange(len(vs))
+    return idx.take(flat[:, None] + np.array([dv * wp + du for dv, du in _NEIGH]))
 
 
 def _bfs(neighbours: list[list[int]], source: int) -> tuple[np.ndarray, np.ndarray]:
@@ -453,11 +459,7 @@ def _darkest_routes(entries: list[int], vs: np.ndarray, us: np.ndarray, dark: np
     from scipy.sparse.csgraph import dijkstra
 
     n = len(vs)
-    wp = int(us.max()) + 3
-    idx = np.full((int(vs.max()) + 3) * wp, -1, dtype=np.int64)
-    flat = (vs + 1) * wp + us + 1
-    idx[flat] = np.arange(n)
-    nb = idx.take(flat[:, None] + np.array([dv * wp + du for dv, du in _NEIGH]))  # (K, 8)
+    nb = _neighbour_table(vs, us)
     step = np.hypot(*np.array(_NEIGH, dtype=float).T)
     ok = nb >= 0
     rows = np.broadcast_to(np.arange(n)[:, None], nb.shape)[ok]

@@ -5,7 +5,9 @@ uses anatomy seeds 100-105, synthetic heads 200-205, frame seed 100): anatomy se
 synthetic heads 400-405, frame seed 7, with noise, blur, contrast, gamma and occluders varied
 per frame and a fraction of frames without a scope.
 
-    .venv/bin/python benchmarks/eval_detect.py --n 600 [--methods classic,learned]
+    .venv/bin/python benchmarks/eval_detect.py --n 600 [--methods classic,learned,learned-profile]
+
+(``learned-profile``: the learned method without its tip refiner, for comparison.)
 
 The development set the detector was tuned on (never the held-out one) is the same script with
 ``--phantom-seeds 500,501,502,503,504,505 --synthetic-seeds 600,601,602,603,604,605 --seed 11``;
@@ -79,9 +81,11 @@ def main() -> None:
     results = {}
     failures = []
     for method in a.methods.split(","):
-        cfg = detect.load_detect_config({"learned_weights": a.learned_weights}
-                                        if a.learned_weights else None)
-        det = detect.TipDetector(method, config=cfg)
+        overrides = {"learned_weights": a.learned_weights} if a.learned_weights else {}
+        if method == "learned-profile":  # the learned method without its tip refiner
+            overrides["learned_refiner"] = False
+        cfg = detect.load_detect_config(overrides)
+        det = detect.TipDetector(method.removesuffix("-profile"), config=cfg)
         errs, along, false_found, times = [], [], 0, []
         for k, f in enumerate(frames):
             d = det.detect(f.image)

@@ -161,6 +161,60 @@ def train_tip_cmd(
     console.result(str(out))
 
 
+# ----------------------------------------------------------------------------- train-tip-refiner
+@app.command("train-tip-refiner", help=(
+    "Train the learned method's tip refiner (a small net that finds the tip in a full-resolution "
+    "patch around the path's end) on simulated frames, with the patches where the detector "
+    "without it (classic and learned) puts the tip.\n\nExample: ctendo train-tip-refiner "
+    "--n-frames 6000 --epochs 6 --seed 102 --out ctendo_cli/vision/weights/tip_refiner.pt"))
+def train_tip_refiner_cmd(
+    out: Annotated[Path, typer.Option("--out", help="Weights file (.pt).",
+                                      rich_help_panel="Outputs")],
+    n_frames: Annotated[int, typer.Option("--n-frames", min=8, help="Simulated training frames.")] = 2000,
+    epochs: Annotated[int, typer.Option("--epochs", min=1)] = 6,
+    seed: Annotated[int, typer.Option("--seed", help="Frame seed (keep disjoint from evaluation).")] = 102,
+    phantom_seeds: Annotated[str, typer.Option(
+        "--phantom-seeds", help="Anatomy generator seeds, comma-separated.")] = "100,101,102,103,104,105",
+    synthetic_seeds: Annotated[str, typer.Option(
+        "--synthetic-seeds", help="Synthetic head seeds, comma-separated.")] = "200,201,202,203,204,205",
+    threads: Annotated[int, typer.Option("--threads", min=1, help="torch CPU threads.")] = 2,
+    max_steps: Annotated[Optional[int], typer.Option("--max-steps", min=1,
+                                                     help="Stop after this many steps.")] = None,
+    mine: Annotated[bool, typer.Option("--mine/--no-mine", help=(
+        "Also train on the patches where the detectors without the refiner put the tip."))] = True,
+) -> None:
+    require_suffix(out, (".pt",), "--out")
+    import numpy as np
+    import torch
+
+    from ctendo_cli.vision import detect, tip_refiner, training
+
+    ps = _int_list(phantom_seeds, "--phantom-seeds")
+    ss = _int_list(synthetic_seeds, "--synthetic-seeds")
+    if not ps and not ss:
+        raise typer.BadParameter("give at least one phantom or synthetic seed", param_hint="--phantom-seeds")
+    pool = training.simulator_pool(ps, synthetic_seeds=ss)
+    if not pool:
+        raise CtendoError("no phantom could be built for the given seeds")
+    dets = ()
+    if mine:
+        torch.set_num_threads(1)
+        cfg = detect.load_detect_config({"learned_refiner": False})
+        dets = (detect.TipDetector("learned", config=cfg), detect.TipDetector("classic", config=cfg))
+    X, T = tip_refiner.refiner_training_set(pool, n_frames, seed, detectors=dets)
+    console.note(f"{len(X)} patches from {n_frames} frames over {len(pool)} phantoms "
+                 f"({int(np.isfinite(T[:, 0]).sum())} with the tip)")
+    model, rep = tip_refiner.train_refiner(X, T, epochs=epochs, seed=seed, threads=threads,
+                                           max_steps=max_steps, log=console.note)
+    meta = {"n_frames": n_frames, "epochs": epochs, "seed": seed, "phantom_seeds": ps,
+            "synthetic_seeds": ss, "mine": mine, "n_patches": len(X), "losses": rep.losses,
+            "train_time_s": round(rep.time_s, 1), "params": rep.params}
+    tip_refiner.save_refiner(model, out, meta=meta)
+    console.note(f"trained {rep.params} parameters in {rep.time_s:.0f} s; loss {rep.losses[0]:.3f} -> "
+                 f"{rep.losses[-1]:.3f}")
+    console.result(str(out))
+
+
 # ----------------------------------------------------------------------------- simulate xray
 @simulate_app.command("xray", no_args_is_help=True, help=(
     "C-arm frames of the phantom with the endoscope inside (DRR + radio-opaque tube + noise), "

@@ -14,7 +14,10 @@
    (a quadratic) through the centres of cross-profiles behind the tip, and the tip is the
    half-contrast crossing of the profile along that axis, moved back by half the measured
    tube width (the end cap is a hemisphere, so the tip point sits one half-width-at-half-
-   contrast inside the edge in every direction).
+   contrast inside the edge in every direction). The ``learned`` method then asks its tip
+   refiner (:mod:`ctendo_cli.vision.tip_refiner`, a small net on a full-resolution patch around
+   the path's end), whose confident tip wins where the profile's lies farther than
+   :data:`HINT_GUARD_PX` from it.
 
 Images: (H, W) arrays, any numeric dtype; the scope is dark (``invert=True`` for bright).
 Pixel coordinates are (u, v) = (column, row), full-resolution pixels.
@@ -59,6 +62,9 @@ class DetectConfig(StrictModel):
     min_path_width_ratio: float = 0.9
     learned_weights: str = ""
     learned_threshold: float = 0.2
+    learned_refiner: bool = True
+    learned_refiner_weights: str = ""
+    refiner_min_peak: float = 0.5
     plugin: str = ""
     plugin_weights: str = ""
     track_accel_px_s2: float = 400.0
@@ -95,6 +101,11 @@ class Segmenter(Protocol):
     mask (h, w) (bool, or float probabilities thresholded at 0.5) at the same or a reduced
     resolution with the same aspect ratio (``W / w`` is the scale). It may contain several
     components; the detector chooses with the shape prior.
+
+    Optional: ``locate_tip(image, near_uv) -> (2,) px or None``, the segmenter's own tip near a
+    path's end (the learned method's refiner, :mod:`ctendo_cli.vision.tip_refiner`), and
+    ``last_tip_uv``, a whole-frame tip estimate; either is a hint that step 3 follows where its
+    profile's tip lies farther than :data:`HINT_GUARD_PX` from it.
     """
 
     name: str
@@ -1345,10 +1356,14 @@ def register_segmenter(name: str, factory: Callable[[DetectConfig], Segmenter]) 
 
 
 def _learned_factory(config: DetectConfig) -> Segmenter:
+    from ctendo_cli.vision.tip_refiner import TipRefiner
     from ctendo_cli.vision.unet import LearnedSegmenter
 
-    return LearnedSegmenter.load(config.learned_weights or None,
-                                 threshold=config.learned_threshold)
+    refiner = TipRefiner.load(config.learned_refiner_weights or None) if config.learned_refiner else None
+    seg = LearnedSegmenter.load(config.learned_weights or None, threshold=config.learned_threshold,
+                                refiner=refiner)
+    seg.refiner_min_peak = config.refiner_min_peak
+    return seg
 
 
 def _plugin_factory(config: DetectConfig) -> Segmenter:
@@ -1471,6 +1486,11 @@ class TipDetector:
     def _tip_on(self, img: np.ndarray, path: np.ndarray, hint: np.ndarray | None) -> TipDetection:
         """Steps 3 and the checks on one path (M, 2): the refined tip, accepted or not."""
         uv, conf, width, axis, reason = refine_tip(img, path, self.config)
+        locate = getattr(self.segmenter, "locate_tip", None)
+        # A segmenter that finds the tip near this path's end (the learned method's refiner)
+        # gives this path's hint; else the segmenter's whole-frame one, if any.
+        near = locate(img, uv if np.all(np.isfinite(uv)) else path[-1]) if locate is not None else None
+        hint = near if near is not None else hint
         if hint is not None and (reason or np.linalg.norm(uv - hint) > HINT_GUARD_PX):
             dist = np.linalg.norm(path - hint, axis=1)
             j = int(np.argmin(dist))
@@ -1479,7 +1499,7 @@ class TipDetector:
                 if not reason2 and np.linalg.norm(uv2 - hint) <= HINT_GUARD_PX:
                     uv, conf, width, axis, reason = uv2, conf2, width2, axis2, reason2
                 else:
-                    # Trust the heat map's tip, on the scope's path, with less confidence.
+                    # Trust the segmenter's tip, on the scope's path, with less confidence.
                     uv, conf, reason = hint.copy(), 0.5, ""
                     if not np.all(np.isfinite(axis)):
                         axis = path[j] - path[max(j - 8, 0)]

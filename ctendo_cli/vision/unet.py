@@ -16,13 +16,18 @@ from __future__ import annotations
 import time
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from ctendo_cli.errors import CtendoError
 
+if TYPE_CHECKING:
+    from ctendo_cli.vision.tip_refiner import TipRefiner
+
 WEIGHTS_DIR = Path(__file__).resolve().parent / "weights"
 DEFAULT_WEIGHTS = WEIGHTS_DIR / "tip_unet.pt"
+UNET_FORMAT = "ctendo.tip_unet/1"
 
 
 def build_unet(channels: tuple[int, ...] = (8, 16, 32, 32), out_channels: int = 2):
@@ -111,14 +116,8 @@ def train_unet(images: np.ndarray, masks: np.ndarray, tips: np.ndarray | None = 
     torch.set_num_threads(max(int(threads), 1))
     rng = np.random.default_rng(seed)
     model = build_unet(tuple(channels), out_channels=2 if tips is not None else 1)
-    opt = torch.optim.AdamW(model.parameters(), lr=lr, weight_decay=1e-4)
     n = len(images)
-    steps_per_epoch = max(n // batch, 1)
-    total = epochs * steps_per_epoch if max_steps is None else min(max_steps, epochs * steps_per_epoch)
-    sched = torch.optim.lr_scheduler.OneCycleLR(opt, max_lr=lr, total_steps=max(total, 1),
-                                                pct_start=0.15)
     pos_weight = torch.tensor(4.0)
-    losses: list[float] = []
     t0 = time.perf_counter()
     h, w = images.shape[1:]
     on = [np.flatnonzero(m.ravel()) for m in masks]
@@ -165,6 +164,45 @@ def train_unet(images: np.ndarray, masks: np.ndarray, tips: np.ndarray | None = 
                 out[r] = np.exp(-((xx - u) ** 2 + (yy - v) ** 2) / 2.0)
         return _dihedral_points_heat(out, k)
 
+    def batch_loss(sel: np.ndarray, k: int):
+        xs, ys, tp = crops(sel)
+        xb = torch.from_numpy(np.ascontiguousarray(_dihedral(xs, k)))[:, None]
+        yb = torch.from_numpy(np.ascontiguousarray(_dihedral(ys, k)).astype(np.float32))[:, None]
+        out = model(xb)
+        logits = out[:, :1]
+        bce = torch.nn.functional.binary_cross_entropy_with_logits(logits, yb,
+                                                                   pos_weight=pos_weight)
+        if tips is not None:
+            hb = torch.from_numpy(np.ascontiguousarray(heat(tp, k, xs.shape[1:])))[:, None]
+            bce = bce + torch.nn.functional.binary_cross_entropy_with_logits(
+                out[:, 1:2], hb, pos_weight=torch.tensor(30.0))
+        p = torch.sigmoid(logits)
+        inter = (p * yb).sum(dim=(1, 2, 3))
+        denom = p.sum(dim=(1, 2, 3)) + yb.sum(dim=(1, 2, 3))
+        dice = 1.0 - (2 * inter + 1.0) / (denom + 1.0)
+        return bce + dice.mean()
+
+    losses = fit_model(model, n, batch_loss, epochs=epochs, batch=batch, lr=lr, rng=rng,
+                       max_steps=max_steps, log=log)
+    n_params = sum(p.numel() for p in model.parameters())
+    return model, TrainReport(losses, time.perf_counter() - t0, n, epochs, n_params)
+
+
+def fit_model(model, n: int, batch_loss, *, epochs: int, batch: int, lr: float,
+              rng: np.random.Generator, max_steps: int | None = None, log=None) -> list[float]:
+    """The training loop both nets share: AdamW with a one-cycle schedule over ``epochs``
+    passes of ``n`` samples in random batches of ``batch``; ``batch_loss(indices, k)`` returns
+    the batch's loss tensor, ``k`` (0-7) its random flip/transpose. Leaves the model in eval
+    mode; returns the mean loss per epoch."""
+    import torch
+
+    opt = torch.optim.AdamW(model.parameters(), lr=lr, weight_decay=1e-4)
+    steps_per_epoch = max(n // batch, 1)
+    total = epochs * steps_per_epoch if max_steps is None else min(max_steps, epochs * steps_per_epoch)
+    sched = torch.optim.lr_scheduler.OneCycleLR(opt, max_lr=lr, total_steps=max(total, 1),
+                                                pct_start=0.15)
+    losses: list[float] = []
+    t0 = time.perf_counter()
     step = 0
     model.train()
     for ep in range(epochs):
@@ -175,22 +213,7 @@ def train_unet(images: np.ndarray, masks: np.ndarray, tips: np.ndarray | None = 
                 break
             sel = perm[b * batch:(b + 1) * batch]
             k = int(rng.integers(8))
-            xs, ys, tp = crops(sel)
-            xb = torch.from_numpy(np.ascontiguousarray(_dihedral(xs, k)))[:, None]
-            yb = torch.from_numpy(np.ascontiguousarray(_dihedral(ys, k)).astype(np.float32))[:, None]
-            out = model(xb)
-            logits = out[:, :1]
-            bce = torch.nn.functional.binary_cross_entropy_with_logits(logits, yb,
-                                                                       pos_weight=pos_weight)
-            if tips is not None:
-                hb = torch.from_numpy(np.ascontiguousarray(heat(tp, k, xs.shape[1:])))[:, None]
-                bce = bce + torch.nn.functional.binary_cross_entropy_with_logits(
-                    out[:, 1:2], hb, pos_weight=torch.tensor(30.0))
-            p = torch.sigmoid(logits)
-            inter = (p * yb).sum(dim=(1, 2, 3))
-            denom = p.sum(dim=(1, 2, 3)) + yb.sum(dim=(1, 2, 3))
-            dice = 1.0 - (2 * inter + 1.0) / (denom + 1.0)
-            loss = bce + dice.mean()
+            loss = batch_loss(sel, k)
             opt.zero_grad()
             loss.backward()
             opt.step()
@@ -205,12 +228,12 @@ def train_unet(images: np.ndarray, masks: np.ndarray, tips: np.ndarray | None = 
         if step >= total:
             break
     model.eval()
-    n_params = sum(p.numel() for p in model.parameters())
-    return model, TrainReport(losses, time.perf_counter() - t0, n, epochs, n_params)
+    return losses
 
 
-def save_weights(model, path: str | Path, *, input_px: int, meta: dict | None = None) -> Path:
-    """Save the state dict with its architecture and input size (torch .pt)."""
+def save_weights(model, path: str | Path, *, input_px: int, meta: dict | None = None,
+                 fmt: str = UNET_FORMAT) -> Path:
+    """Save the state dict with its architecture, input size and format tag (torch .pt)."""
     import torch
 
     path = Path(path)
@@ -218,11 +241,31 @@ def save_weights(model, path: str | Path, *, input_px: int, meta: dict | None = 
     from ctendo_cli.io.artifacts import atomic_path
 
     with atomic_path(path) as tmp:
-        torch.save({"format": "ctendo.tip_unet/1", "channels": list(model.channels),
+        torch.save({"format": fmt, "channels": list(model.channels),
                     "out_channels": int(getattr(model, "out_channels", 1)),
                     "input_px": int(input_px), "meta": meta or {},
                     "state_dict": model.state_dict()}, tmp)
     return path
+
+
+def load_checkpoint(path: str | Path, fmt: str, *, what: str, train_hint: str):
+    """``(checkpoint dict, model in eval mode)`` from a :func:`save_weights` file of format
+    ``fmt``; :class:`CtendoError` naming ``what`` for a missing or unreadable file."""
+    import torch
+
+    p = Path(path)
+    if not p.is_file():
+        raise CtendoError(f"{what} weights not found (train them with `{train_hint}`)", p)
+    try:
+        ck = torch.load(p, map_location="cpu", weights_only=True)
+        if ck.get("format") != fmt:
+            raise ValueError(f"not a {fmt} file")
+        model = build_unet(tuple(ck["channels"]), out_channels=int(ck.get("out_channels", 1)))
+        model.load_state_dict(ck["state_dict"])
+    except Exception as exc:  # torch raises many kinds for a bad file
+        raise CtendoError(f"cannot load {what} weights ({exc})", p) from None
+    model.eval()
+    return ck, model
 
 
 class LearnedSegmenter:
@@ -237,25 +280,27 @@ class LearnedSegmenter:
         self.heat_threshold = 0.3
         self.downsample = 512 / self.input_px  # training frames were 512 px wide
         self.last_tip_uv: np.ndarray | None = None  # the heat map's tip, full-res px
+        self.refiner: TipRefiner | None = None
+        self.refiner_min_peak = 0.5
 
     @classmethod
-    def load(cls, path: str | Path | None = None, *, threshold: float = 0.5) -> "LearnedSegmenter":
-        """Load weights (default: the shipped ``vision/weights/tip_unet.pt``)."""
-        import torch
+    def load(cls, path: str | Path | None = None, *, threshold: float = 0.5,
+             refiner: "TipRefiner | None" = None) -> "LearnedSegmenter":
+        """Load weights (default: the shipped ``vision/weights/tip_unet.pt``); ``refiner``: the
+        tip refiner :meth:`locate_tip` uses (none: the detector's profile alone)."""
+        ck, model = load_checkpoint(path or DEFAULT_WEIGHTS, UNET_FORMAT, what="tip U-Net",
+                                    train_hint="ctendo train-tip")
+        seg = cls(model, ck["input_px"], threshold=threshold)
+        seg.refiner = refiner
+        return seg
 
-        p = Path(path) if path else DEFAULT_WEIGHTS
-        if not p.is_file():
-            raise CtendoError("tip U-Net weights not found (train them with `ctendo train-tip`)", p)
-        try:
-            ck = torch.load(p, map_location="cpu", weights_only=True)
-            if ck.get("format") != "ctendo.tip_unet/1":
-                raise ValueError("not a ctendo tip U-Net file")
-            model = build_unet(tuple(ck["channels"]), out_channels=int(ck.get("out_channels", 1)))
-            model.load_state_dict(ck["state_dict"])
-        except Exception as exc:  # torch raises many kinds for a bad file
-            raise CtendoError(f"cannot load tip U-Net weights ({exc})", p) from None
-        model.eval()
-        return cls(model, ck["input_px"], threshold=threshold)
+    def locate_tip(self, image: np.ndarray, near_uv: np.ndarray) -> np.ndarray | None:
+        """The refiner's tip (2,) px near ``near_uv`` in the normalised frame, or None (no
+        refiner, or its peak below ``refiner_min_peak``)."""
+        if self.refiner is None or not np.all(np.isfinite(near_uv)):
+            return None
+        uv, peak = self.refiner.locate(image, near_uv)
+        return uv if peak >= self.refiner_min_peak else None
 
     def probabilities(self, image: np.ndarray) -> np.ndarray:
         """Scope probability (h, w) at the network's input size (also sets ``last_tip_uv``)."""

@@ -264,8 +264,25 @@ def load_checkpoint(path: str | Path, fmt: str, *, what: str, train_hint: str):
         model.load_state_dict(ck["state_dict"])
     except Exception as exc:  # torch raises many kinds for a bad file
         raise CtendoError(f"cannot load {what} weights ({exc})", p) from None
-    model.eval()
-    return ck, model
+    return ck, fold_batchnorm(model.eval())
+
+
+def fold_batchnorm(model):
+    """Fold each block's batch norms into the convolutions before them, in place (eval mode:
+    the same outputs to float rounding, a third fewer layers to run on the CPU)."""
+    from torch import nn
+    from torch.nn.utils.fusion import fuse_conv_bn_eval
+
+    for blocks in (model.down, model.up):
+        for j, blk in enumerate(blocks):
+            layers, out = list(blk), []
+            for layer in layers:
+                if isinstance(layer, nn.BatchNorm2d) and out and isinstance(out[-1], nn.Conv2d):
+                    out[-1] = fuse_conv_bn_eval(out[-1], layer)
+                else:
+                    out.append(layer)
+            blocks[j] = nn.Sequential(*out)
+    return model
 
 
 class LearnedSegmenter:

@@ -42,3 +42,21 @@ def test_bad_weights_file(tmp_path):
     bad.write_bytes(b"garbage")
     with pytest.raises(CtendoError, match="cannot load"):
         unet.LearnedSegmenter.load(bad)
+
+
+def test_folded_batch_norm_gives_the_same_outputs():
+    import torch
+
+    torch.manual_seed(0)
+    model = unet.build_unet((4, 8, 8), out_channels=1)
+    model.train()
+    with torch.no_grad():  # move the running statistics off their defaults
+        for _ in range(3):
+            model(torch.rand(4, 1, 32, 32) * 3.0 + 1.0)
+    model.eval()
+    x = torch.rand(2, 1, 32, 32)
+    with torch.inference_mode():
+        want = model(x)
+        got = unet.fold_batchnorm(model)(x)
+    assert not any(isinstance(m, torch.nn.BatchNorm2d) for m in model.modules())
+    assert torch.allclose(got, want, atol=1e-4)

@@ -17,7 +17,8 @@
    contrast inside the edge in every direction). The ``learned`` method then asks its tip
    refiner (:mod:`ctendo_cli.vision.tip_refiner`, a small net on a full-resolution patch around
    the path's end), whose confident tip wins where the profile's lies farther than
-   :data:`HINT_GUARD_PX` from it.
+   :data:`HINT_GUARD_PX` from it, or where it lies up to :data:`HINT_AHEAD_PX` ahead of a path
+   that stopped short.
 
 Images: (H, W) arrays, any numeric dtype; the scope is dark (``invert=True`` for bright).
 Pixel coordinates are (u, v) = (column, row), full-resolution pixels.
@@ -1345,6 +1346,23 @@ RETRY_PATHS = 2
 
 #: A refined tip farther than this from a segmenter's own tip estimate (px) is re-examined.
 HINT_GUARD_PX = 3.0
+#: A segmenter's tip up to this far ahead of a path's end is taken as the tip (px; the tip
+#: refiner's patch reaches half its side from the point it is centred on).
+HINT_AHEAD_PX = 32.0
+
+
+def _ahead_of_path(path: np.ndarray, point: np.ndarray) -> bool:
+    """Whether ``point`` (2,) px lies ahead of the end of ``path`` (M, 2): within
+    :data:`HINT_AHEAD_PX` along the direction of the path's last 8 px, and off that line by at
+    most 2 :data:`HINT_GUARD_PX` plus half the distance along it (the tip may bend on)."""
+    if len(path) < 2:
+        return False
+    d = path[-1] - path[max(len(path) - 9, 0)]
+    d = d / max(float(np.linalg.norm(d)), 1e-9)
+    rel = np.asarray(point, dtype=float) - path[-1]
+    along = float(rel @ d)
+    off = abs(float(rel[0] * d[1] - rel[1] * d[0]))
+    return 0.0 < along <= HINT_AHEAD_PX and off <= 2 * HINT_GUARD_PX + 0.5 * along
 
 # --------------------------------------------------------------------------- the detector
 SEGMENTERS: dict[str, Callable[[DetectConfig], Segmenter]] = {}
@@ -1504,6 +1522,11 @@ class TipDetector:
                     if not np.all(np.isfinite(axis)):
                         axis = path[j] - path[max(j - 8, 0)]
                         axis = axis / max(np.linalg.norm(axis), 1e-9)
+            elif near is not None and _ahead_of_path(path, hint):
+                # The path stopped short (a faint tip over a dark background, a bright band it
+                # crosses) and the refiner sees the tip ahead of it, as the scope runs on.
+                axis = (hint - path[-1]) / max(float(np.linalg.norm(hint - path[-1])), 1e-9)
+                uv, conf, reason = hint.copy(), 0.5, ""
         found = reason == "" and conf >= self.config.min_confidence
         min_whole_px = self.config.min_whole_path_mm / self.config.pixel_mm
         if found and _whole_frame(img.shape) and _segment_lengths(path).sum() < min_whole_px:

@@ -108,6 +108,22 @@ def test_detector_takes_a_confident_refiner_tip_that_disagrees(sim):
     d = detect.TipDetector(_Hinting(back)).detect(fr.image)
     assert d.found and np.linalg.norm(d.uv - back) <= detect.HINT_GUARD_PX
     assert d.confidence <= plain.confidence
+    # A hint ahead of the path's end, as the scope runs on: taken; one off to the side: not.
+    ahead = plain.uv + 20.0 * plain.axis
+    d = detect.TipDetector(_Hinting(ahead)).detect(fr.image)
+    assert d.found and np.allclose(d.uv, ahead)
+    aside = plain.uv + 20.0 * np.array([-plain.axis[1], plain.axis[0]])
+    d = detect.TipDetector(_Hinting(aside)).detect(fr.image)
+    assert np.allclose(d.uv, plain.uv)
+
+
+def test_ahead_of_path():
+    path = np.column_stack([np.arange(0.0, 50.0), np.full(50, 10.0)])  # along +u, ends at (49, 10)
+    assert detect._ahead_of_path(path, np.array([69.0, 10.0]))
+    assert detect._ahead_of_path(path, np.array([69.0, 25.0]))  # bending on: 15 px off at 20 px
+    assert not detect._ahead_of_path(path, np.array([69.0, 28.0]))
+    assert not detect._ahead_of_path(path, np.array([45.0, 10.0]))  # behind the end
+    assert not detect._ahead_of_path(path, np.array([49.0 + detect.HINT_AHEAD_PX + 1, 10.0]))
 
 
 def test_train_tip_refiner_cli(tmp_path):

@@ -66,6 +66,7 @@ class DetectConfig(StrictModel):
     learned_refiner: bool = True
     learned_refiner_weights: str = ""
     refiner_min_peak: float = 0.5
+    refiner_ahead_min_peak: float = 0.95
     plugin: str = ""
     plugin_weights: str = ""
     track_accel_px_s2: float = 400.0
@@ -103,8 +104,9 @@ class Segmenter(Protocol):
     resolution with the same aspect ratio (``W / w`` is the scale). It may contain several
     components; the detector chooses with the shape prior.
 
-    Optional: ``locate_tip(image, near_uv) -> (2,) px or None``, the segmenter's own tip near a
-    path's end (the learned method's refiner, :mod:`ctendo_cli.vision.tip_refiner`), and
+    Optional: ``locate_tip(image, near_uv) -> ((2,) px, peak in [0, 1]) or None``, the
+    segmenter's own tip near a path's end and how sure it is (the learned method's refiner,
+    :mod:`ctendo_cli.vision.tip_refiner`), and
     ``last_tip_uv``, a whole-frame tip estimate; either is a hint that step 3 follows where its
     profile's tip lies farther than :data:`HINT_GUARD_PX` from it.
     """
@@ -1378,10 +1380,8 @@ def _learned_factory(config: DetectConfig) -> Segmenter:
     from ctendo_cli.vision.unet import LearnedSegmenter
 
     refiner = TipRefiner.load(config.learned_refiner_weights or None) if config.learned_refiner else None
-    seg = LearnedSegmenter.load(config.learned_weights or None, threshold=config.learned_threshold,
-                                refiner=refiner)
-    seg.refiner_min_peak = config.refiner_min_peak
-    return seg
+    return LearnedSegmenter.load(config.learned_weights or None, threshold=config.learned_threshold,
+                                 refiner=refiner)
 
 
 def _plugin_factory(config: DetectConfig) -> Segmenter:
@@ -1508,7 +1508,10 @@ class TipDetector:
         # A segmenter that finds the tip near this path's end (the learned method's refiner)
         # gives this path's hint; else the segmenter's whole-frame one, if any.
         near = locate(img, uv if np.all(np.isfinite(uv)) else path[-1]) if locate is not None else None
-        hint = near if near is not None else hint
+        ahead_ok = False
+        if near is not None and near[1] >= self.config.refiner_min_peak:
+            hint = np.asarray(near[0], dtype=float)
+            ahead_ok = near[1] >= self.config.refiner_ahead_min_peak
         if hint is not None and (reason or np.linalg.norm(uv - hint) > HINT_GUARD_PX):
             dist = np.linalg.norm(path - hint, axis=1)
             j = int(np.argmin(dist))
@@ -1522,7 +1525,7 @@ class TipDetector:
                     if not np.all(np.isfinite(axis)):
                         axis = path[j] - path[max(j - 8, 0)]
                         axis = axis / max(np.linalg.norm(axis), 1e-9)
-            elif near is not None and _ahead_of_path(path, hint):
+            elif ahead_ok and _ahead_of_path(path, hint):
                 # The path stopped short (a faint tip over a dark background, a bright band it
                 # crosses) and the refiner sees the tip ahead of it, as the scope runs on.
                 axis = (hint - path[-1]) / max(float(np.linalg.norm(hint - path[-1])), 1e-9)

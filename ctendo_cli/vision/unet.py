@@ -298,7 +298,6 @@ class LearnedSegmenter:
         self.downsample = 512 / self.input_px  # training frames were 512 px wide
         self.last_tip_uv: np.ndarray | None = None  # the heat map's tip, full-res px
         self.refiner: TipRefiner | None = None
-        self.refiner_min_peak = 0.5
 
     @classmethod
     def load(cls, path: str | Path | None = None, *, threshold: float = 0.5,
@@ -311,13 +310,12 @@ class LearnedSegmenter:
         seg.refiner = refiner
         return seg
 
-    def locate_tip(self, image: np.ndarray, near_uv: np.ndarray) -> np.ndarray | None:
-        """The refiner's tip (2,) px near ``near_uv`` in the normalised frame, or None (no
-        refiner, or its peak below ``refiner_min_peak``)."""
+    def locate_tip(self, image: np.ndarray, near_uv: np.ndarray) -> tuple[np.ndarray, float] | None:
+        """The refiner's tip near ``near_uv`` in the normalised frame: ((2,) px, heat-map peak
+        in [0, 1]); None without a refiner."""
         if self.refiner is None or not np.all(np.isfinite(near_uv)):
             return None
-        uv, peak = self.refiner.locate(image, near_uv)
-        return uv if peak >= self.refiner_min_peak else None
+        return self.refiner.locate(image, near_uv)
 
     def probabilities(self, image: np.ndarray) -> np.ndarray:
         """Scope probability (h, w) at the network's input size (also sets ``last_tip_uv``)."""

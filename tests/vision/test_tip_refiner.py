@@ -89,7 +89,7 @@ class _Hinting:
 
     def locate_tip(self, image, near_uv):
         self.calls += 1
-        return None if self.hint is None else np.array(self.hint, dtype=float)
+        return None if self.hint is None else (np.array(self.hint, dtype=float), 1.0)
 
 
 def test_detector_takes_a_confident_refiner_tip_that_disagrees(sim):

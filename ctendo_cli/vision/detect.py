@@ -17,8 +17,9 @@
    contrast inside the edge in every direction). The ``learned`` method then asks its tip
    refiner (:mod:`ctendo_cli.vision.tip_refiner`, a small net on a full-resolution patch around
    the path's end), whose confident tip wins where the profile's lies farther than
-   :data:`HINT_GUARD_PX` from it, or where it lies up to :data:`HINT_AHEAD_PX` ahead of a path
-   that stopped short.
+   :data:`HINT_GUARD_PX` from it; where it is sure, also up to :data:`HINT_AHEAD_PX` ahead of
+   a path that stopped short, and a tip it agrees with is not rejected for a one-sided end
+   stretch (:func:`verify_scope_path`).
 
 Images: (H, W) arrays, any numeric dtype; the scope is dark (``invert=True`` for bright).
 Pixel coordinates are (u, v) = (column, row), full-resolution pixels.
@@ -66,7 +67,7 @@ class DetectConfig(StrictModel):
     learned_refiner: bool = True
     learned_refiner_weights: str = ""
     refiner_min_peak: float = 0.5
-    refiner_ahead_min_peak: float = 0.95
+    refiner_sure_peak: float = 0.95
     plugin: str = ""
     plugin_weights: str = ""
     track_accel_px_s2: float = 400.0
@@ -964,7 +965,8 @@ def path_sections(sm: np.ndarray, path: np.ndarray, r_px: float, *, step: float 
 SECTION_SAMPLE_PX = 0.5
 
 
-def verify_scope_path(sm: np.ndarray, path: np.ndarray, config: DetectConfig) -> str:
+def verify_scope_path(sm: np.ndarray, path: np.ndarray, config: DetectConfig, *,
+                      end_balance: bool = True) -> str:
     """The whole-path test of an accepted tip: "" if the path (M, 2) (u, v), entry -> tip, full-res
     px, looks like the scope along its length, else the reason.
 
@@ -977,7 +979,9 @@ def verify_scope_path(sm: np.ndarray, path: np.ndarray, config: DetectConfig) ->
     max(side contrast) is low, over the whole path or its last :data:`END_STRETCH_PX`), a thin
     wire (the widest tenth of its cross-sections is still narrower than the tube; or its
     median, where it runs onto a wider rim) and a band wider than blur can make the tube
-    (:data:`MEDIAN_WIDTH_RATIO`).
+    (:data:`MEDIAN_WIDTH_RATIO`). ``end_balance=False`` leaves out the test of the last
+    stretch, for a tip that other evidence confirms (a scope ending beside a dark wall is
+    one-sided there too).
     """
     dev = _shaft_deviation(path, config)
     if dev > config.shaft_tol_px:
@@ -994,7 +998,7 @@ def verify_scope_path(sm: np.ndarray, path: np.ndarray, config: DetectConfig) ->
         return f"one-sided dark line along the path (side balance {balance:.2f}), not a tube"
     # The end of a path that leaves the scope onto a rim: the whole-path median is the shaft's.
     bal_end = _median(ratio[sec["t"] >= sec["t"][-1] - END_STRETCH_PX])
-    if bal_end < END_BALANCE_FRACTION * config.min_side_balance:
+    if end_balance and bal_end < END_BALANCE_FRACTION * config.min_side_balance:
         return f"one-sided dark line at the path's end (side balance {bal_end:.2f}), not a tube"
     w90 = float(np.percentile(sec["width"], 90)) / (2.0 * 0.866 * r_px)
     if w90 < config.min_path_width_ratio:
@@ -1508,10 +1512,10 @@ class TipDetector:
         # A segmenter that finds the tip near this path's end (the learned method's refiner)
         # gives this path's hint; else the segmenter's whole-frame one, if any.
         near = locate(img, uv if np.all(np.isfinite(uv)) else path[-1]) if locate is not None else None
-        ahead_ok = False
+        sure = False  # the refiner alone is evidence enough
         if near is not None and near[1] >= self.config.refiner_min_peak:
             hint = np.asarray(near[0], dtype=float)
-            ahead_ok = near[1] >= self.config.refiner_ahead_min_peak
+            sure = near[1] >= self.config.refiner_sure_peak
         if hint is not None and (reason or np.linalg.norm(uv - hint) > HINT_GUARD_PX):
             dist = np.linalg.norm(path - hint, axis=1)
             j = int(np.argmin(dist))
@@ -1525,7 +1529,7 @@ class TipDetector:
                     if not np.all(np.isfinite(axis)):
                         axis = path[j] - path[max(j - 8, 0)]
                         axis = axis / max(np.linalg.norm(axis), 1e-9)
-            elif ahead_ok and _ahead_of_path(path, hint):
+            elif sure and _ahead_of_path(path, hint):
                 # The path stopped short (a faint tip over a dark background, a bright band it
                 # crosses) and the refiner sees the tip ahead of it, as the scope runs on.
                 axis = (hint - path[-1]) / max(float(np.linalg.norm(hint - path[-1])), 1e-9)
@@ -1541,6 +1545,10 @@ class TipDetector:
         if found:
             v_path, v_reason = self._verified
             reason = v_reason if v_path is path else verify_scope_path(self._smoothed, path, self.config)
+            if reason and sure and np.linalg.norm(uv - hint) <= HINT_GUARD_PX:
+                # The refiner is sure of this tip: a scope ending beside a dark wall is one-sided
+                # over its last stretch as a rim is.
+                reason = verify_scope_path(self._smoothed, path, self.config, end_balance=False)
             found = reason == ""
             conf = conf if found else min(conf, 0.5 * self.config.min_confidence)
         return TipDetection(found, uv, conf, 0.0, width, axis, reason)

@@ -327,6 +327,8 @@ def test_path_verification_rejects_a_path_ending_on_a_rim():
     for img, expect in [(tube, ""), (rim, "at the path's end")]:
         reason = detect.verify_scope_path(detect.smooth_frame(img), path, cfg)
         assert (reason == "") if expect == "" else (expect in reason), reason
+    # Without the end-stretch test (a tip the refiner is sure of, beside a dark wall) it passes.
+    assert detect.verify_scope_path(detect.smooth_frame(rim), path, cfg, end_balance=False) == ""
 
 
 def _bent_path(straight_px: float, bend_px: float, after_px: float, *, turn_rad: float = 1.4

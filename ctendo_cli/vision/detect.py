@@ -1534,6 +1534,12 @@ class TipDetector:
                 # crosses) and the refiner sees the tip ahead of it, as the scope runs on.
                 axis = (hint - path[-1]) / max(float(np.linalg.norm(hint - path[-1])), 1e-9)
                 uv, conf, reason = hint.copy(), 0.5, ""
+            elif sure and reason and np.linalg.norm(uv - hint) <= 2 * HINT_GUARD_PX:
+                # The profile found its end beside the refiner's tip, past the path (it follows
+                # the tube on), but judged it too faint: the refiner is sure of it.
+                if not np.all(np.isfinite(axis)):
+                    axis = (hint - path[-1]) / max(float(np.linalg.norm(hint - path[-1])), 1e-9)
+                uv, conf, reason = hint.copy(), 0.5, ""
         found = reason == "" and conf >= self.config.min_confidence
         min_whole_px = self.config.min_whole_path_mm / self.config.pixel_mm
         if found and _whole_frame(img.shape) and _segment_lengths(path).sum() < min_whole_px:

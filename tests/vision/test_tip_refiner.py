@@ -117,6 +117,17 @@ def test_detector_takes_a_confident_refiner_tip_that_disagrees(sim):
     assert np.allclose(d.uv, plain.uv)
 
 
+def test_a_sure_refiner_tip_overrides_the_profiles_rejection(sim):
+    (fr, _), = scope_frames(sim, 1, seed=11)
+    cfg = detect.load_detect_config({"min_contrast_snr": 1e6})  # every profile tip is "too faint"
+    plain = detect.TipDetector("classic", config=cfg).detect(fr.image)
+    assert not plain.found and "low contrast" in plain.reason
+    seg = _Hinting(fr.tip_uv)
+    seg.inner = detect.ClassicSegmenter(cfg)
+    d = detect.TipDetector(seg, config=cfg).detect(fr.image)
+    assert d.found and np.allclose(d.uv, fr.tip_uv) and d.confidence == 0.5
+
+
 def test_ahead_of_path():
     path = np.column_stack([np.arange(0.0, 50.0), np.full(50, 10.0)])  # along +u, ends at (49, 10)
     assert detect._ahead_of_path(path, np.array([69.0, 10.0]))

@@ -18,8 +18,8 @@
    refiner (:mod:`ctendo_cli.vision.tip_refiner`, a small net on a full-resolution patch around
    the path's end), whose confident tip wins where the profile's lies farther than
    :data:`HINT_GUARD_PX` from it; where it is sure, also up to :data:`HINT_AHEAD_PX` ahead of
-   a path that stopped short, and a tip it agrees with is not rejected for a one-sided end
-   stretch (:func:`verify_scope_path`).
+   a path that stopped short or on the skeleton past the end cut, and a tip it agrees with is
+   not rejected for a one-sided end stretch (:func:`verify_scope_path`).
 
 Images: (H, W) arrays, any numeric dtype; the scope is dark (``invert=True`` for bright).
 Pixel coordinates are (u, v) = (column, row), full-resolution pixels.
@@ -1433,7 +1433,8 @@ class TipDetector:
         return b
 
     def _scope_paths(self, img: np.ndarray, cand: _Candidate):
-        """The candidate's skeleton paths after the end cut, best first (a generator).
+        """The candidate's skeleton paths after the end cut, best first (a generator of
+        ``(cut path, skeleton path)``).
 
         First the path that stays on the scope longest, preferring paths that pass
         :func:`verify_scope_path` (a contour merged with the scope can be the longest path: it
@@ -1479,10 +1480,10 @@ class TipDetector:
             rejected.append(best_i)
         if chosen is None:
             return
-        yield chosen[0]
+        yield chosen[0], paths[chosen[1]]
         # Paths that failed the path test would fail it again after the tip checks.
         for i in [i for i in order if i != chosen[1] and i not in rejected][:RETRY_PATHS]:
-            yield cut(i)
+            yield cut(i), paths[i]
 
     def _smooth_around(self, img: np.ndarray, paths: list[np.ndarray]) -> tuple[int, int, int, int]:
         """Make ``self._smoothed`` (:func:`smooth_frame` of ``img``) valid in the box (u0, v0,
@@ -1505,8 +1506,10 @@ class TipDetector:
         self._smoothed[v0:v1, u0:u1] = smooth_frame(img[V0:V1, U0:U1])[v0 - V0:v1 - V0, u0 - U0:u1 - U0]
         return u0, v0, u1, v1
 
-    def _tip_on(self, img: np.ndarray, path: np.ndarray, hint: np.ndarray | None) -> TipDetection:
-        """Steps 3 and the checks on one path (M, 2): the refined tip, accepted or not."""
+    def _tip_on(self, img: np.ndarray, path: np.ndarray, hint: np.ndarray | None,
+                skeleton_path: np.ndarray | None = None) -> TipDetection:
+        """Steps 3 and the checks on one path (M, 2) after the end cut (``skeleton_path``: the
+        same before it): the refined tip, accepted or not."""
         uv, conf, width, axis, reason = refine_tip(img, path, self.config)
         locate = getattr(self.segmenter, "locate_tip", None)
         # A segmenter that finds the tip near this path's end (the learned method's refiner)
@@ -1516,7 +1519,14 @@ class TipDetector:
         if near is not None and near[1] >= self.config.refiner_min_peak:
             hint = np.asarray(near[0], dtype=float)
             sure = near[1] >= self.config.refiner_sure_peak
-        if hint is not None and (reason or np.linalg.norm(uv - hint) > HINT_GUARD_PX):
+        past = (self._tip_past_cut(img, path, skeleton_path, locate)
+                if locate is not None and skeleton_path is not None and not sure else None)
+        if past is not None:
+            # The end cut stopped where the shaft crosses a bright band; the skeleton runs on to
+            # a tip the refiner is sure of.
+            hint, axis = past
+            uv, conf, reason, sure = hint.copy(), 0.5, "", True
+        elif hint is not None and (reason or np.linalg.norm(uv - hint) > HINT_GUARD_PX):
             dist = np.linalg.norm(path - hint, axis=1)
             j = int(np.argmin(dist))
             if dist[j] <= 2 * HINT_GUARD_PX and j >= 8:
@@ -1559,6 +1569,25 @@ class TipDetector:
             conf = conf if found else min(conf, 0.5 * self.config.min_confidence)
         return TipDetection(found, uv, conf, 0.0, width, axis, reason)
 
+    def _tip_past_cut(self, img: np.ndarray, path: np.ndarray, skeleton_path: np.ndarray, locate
+                      ) -> tuple[np.ndarray, np.ndarray] | None:
+        """A tip the segmenter is sure of (peak >= ``refiner_sure_peak``) on the skeleton path
+        past the end of the cut ``path``: its (2,) px and the skeleton's direction (2,) there;
+        None where the skeleton does not run on past the cut or no such tip is found."""
+        reach = 2 * HINT_GUARD_PX
+        if np.min(np.linalg.norm(path - skeleton_path[-1], axis=1)) <= reach:
+            return None
+        res = locate(img, skeleton_path[-1])
+        if res is None or res[1] < self.config.refiner_sure_peak:
+            return None
+        uv = np.asarray(res[0], dtype=float)
+        d = np.linalg.norm(skeleton_path - uv, axis=1)
+        j = int(np.argmin(d))
+        if d[j] > reach or np.min(np.linalg.norm(path - uv, axis=1)) <= reach:
+            return None
+        axis = skeleton_path[j] - skeleton_path[max(j - 8, 0)]
+        return uv, axis / max(float(np.linalg.norm(axis)), 1e-9)
+
     def detect(self, image: np.ndarray, *, prior_uv: np.ndarray | None = None) -> TipDetection:
         t0 = time.perf_counter()
         img = normalise_image(image, invert=self.config.invert,
@@ -1581,8 +1610,8 @@ class TipDetector:
         for cand in _candidates(mask, scale, img.shape, self.config,
                                 prior_uv if prior_uv is not None else hint, image=img,
                                 blurred=blurred):
-            for path in self._scope_paths(img, cand):
-                det = self._tip_on(img, path, hint)
+            for path, skeleton_path in self._scope_paths(img, cand):
+                det = self._tip_on(img, path, hint, skeleton_path)
                 if best is None or det.found or det.confidence > best.confidence:
                     best = det
                 if det.found:

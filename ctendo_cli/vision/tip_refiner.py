@@ -10,7 +10,10 @@ a fully convolutional net (:func:`ctendo_cli.vision.unet.build_unet`, 3 levels, 
 (a Gaussian of :data:`HEAT_SIGMA_PX` at the true tip; zero where the patch holds no tip).
 :meth:`TipRefiner.locate` returns the heat map's peak, sub-pixel, and its height; the detector
 uses it as a hint (:meth:`ctendo_cli.vision.detect.TipDetector._tip_on`): where the
-profile's tip lies farther than ``HINT_GUARD_PX`` from a confident peak, the peak wins.
+profile's tip lies farther than ``HINT_GUARD_PX`` from a confident peak (``refiner_min_peak``),
+the peak wins; from ``refiner_sure_peak`` the peak alone is evidence enough (a tip ahead of a
+path that stopped short or on the skeleton past the end cut, a tip beside a dark wall that the
+path test would take for a rim's).
 
 Training (:func:`refiner_training_set`, :func:`train_refiner`, ``ctendo train-tip-refiner``)
 uses simulated frames: patches around the true tip (offset up to :data:`TRAIN_OFFSET_PX`),

@@ -292,11 +292,12 @@ def test_scope_path_prefers_a_path_that_passes_verification(monkeypatch):
     det = detect.TipDetector("classic")
     det._smoothed, det._verified = None, (None, "")
     cand = detect._Candidate(0, True, 446.0, 1.0, rim, [tube])
-    chosen = next(det._scope_paths(detect.normalise_image(img), cand))
+    chosen, skeleton_path = next(det._scope_paths(detect.normalise_image(img), cand))
     assert abs(chosen[-1][0] - 256.0) < 2.0 and 285.0 < chosen[-1][1] < 305.0
+    assert skeleton_path is tube  # with the skeleton path it was cut from
     monkeypatch.setattr(detect, "verify_scope_path", lambda *a: "")  # length alone: the rim
     det._smoothed = None
-    assert abs(next(det._scope_paths(detect.normalise_image(img), cand))[-1][0] - 376.0) < 3.0
+    assert abs(next(det._scope_paths(detect.normalise_image(img), cand))[0][-1][0] - 376.0) < 3.0
 
 
 def test_smoothing_around_the_paths_equals_the_whole_frames():

@@ -148,3 +148,17 @@ def test_train_tip_refiner_cli(tmp_path):
     r = subprocess.run([sys.executable, "-m", "ctendo_cli.cli.main", "train-tip-refiner", "--out",
                         str(tmp_path / "ref.txt"), "--n-frames", "8"], capture_output=True, text=True)
     assert r.returncode != 0 and ".pt" in (r.stderr + r.stdout)
+
+
+def test_tip_past_the_end_cut():
+    det = detect.TipDetector("classic")
+    skeleton_path = np.column_stack([np.arange(0.0, 200.0), np.full(200, 100.0)])
+    cut = skeleton_path[:150]
+    img = np.zeros((256, 256), np.float32)
+    at = lambda uv, peak: (lambda image, near: (np.array(uv, dtype=float), peak))  # noqa: E731
+    uv, axis = det._tip_past_cut(img, cut, skeleton_path, at([190.0, 101.0], 0.99))
+    assert np.allclose(uv, [190.0, 101.0]) and np.allclose(axis, [1.0, 0.0])
+    assert det._tip_past_cut(img, cut, skeleton_path, at([190.0, 101.0], 0.9)) is None  # not sure
+    assert det._tip_past_cut(img, cut, skeleton_path, at([190.0, 130.0], 0.99)) is None  # off it
+    assert det._tip_past_cut(img, cut, skeleton_path, at([152.0, 100.0], 0.99)) is None  # the cut's end
+    assert det._tip_past_cut(img, skeleton_path, skeleton_path, at([190.0, 100.0], 0.99)) is None

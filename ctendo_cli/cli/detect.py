@@ -117,29 +117,22 @@ def detect_tip_cmd(
 
 
 # ----------------------------------------------------------------------------- train-tip
-@app.command("train-tip", help=(
-    "Train the learned tip segmenter (tiny U-Net, CPU) on simulated frames with domain "
-    "randomisation.\n\nExample: ctendo train-tip --n-frames 2000 --epochs 3 --seed 100 "
-    "--out ctendo_cli/vision/weights/tip_unet.pt"))
-def train_tip_cmd(
-    out: Annotated[Path, typer.Option("--out", help="Weights file (.pt).",
-                                      rich_help_panel="Outputs")],
-    n_frames: Annotated[int, typer.Option("--n-frames", min=8, help="Simulated training frames.")] = 2000,
-    epochs: Annotated[int, typer.Option("--epochs", min=1)] = 3,
-    seed: Annotated[int, typer.Option("--seed", help="Frame seed (keep disjoint from evaluation).")] = 100,
-    phantom_seeds: Annotated[str, typer.Option(
-        "--phantom-seeds", help="Anatomy generator seeds, comma-separated.")] = "100,101,102,103,104,105",
-    synthetic_seeds: Annotated[str, typer.Option(
-        "--synthetic-seeds", help="Synthetic head seeds, comma-separated.")] = "200,201,202,203,204,205",
-    threads: Annotated[int, typer.Option("--threads", min=1, help="torch CPU threads.")] = 2,
-    max_steps: Annotated[Optional[int], typer.Option("--max-steps", min=1,
-                                                     help="Stop after this many steps.")] = None,
-    crop_px: Annotated[int, typer.Option("--crop-px", min=16, help="Training crop size.")] = 48,
-    heatmap: Annotated[bool, typer.Option("--heatmap/--no-heatmap",
-                                          help="Also learn a tip heat map (second output).")] = False,
-) -> None:
-    require_suffix(out, (".pt",), "--out")
-    from ctendo_cli.vision import training, unet
+# Options both training commands take.
+_WeightsOut = Annotated[Path, typer.Option("--out", help="Weights file (.pt).", rich_help_panel="Outputs")]
+_NFrames = Annotated[int, typer.Option("--n-frames", min=8, help="Simulated training frames.")]
+_Epochs = Annotated[int, typer.Option("--epochs", min=1)]
+_FrameSeed = Annotated[int, typer.Option("--seed", help="Frame seed (keep disjoint from evaluation).")]
+_PhantomSeeds = Annotated[str, typer.Option("--phantom-seeds", help="Anatomy generator seeds, comma-separated.")]
+_SyntheticSeeds = Annotated[str, typer.Option("--synthetic-seeds", help="Synthetic head seeds, comma-separated.")]
+_Threads = Annotated[int, typer.Option("--threads", min=1, help="torch CPU threads.")]
+_MaxSteps = Annotated[Optional[int], typer.Option("--max-steps", min=1, help="Stop after this many steps.")]
+TRAIN_PHANTOM_SEEDS = "100,101,102,103,104,105"
+TRAIN_SYNTHETIC_SEEDS = "200,201,202,203,204,205"
+
+
+def _training_pool(phantom_seeds: str, synthetic_seeds: str):
+    """``(pool, anatomy seeds, synthetic seeds)`` for a training command; exit 1 on none."""
+    from ctendo_cli.vision import training
 
     ps = _int_list(phantom_seeds, "--phantom-seeds")
     ss = _int_list(synthetic_seeds, "--synthetic-seeds")
@@ -148,6 +141,36 @@ def train_tip_cmd(
     pool = training.simulator_pool(ps, synthetic_seeds=ss)
     if not pool:
         raise CtendoError("no phantom could be built for the given seeds")
+    return pool, ps, ss
+
+
+def _trained(rep, out: Path) -> None:
+    console.note(f"trained {rep.params} parameters in {rep.time_s:.0f} s; loss {rep.losses[0]:.3f} -> "
+                 f"{rep.losses[-1]:.3f}")
+    console.result(str(out))
+
+
+@app.command("train-tip", help=(
+    "Train the learned tip segmenter (tiny U-Net, CPU) on simulated frames with domain "
+    "randomisation.\n\nExample: ctendo train-tip --n-frames 2000 --epochs 3 --seed 100 "
+    "--out ctendo_cli/vision/weights/tip_unet.pt"))
+def train_tip_cmd(
+    out: _WeightsOut,
+    n_frames: _NFrames = 2000,
+    epochs: _Epochs = 3,
+    seed: _FrameSeed = 100,
+    phantom_seeds: _PhantomSeeds = TRAIN_PHANTOM_SEEDS,
+    synthetic_seeds: _SyntheticSeeds = TRAIN_SYNTHETIC_SEEDS,
+    threads: _Threads = 2,
+    max_steps: _MaxSteps = None,
+    crop_px: Annotated[int, typer.Option("--crop-px", min=16, help="Training crop size.")] = 48,
+    heatmap: Annotated[bool, typer.Option("--heatmap/--no-heatmap",
+                                          help="Also learn a tip heat map (second output).")] = False,
+) -> None:
+    require_suffix(out, (".pt",), "--out")
+    from ctendo_cli.vision import training, unet
+
+    pool, ps, ss = _training_pool(phantom_seeds, synthetic_seeds)
     X, Y, T = training.make_training_set(pool, n_frames, seed, with_tips=True)
     console.note(f"simulated {len(X)} frames over {len(pool)} phantoms")
     model, rep = unet.train_unet(X, Y, T if heatmap else None, epochs=epochs, seed=seed, threads=threads,
@@ -156,9 +179,7 @@ def train_tip_cmd(
             "synthetic_seeds": ss, "crop_px": crop_px, "heatmap": heatmap, "losses": rep.losses, "train_time_s": round(rep.time_s, 1),
             "params": rep.params}
     unet.save_weights(model, out, input_px=128, meta=meta)
-    console.note(f"trained {rep.params} parameters in {rep.time_s:.0f} s; loss {rep.losses[0]:.3f} -> "
-                 f"{rep.losses[-1]:.3f}")
-    console.result(str(out))
+    _trained(rep, out)
 
 
 # ----------------------------------------------------------------------------- train-tip-refiner
@@ -168,18 +189,14 @@ def train_tip_cmd(
     "without it (classic and learned) puts the tip.\n\nExample: ctendo train-tip-refiner "
     "--n-frames 6000 --epochs 6 --seed 102 --out ctendo_cli/vision/weights/tip_refiner.pt"))
 def train_tip_refiner_cmd(
-    out: Annotated[Path, typer.Option("--out", help="Weights file (.pt).",
-                                      rich_help_panel="Outputs")],
-    n_frames: Annotated[int, typer.Option("--n-frames", min=8, help="Simulated training frames.")] = 2000,
-    epochs: Annotated[int, typer.Option("--epochs", min=1)] = 6,
-    seed: Annotated[int, typer.Option("--seed", help="Frame seed (keep disjoint from evaluation).")] = 102,
-    phantom_seeds: Annotated[str, typer.Option(
-        "--phantom-seeds", help="Anatomy generator seeds, comma-separated.")] = "100,101,102,103,104,105",
-    synthetic_seeds: Annotated[str, typer.Option(
-        "--synthetic-seeds", help="Synthetic head seeds, comma-separated.")] = "200,201,202,203,204,205",
-    threads: Annotated[int, typer.Option("--threads", min=1, help="torch CPU threads.")] = 2,
-    max_steps: Annotated[Optional[int], typer.Option("--max-steps", min=1,
-                                                     help="Stop after this many steps.")] = None,
+    out: _WeightsOut,
+    n_frames: _NFrames = 2000,
+    epochs: _Epochs = 6,
+    seed: _FrameSeed = 102,
+    phantom_seeds: _PhantomSeeds = TRAIN_PHANTOM_SEEDS,
+    synthetic_seeds: _SyntheticSeeds = TRAIN_SYNTHETIC_SEEDS,
+    threads: _Threads = 2,
+    max_steps: _MaxSteps = None,
     mine: Annotated[bool, typer.Option("--mine/--no-mine", help=(
         "Also train on the patches where the detectors without the refiner put the tip."))] = True,
 ) -> None:
@@ -187,15 +204,9 @@ def train_tip_refiner_cmd(
     import numpy as np
     import torch
 
-    from ctendo_cli.vision import detect, tip_refiner, training
+    from ctendo_cli.vision import detect, tip_refiner
 
-    ps = _int_list(phantom_seeds, "--phantom-seeds")
-    ss = _int_list(synthetic_seeds, "--synthetic-seeds")
-    if not ps and not ss:
-        raise typer.BadParameter("give at least one phantom or synthetic seed", param_hint="--phantom-seeds")
-    pool = training.simulator_pool(ps, synthetic_seeds=ss)
-    if not pool:
-        raise CtendoError("no phantom could be built for the given seeds")
+    pool, ps, ss = _training_pool(phantom_seeds, synthetic_seeds)
     dets = ()
     if mine:
         torch.set_num_threads(1)
@@ -210,9 +221,7 @@ def train_tip_refiner_cmd(
             "synthetic_seeds": ss, "mine": mine, "n_patches": len(X), "losses": rep.losses,
             "train_time_s": round(rep.time_s, 1), "params": rep.params}
     tip_refiner.save_refiner(model, out, meta=meta)
-    console.note(f"trained {rep.params} parameters in {rep.time_s:.0f} s; loss {rep.losses[0]:.3f} -> "
-                 f"{rep.losses[-1]:.3f}")
-    console.result(str(out))
+    _trained(rep, out)
 
 
 # ----------------------------------------------------------------------------- simulate xray

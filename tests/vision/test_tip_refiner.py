@@ -148,6 +148,10 @@ def test_train_tip_refiner_cli(tmp_path):
     r = subprocess.run([sys.executable, "-m", "ctendo_cli.cli.main", "train-tip-refiner", "--out",
                         str(tmp_path / "ref.txt"), "--n-frames", "8"], capture_output=True, text=True)
     assert r.returncode != 0 and ".pt" in (r.stderr + r.stdout)
+    for cmd in ("train-tip", "train-tip-refiner"):  # both commands: no phantom to train on
+        r = subprocess.run([sys.executable, "-m", "ctendo_cli.cli.main", cmd, "--out", str(out),
+                            "--phantom-seeds", "", "--synthetic-seeds", ""], capture_output=True, text=True)
+        assert r.returncode != 0 and "at least one phantom" in (r.stderr + r.stdout)
 
 
 def test_tip_past_the_end_cut():

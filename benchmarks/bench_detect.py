@@ -2,6 +2,8 @@
 
     .venv/bin/python benchmarks/bench_detect.py [--n 100] [--stages]
 
+The learned method is also timed without its tip refiner, and the refiner per call.
+
 Targets (issue #6): classic <= 5 ms per frame, learned <= 30 ms. Also times the X-ray
 renderer (the closed loop renders at 15 fps of simulated time) and the DRR set-up.
 """
@@ -55,24 +57,60 @@ def main() -> None:
     targets = {"classic": 5.0, "learned": 30.0}
     for method, target in targets.items():
         det = detect.TipDetector(method)
-        for im in imgs[:3]:
-            det.detect(im)  # warm-up (imports, first-call allocations)
-        ts, cpu = [], []
-        for im in imgs:
-            t, c = time.perf_counter(), time.process_time()
-            det.detect(im)
-            ts.append(time.perf_counter() - t)
-            cpu.append(time.process_time() - c)
-        med = float(np.median(ts))
-        # CPU time of this process: the wall time of an idle core (the figure a shared, loaded
-        # machine distorts least); both are printed.
-        med_cpu = float(np.median(cpu))
-        print(f"{method:8s} wall median {1e3 * med:6.2f} ms (p95 {1e3 * np.percentile(ts, 95):6.2f})  "
-              f"cpu median {1e3 * med_cpu:6.2f} ms  (target <= {target:.0f} ms: "
-              f"{'PASS' if 1e3 * min(med, med_cpu) <= target else 'FAIL'})  "
-              f"paper 1.16 s -> {PAPER_S / med:.0f}x faster (wall)")
+        _time_method(det, method, target, imgs)
+    # The learned method's tip refiner: its share, side by side with the method without it.
+    _time_method(detect.TipDetector("learned", config=detect.load_detect_config({"learned_refiner": False})),
+                 "learned without the refiner", None, imgs)
+    _print_refiner(detect.TipDetector("learned"), imgs)
     if a.stages:
         _print_stages(detect, imgs)
+
+
+def _time_method(det, label: str, target: float | None, imgs: list) -> None:
+    """Print the median wall and CPU time per frame of ``det`` over ``imgs`` (after a warm-up)."""
+    for im in imgs[:3]:
+        det.detect(im)  # warm-up (imports, first-call allocations)
+    ts, cpu = [], []
+    for im in imgs:
+        t, c = time.perf_counter(), time.process_time()
+        det.detect(im)
+        ts.append(time.perf_counter() - t)
+        cpu.append(time.process_time() - c)
+    med = float(np.median(ts))
+    # CPU time of this process: the wall time of an idle core (the figure a shared, loaded
+    # machine distorts least); both are printed.
+    med_cpu = float(np.median(cpu))
+    verdict = ("" if target is None else f"(target <= {target:.0f} ms: "
+               f"{'PASS' if 1e3 * min(med, med_cpu) <= target else 'FAIL'})  ")
+    print(f"{label:8s} wall median {1e3 * med:6.2f} ms (p95 {1e3 * np.percentile(ts, 95):6.2f})  "
+          f"cpu median {1e3 * med_cpu:6.2f} ms  {verdict}"
+          f"paper 1.16 s -> {PAPER_S / med:.0f}x faster (wall)")
+
+
+def _print_refiner(det, imgs: list) -> None:
+    """The tip refiner's time per call and calls per frame in the learned method (one more
+    pass, with a timer around :meth:`TipRefiner.locate`)."""
+    ref = det.segmenter.refiner
+    for im in imgs[:3]:
+        det.detect(im)
+    times: list[float] = []
+
+    def timed(*args):
+        t = time.perf_counter()
+        try:
+            return locate(*args)
+        finally:
+            times.append(time.perf_counter() - t)
+
+    locate = ref.locate
+    ref.locate = timed
+    try:
+        for im in imgs:
+            det.detect(im)
+    finally:
+        del ref.locate
+    print(f"learned tip refiner: {1e3 * np.median(times):.2f} ms per call (median), "
+          f"{len(times) / len(imgs):.2f} calls per frame")
 
 
 def _print_stages(detect, imgs: list) -> None:

@@ -1357,14 +1357,18 @@ HINT_GUARD_PX = 3.0
 HINT_AHEAD_PX = 32.0
 
 
+def _unit(v: np.ndarray) -> np.ndarray:
+    """``v`` (2,) scaled to length 1 (a zero vector stays zero)."""
+    return v / max(float(np.linalg.norm(v)), 1e-9)
+
+
 def _ahead_of_path(path: np.ndarray, point: np.ndarray) -> bool:
     """Whether ``point`` (2,) px lies ahead of the end of ``path`` (M, 2): within
     :data:`HINT_AHEAD_PX` along the direction of the path's last 8 px, and off that line by at
     most 2 :data:`HINT_GUARD_PX` plus half the distance along it (the tip may bend on)."""
     if len(path) < 2:
         return False
-    d = path[-1] - path[max(len(path) - 9, 0)]
-    d = d / max(float(np.linalg.norm(d)), 1e-9)
+    d = _unit(path[-1] - path[max(len(path) - 9, 0)])
     rel = np.asarray(point, dtype=float) - path[-1]
     along = float(rel @ d)
     off = abs(float(rel[0] * d[1] - rel[1] * d[0]))
@@ -1537,18 +1541,14 @@ class TipDetector:
                     # Trust the segmenter's tip, on the scope's path, with less confidence.
                     uv, conf, reason = hint.copy(), 0.5, ""
                     if not np.all(np.isfinite(axis)):
-                        axis = path[j] - path[max(j - 8, 0)]
-                        axis = axis / max(np.linalg.norm(axis), 1e-9)
-            elif sure and _ahead_of_path(path, hint):
-                # The path stopped short (a faint tip over a dark background, a bright band it
-                # crosses) and the refiner sees the tip ahead of it, as the scope runs on.
-                axis = (hint - path[-1]) / max(float(np.linalg.norm(hint - path[-1])), 1e-9)
-                uv, conf, reason = hint.copy(), 0.5, ""
-            elif sure and reason and np.linalg.norm(uv - hint) <= 2 * HINT_GUARD_PX:
-                # The profile found its end beside the refiner's tip, past the path (it follows
-                # the tube on), but judged it too faint: the refiner is sure of it.
-                if not np.all(np.isfinite(axis)):
-                    axis = (hint - path[-1]) / max(float(np.linalg.norm(hint - path[-1])), 1e-9)
+                        axis = _unit(path[j] - path[max(j - 8, 0)])
+            elif sure and ((ahead := _ahead_of_path(path, hint))
+                           or (reason and np.linalg.norm(uv - hint) <= 2 * HINT_GUARD_PX)):
+                # A tip the refiner is sure of that the path did not reach: ahead of a path that
+                # stopped short (a faint tip over a dark background, a bright band it crosses),
+                # or beside a profile end past the path that the contrast checks found too faint.
+                if ahead or not np.all(np.isfinite(axis)):
+                    axis = _unit(hint - path[-1])
                 uv, conf, reason = hint.copy(), 0.5, ""
         found = reason == "" and conf >= self.config.min_confidence
         min_whole_px = self.config.min_whole_path_mm / self.config.pixel_mm
@@ -1585,8 +1585,7 @@ class TipDetector:
         j = int(np.argmin(d))
         if d[j] > reach or np.min(np.linalg.norm(path - uv, axis=1)) <= reach:
             return None
-        axis = skeleton_path[j] - skeleton_path[max(j - 8, 0)]
-        return uv, axis / max(float(np.linalg.norm(axis)), 1e-9)
+        return uv, _unit(skeleton_path[j] - skeleton_path[max(j - 8, 0)])
 
     def detect(self, image: np.ndarray, *, prior_uv: np.ndarray | None = None) -> TipDetection:
         t0 = time.perf_counter()

@@ -56,8 +56,9 @@ class DetectConfig(StrictModel):
     straight_tol_px: float = 3.5
     bending_length_mm: float = 28.0
     shaft_tol_px: float = 6.0
+    max_backtrack_mm: float = 8.0
     width_tolerance: tuple[float, float] = (0.8, 2.0)
-    min_contrast_snr: float = 3.0
+    min_contrast_snr: float = 1.2
     min_end_ratio: float = 0.3
     min_confidence: float = 0.3
     min_side_balance: float = 0.6
@@ -908,7 +909,9 @@ def _returns_to_shaft(c: np.ndarray, bg: np.ndarray, dark: np.ndarray, bad: np.n
 
 
 #: :func:`find_scope_end`'s test for the shaft after a bad stretch (see :func:`_returns_to_shaft`).
-RETURN_RISE, RETURN_DARK, RETURN_DARK_DURING, RETURN_WITHIN_PX = 0.1, 0.75, 0.5, 80.0
+#: A shaft crossing the bright side of a rim obliquely keeps down to ~0.3 of its darkness there
+#: (0.5 cut two such development frames short, 0.2 changes none further).
+RETURN_RISE, RETURN_DARK, RETURN_DARK_DURING, RETURN_WITHIN_PX = 0.1, 0.75, 0.3, 80.0
 
 #: :func:`find_scope_end` follows the tube past the mask while its centre stays within this
 #: fraction of the way from the shaft's level to the background beside it.
@@ -987,6 +990,10 @@ def verify_scope_path(sm: np.ndarray, path: np.ndarray, config: DetectConfig, *,
     if dev > config.shaft_tol_px:
         return (f"the path bends {dev:.1f} px off a straight shaft more than "
                 f"{config.bending_length_mm:g} mm before its end, not the scope")
+    back_px = _backtrack(path, config)
+    if back_px > config.max_backtrack_mm / config.pixel_mm:
+        return (f"the path runs {back_px * config.pixel_mm:.1f} mm back toward its entry (more "
+                f"than max_backtrack_mm, {config.max_backtrack_mm:g} mm), not the scope")
     r_px = config.scope_radius_mm / config.pixel_mm
     sec = path_sections(sm, path, r_px, step=5.0, skip_tip_px=2.0 * r_px)
     if len(sec["t"]) < MIN_SECTIONS:
@@ -1058,6 +1065,19 @@ BEND_MARGIN = 1.35
 MIN_SHAFT_PX = 20.0
 
 
+def _bending_start(path: np.ndarray, config: DetectConfig) -> tuple[int, int]:
+    """Indices (i0, i1) of the path's (M, 2) rigid shaft, ``path[i0:i1]``: from past the
+    skeleton's hook at the border to where the distal ``bending_length_mm`` (with
+    :data:`BEND_MARGIN`) begins; ``i1 <= i0 + 1`` where the path is shorter than that."""
+    cum = np.concatenate([[0.0], np.cumsum(_segment_lengths(path))])
+    i0 = int(np.searchsorted(cum, 4.0))  # the skeleton's hook at the border (_straight_start)
+    i1 = int(np.searchsorted(cum, cum[-1] - BEND_MARGIN * config.bending_length_mm
+                             / config.pixel_mm, side="right"))
+    if i1 <= i0 + 1 or cum[i1 - 1] - cum[i0] < MIN_SHAFT_PX:
+        return i0, i0
+    return i0, i1
+
+
 def _shaft_deviation(path: np.ndarray, config: DetectConfig) -> float:
     """How far (px) the path (M, 2), entry -> end, strays from a straight line before its
     bending part: 0 if that stretch is too short to judge.
@@ -1066,13 +1086,29 @@ def _shaft_deviation(path: np.ndarray, config: DetectConfig) -> float:
     rest is the rigid shaft, whose projection is a straight line. A path that runs from the
     shaft onto a contour and along it (a sinus rim, a skull edge) bends far from its end.
     """
-    cum = np.concatenate([[0.0], np.cumsum(_segment_lengths(path))])
-    i0 = int(np.searchsorted(cum, 4.0))  # the skeleton's hook at the border (_straight_start)
-    i1 = int(np.searchsorted(cum, cum[-1] - BEND_MARGIN * config.bending_length_mm
-                             / config.pixel_mm, side="right"))
-    if i1 <= i0 + 1 or cum[i1 - 1] - cum[i0] < MIN_SHAFT_PX:
+    i0, i1 = _bending_start(path, config)
+    return _chord_deviation(path[i0:i1]) if i1 > i0 + 1 else 0.0
+
+
+def _backtrack(path: np.ndarray, config: DetectConfig) -> float:
+    """How far (px) the path (M, 2), entry -> end, runs back toward its entry along the shaft's
+    direction (the largest drop of the projection onto it below its running maximum).
+
+    The shaft's direction is its chord (:func:`_bending_start`), or the path's first
+    :data:`MIN_SHAFT_PX` where the path is too short to have one. The scope's bending part
+    turns at most ~90-130 deg and its last segment, the wrist, is short, so its projection runs
+    back a few mm at most; a path that leaves the scope onto a rim and follows the rim back
+    alongside the shaft (a hairpin) runs back far.
+    """
+    i0, i1 = _bending_start(path, config)
+    if i1 <= i0 + 1:
+        cum = np.concatenate([[0.0], np.cumsum(_segment_lengths(path))])
+        i0, i1 = 0, min(int(np.searchsorted(cum, MIN_SHAFT_PX)) + 1, len(path))
+    d = path[i1 - 1] - path[i0]
+    if np.linalg.norm(d) < 1e-6:
         return 0.0
-    return _chord_deviation(path[i0:i1])
+    s = (path - path[i0]) @ _unit(d)
+    return float(np.max(np.maximum.accumulate(s) - s))
 
 
 def _bilinear(img: np.ndarray, u: np.ndarray, v: np.ndarray) -> np.ndarray:

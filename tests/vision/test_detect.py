@@ -241,15 +241,18 @@ def test_reused_buffers_do_not_leak_between_frames_and_crops():
     assert crop.found and np.allclose(crop.uv + [128, 160], first.uv, atol=0.3)
 
 
-def test_a_bright_structure_under_the_shaft_is_not_its_end(monkeypatch):
+@pytest.mark.parametrize("crossing", [0.5, 0.75])
+def test_a_bright_structure_under_the_shaft_is_not_its_end(monkeypatch, crossing):
     """The shaft crossing a bright strip is fainter there (bad for the end cut) but returns to
-    its level past it: the tip is found at the band's end, not at the strip."""
+    its level past it: the tip is found at the band's end, not at the strip. Also where the
+    crossing keeps only ~40 % of the shaft's darkness against its sides (0.75: 0.15 against
+    0.4; a shaft crossing a rim's bright side obliquely)."""
     import cv2
 
     img = np.full((512, 512), 0.45, np.float32)
     img[150:162, :] = 0.9  # a bright structure across the shaft
     img[:300, 253:260] = 0.05  # the scope, clipped dark
-    img[150:162, 253:260] = 0.5  # fainter where it crosses the bright strip
+    img[150:162, 253:260] = crossing  # fainter where it crosses the bright strip
     rng = np.random.default_rng(1)
     img = cv2.GaussianBlur(img, (0, 0), 1.0) + rng.normal(0.0, 0.01, img.shape).astype(np.float32)
     cfg = detect.load_detect_config()
@@ -359,6 +362,24 @@ def test_shaft_prior_lets_only_the_bending_part_bend():
     assert "straight shaft" in detect.verify_scope_path(sm, onto_rim, cfg)
     # The same stretch of shaft without the rim: the prior does not reject it.
     assert "straight shaft" not in detect.verify_scope_path(sm, onto_rim[:260], cfg)
+
+
+def test_shaft_prior_rejects_a_hairpin_back_along_the_shaft():
+    """The bending part turns the tip at most ~130 deg, so its path runs back toward the entry a
+    few px at most; a path that leaves the tip onto a rim and follows it back alongside the
+    shaft (a 180 deg turn within the bending length) fails the path test."""
+    cfg = detect.load_detect_config()
+    sm = detect.smooth_frame(_band_frame(0.45, 0.45, 7, end_v=512))
+    limit_px = cfg.max_backtrack_mm / cfg.pixel_mm
+    bend = _bent_path(200, 30, 15, turn_rad=np.deg2rad(130.0))
+    assert detect._backtrack(bend, cfg) < limit_px
+    assert "back toward" not in detect.verify_scope_path(sm, bend, cfg)
+    hairpin = _bent_path(200, 20, 40, turn_rad=np.pi)
+    assert detect._shaft_deviation(hairpin, cfg) < cfg.shaft_tol_px  # within the bending part
+    assert detect._backtrack(hairpin, cfg) == pytest.approx(40.0 + 20.0 / np.pi, abs=2.0)  # the arc's radius, then 40 px back
+    assert "back toward its entry" in detect.verify_scope_path(sm, hairpin, cfg)
+    # A short path (a region of interest) takes the shaft's direction from its first 20 px.
+    assert detect._backtrack(hairpin[150:], cfg) == pytest.approx(40.0 + 20.0 / np.pi, abs=2.0)
 
 
 def test_bending_length_is_the_endoscopes():

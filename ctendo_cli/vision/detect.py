@@ -1335,8 +1335,11 @@ def refine_tip(image: np.ndarray, branch: np.ndarray, config: DetectConfig
         if not np.isfinite(t_edge) or d_in <= 0:
             return tip + org, 0.0, width, axis, "no end edge along the axis"
         # The tube's width is known; a measured width far from it means a neighbour touched the
-        # cross-sections, so the offset uses the measurement only within a plausible band.
-        t_tip = t_edge - END_OFFSET * float(np.clip(width, 0.9 * exp_w, 1.35 * exp_w))
+        # cross-sections, so the offset uses the measurement only within a plausible band. Its
+        # top is wide: a scope clipped black over a dark background reads up to twice as wide,
+        # and its end cap spreads as far past the edge level (1.35, the top before, left such
+        # tips 1-3 px long).
+        t_tip = t_edge - END_OFFSET * float(np.clip(width, 0.9 * exp_w, 2.0 * exp_w))
         new_tip = tip + t_tip * axis + np.polyval(coef, t_tip) * nrm
         tan = axis + np.polyval(np.polyder(coef), t_tip) * nrm
         moved = float(np.linalg.norm(new_tip - tip))

@@ -1030,8 +1030,10 @@ MEDIAN_WIDTH_RATIO = (0.69, 1.45)
 MIN_SECTIONS = 8
 
 #: :func:`verify_scope_path` also tests the last ``END_STRETCH_PX`` of a path (before the tip's
-#: end cap), with the side balance relaxed to this fraction (a scope may end beside a wall).
-END_STRETCH_PX, END_BALANCE_FRACTION = 40.0, 0.4
+#: end cap), with the side balance relaxed to this fraction (a scope may end beside a wall:
+#: 0.4 rejected four such tips on the development sets, and since the path tests reject a
+#: hairpin (:func:`_backtrack`), 0.15 to 0 change no other frame there).
+END_STRETCH_PX, END_BALANCE_FRACTION = 40.0, 0.15
 
 
 def _chord_deviation(pts: np.ndarray) -> float:

@@ -786,10 +786,30 @@ def find_scope_end(image: np.ndarray, branch: np.ndarray, config: DetectConfig, 
     stays :data:`SAMPLE_REACH_PX` inside ``extend_box`` = (u0, v0, u1, v1) px, end-exclusive
     (default: the whole image).
     """
+    return scope_end_cuts(image, branch, config, max_extend_px=max_extend_px, smoothed=smoothed,
+                          max_eval_px=max_eval_px, extend_box=extend_box)[0]
+
+
+def scope_end_cuts(image: np.ndarray, branch: np.ndarray, config: DetectConfig, *,
+                   max_extend_px: float = MAX_EXTEND_PX, smoothed: np.ndarray | None = None,
+                   max_eval_px: float = np.inf,
+                   extend_box: tuple[int, int, int, int] | None = None, rim_exit: bool = False
+                   ) -> tuple[np.ndarray, np.ndarray | None]:
+    """:func:`find_scope_end`'s path (M', 2), and with ``rim_exit`` the same branch cut as if
+    the scope ran along a rim where it was first cut (None where that changes nothing).
+
+    A scope running along a dark rim is darker there (both attenuate), so where it leaves the
+    rim it turns lighter, as a fainter line continuing the scope does, and the first path ends
+    at the rim's exit. The second does not end where, within :data:`RIM_EXIT_WITHIN_PX`, the
+    path regains :data:`RIM_EXIT_DARK` of its median darkness before the cut (the scope's own,
+    away from the rim), keeping a tube all along (:func:`_returns_to_shaft`). A rim
+    continuing the scope past its tip can do that too: the caller keeps the second path only
+    where it passes :func:`verify_scope_path`.
+    """
     import cv2
 
     if len(branch) < 8:
-        return branch
+        return branch, None
     r_px = config.scope_radius_mm / config.pixel_mm
     sm = smoothed if smoothed is not None else smooth_frame(image)
     h, w = image.shape
@@ -816,7 +836,7 @@ def find_scope_end(image: np.ndarray, branch: np.ndarray, config: DetectConfig, 
     win = max(int(round(6 * k / step)), 4)
     need = max(int(round(2 * k / step)), 2)
     first = int(np.argmax(inside))
-    end = len(branch)
+    end = end_exit = len(branch)
     if len(branch) > first + win:
         # Running shaft level: median of the previous ``win`` centre values, at every index.
         levels = _running_median(c[first:len(c) - 1], win)
@@ -835,16 +855,29 @@ def find_scope_end(image: np.ndarray, branch: np.ndarray, config: DetectConfig, 
         # transient (the shaft crossing a bright structure), not the end.
         # Starts (indices into ii) of ``need`` bad samples running, in order.
         starts = np.flatnonzero(np.convolve(bad, np.ones(need), "valid") >= need - 0.5)
-        resume = 0
-        for j0 in starts.tolist():
-            if j0 < resume:
-                continue
-            ret = _returns_to_shaft(c[ii], bg[ii], dark[ii], bad, levels[j0], dlev[j0], j0,
-                                    need, int(round(RETURN_WITHIN_PX / step)))
-            if ret is None:
-                end = int(ii[j0])
-                break
-            resume = ret + 1
+        within = int(round(RETURN_WITHIN_PX / step))
+        j_end = _first_end(c[ii], bg[ii], dark[ii], bad, levels, dlev, starts, need, within)
+        if j_end is not None:
+            end = int(ii[j_end])
+            if rim_exit:
+                exit_dark = (RIM_EXIT_DARK * _median(dark[first:end]), int(round(RIM_EXIT_WITHIN_PX / step)))
+                j_exit = _first_end(c[ii], bg[ii], dark[ii], bad, levels, dlev, starts, need, within,
+                                    exit_dark)
+                end_exit = len(branch) if j_exit is None else int(ii[j_exit])
+    paths = tuple(None if e is None else _scope_end_path(branch, head, e, c, sm, r_px, win, k, off,
+                                                          margin, max_extend_px, extend_box)
+                  for e in (end, end_exit if end_exit != end else None))
+    return paths[0], paths[1]
+
+
+def _scope_end_path(branch: np.ndarray, head: np.ndarray, end: int, c: np.ndarray,
+                    sm: np.ndarray, r_px: float, win: int, k: int, off: float, margin: float,
+                    max_extend_px: float, extend_box: tuple[int, int, int, int] | None
+                    ) -> np.ndarray:
+    """:func:`scope_end_cuts`' path: ``head`` and the re-centred ``branch`` cut at sample
+    ``end``, or extended along the tube past the mask where it was not cut (``c``: the branch's
+    centre samples)."""
+    h, w = sm.shape
     out = branch[:max(end, 8)]
     if end < len(branch) or len(out) < win:
         return np.vstack([head, out]) if len(head) else out
@@ -881,8 +914,29 @@ def find_scope_end(image: np.ndarray, branch: np.ndarray, config: DetectConfig, 
     return np.vstack([head, np.array(pts)]) if len(head) else np.array(pts)
 
 
+def _first_end(c: np.ndarray, bg: np.ndarray, dark: np.ndarray, bad: np.ndarray,
+               levels: np.ndarray, dlev: np.ndarray, starts: np.ndarray, need: int, within: int,
+               rim_exit: tuple[float, int] | None = None) -> int | None:
+    """The first of the bad stretches starting at ``starts`` (indices into the (N,) samples of
+    :func:`find_scope_end`) that is not a transient (:func:`_returns_to_shaft`), None if all are;
+    with ``rim_exit`` = (darkness, within) also not a rim's exit."""
+    resume = 0
+    for j0 in starts.tolist():
+        if j0 < resume:
+            continue
+        ret = _returns_to_shaft(c, bg, dark, bad, levels[j0], dlev[j0], j0, need, within)
+        if ret is None and rim_exit is not None:
+            ret = _returns_to_shaft(c, bg, dark, bad, levels[j0], rim_exit[0], j0, need,
+                                    rim_exit[1], rim_exit=True)
+        if ret is None:
+            return j0
+        resume = ret + 1
+    return None
+
+
 def _returns_to_shaft(c: np.ndarray, bg: np.ndarray, dark: np.ndarray, bad: np.ndarray,
-                      level: float, dlev: float, start: int, need: int, within: int) -> int | None:
+                      level: float, dlev: float, start: int, need: int, within: int,
+                      rim_exit: bool = False) -> int | None:
     """Whether the bad stretch of path samples from ``start`` (the (N,) centre, background,
     darkness and bad flags of :func:`find_scope_end`) is a transient: the index where the path
     is back on the shaft for ``need`` samples running, within ``within`` samples; None if not.
@@ -892,14 +946,16 @@ def _returns_to_shaft(c: np.ndarray, bg: np.ndarray, dark: np.ndarray, bad: np.n
     then the centre returns to within :data:`RETURN_RISE` of the way from the shaft's ``level``
     (before the stretch) to the background, with at least :data:`RETURN_DARK` of its darkness.
     A wall or rim past the tip stays fainter than the scope, and a junction with a dark
-    structure is not a tube.
+    structure is not a tube. With ``rim_exit``, back on the shaft means darkness >= ``dlev``
+    alone (the scope off a rim it ran along: lighter than over it, as dark as elsewhere).
     """
     stop = start
     while stop < len(bad) and bad[stop]:
         stop += 1
     if dark[start:stop].min() < RETURN_DARK_DURING * dlev:
         return None
-    ok = (c <= level + RETURN_RISE * (bg - level)) & (dark >= RETURN_DARK * dlev)
+    ok = (dark >= dlev if rim_exit else
+          (c <= level + RETURN_RISE * (bg - level)) & (dark >= RETURN_DARK * dlev))
     run = 0
     for j in range(stop, min(start + within, len(c))):
         run = run + 1 if ok[j] else 0
@@ -912,6 +968,11 @@ def _returns_to_shaft(c: np.ndarray, bg: np.ndarray, dark: np.ndarray, bad: np.n
 #: A shaft crossing the bright side of a rim obliquely keeps down to ~0.3 of its darkness there
 #: (0.5 cut two such development frames short, 0.2 changes none further).
 RETURN_RISE, RETURN_DARK, RETURN_DARK_DURING, RETURN_WITHIN_PX = 0.1, 0.75, 0.3, 80.0
+
+#: :func:`scope_end_cuts`' rim exit: the fraction of the path's median darkness regained, and
+#: within how far (px) of the cut (2 of 3 development frames it extends are right; 80 px lets
+#: paths run on along rims).
+RIM_EXIT_DARK, RIM_EXIT_WITHIN_PX = 0.9, 30.0
 
 #: :func:`find_scope_end` follows the tube past the mask while its centre stays within this
 #: fraction of the way from the shaft's level to the background beside it.
@@ -1495,8 +1556,11 @@ class TipDetector:
 
         def cut(i: int) -> np.ndarray:
             if i not in cuts:
-                cuts[i] = find_scope_end(img, paths[i], self.config, smoothed=self._smoothed,
-                                         extend_box=box)
+                cuts[i], past_rim = scope_end_cuts(img, paths[i], self.config, smoothed=self._smoothed,
+                                                   extend_box=box, rim_exit=True)
+                # The path past a rim's exit where it passes the path test (see scope_end_cuts).
+                if past_rim is not None and not verify_scope_path(self._smoothed, past_rim, self.config):
+                    cuts[i] = past_rim
             return cuts[i]
 
         rejected: list[int] = []  # failed verify_scope_path

@@ -264,6 +264,34 @@ def test_a_bright_structure_under_the_shaft_is_not_its_end(monkeypatch, crossing
     assert detect.find_scope_end(img, path, cfg, smoothed=sm)[-1][1] < 152.0
 
 
+def test_a_scope_leaving_a_rim_it_ran_along_is_followed_past_the_exit(monkeypatch):
+    """Over a rim the shaft is darker (both attenuate); where it leaves the rim it is as dark
+    as elsewhere but lighter than just before, like a fainter line continuing it: the first
+    cut stops at the exit, the rim-exit cut runs on to the tip, and the detector takes it."""
+    import cv2
+
+    img = np.full((512, 512), 0.6, np.float32)
+    img[:300, 253:260] = 0.3  # the scope, 0.3 darker than its sides
+    img[150:220, 251:263] -= 0.2  # a rim it runs along for 70 px
+    rng = np.random.default_rng(2)
+    img = cv2.GaussianBlur(img, (0, 0), 1.0) + rng.normal(0.0, 0.01, img.shape).astype(np.float32)
+    cfg = detect.load_detect_config()
+    sm = detect.smooth_frame(img)
+    path = np.column_stack([np.full(150, 256.0), np.linspace(0.0, 298.0, 150)])
+    first, past_rim = detect.scope_end_cuts(img, path, cfg, smoothed=sm, rim_exit=True)
+    assert 210.0 < first[-1][1] < 232.0  # the rim's exit
+    assert past_rim is not None and past_rim[-1][1] > 290.0
+    assert detect.find_scope_end(img, path, cfg, smoothed=sm)[-1][1] == first[-1][1]
+    det = detect.TipDetector("classic")
+    det._smoothed, det._verified = None, (None, "")
+    cand = detect._Candidate(0, True, 298.0, 1.0, path, [])
+    chosen, _ = next(det._scope_paths(detect.normalise_image(img), cand))
+    assert chosen[-1][1] > 290.0
+    # Where the path does not regain the shaft's darkness past the exit, the cut stays.
+    monkeypatch.setattr(detect, "RIM_EXIT_DARK", 1.5)
+    assert detect.scope_end_cuts(img, path, cfg, smoothed=sm, rim_exit=True)[1] is None
+
+
 def test_a_fainter_line_after_the_end_is_still_cut():
     """A fainter line continuing the scope never returns to the shaft's level: the cut stays."""
     img = _band_frame(0.45, 0.45, 7, end_v=200)

@@ -1241,7 +1241,8 @@ def _cross_sections(sm: np.ndarray, tip: np.ndarray, axis: np.ndarray, r_px: flo
 
     Returns (K, 2) rows (t, centre offset along the normal) of the profiles where the tube was
     found (a dip within one radius of the axis with both half-contrast edges), their FWHM
-    widths (px) and depths (min side level - dip).
+    widths (px) and depths (min side level - dip). The centre is the mean of the edges'
+    midpoint and the dip's sub-pixel position.
     """
     nrm = np.array([-axis[1], axis[0]])
     half_span = 2.2 * r_px + 3.0
@@ -1260,7 +1261,16 @@ def _cross_sections(sm: np.ndarray, tip: np.ndarray, axis: np.ndarray, r_px: flo
     lft = _first_rise(prof, s_lat, i0, dip + 0.5 * (bg_l - dip), -1)
     rgt = _first_rise(prof, s_lat, i0, dip + 0.5 * (bg_r - dip), +1)
     ok = (depth > 0) & np.isfinite(lft) & np.isfinite(rgt)
-    centres = np.column_stack([ts[ok], 0.5 * (lft[ok] + rgt[ok])])
+    # The centre: the mean of the half-depth edges' midpoint and the darkest point (sub-pixel,
+    # a parabola through it and its neighbours). A wall touching one side drags that side's
+    # edge outward; the dip moves less, but alone it is noisier (dev classic: 41 misses over
+    # five sets with the midpoint, 40 with the dip, 38 with the mean).
+    j = np.clip(i0, 1, len(s_lat) - 2)
+    y0, y1, y2 = prof[rows, j - 1], prof[rows, j], prof[rows, j + 1]
+    curv = y0 - 2.0 * y1 + y2
+    shift = np.clip(0.5 * (y0 - y2) / np.maximum(curv, 1e-9), -1.0, 1.0)
+    dip_at = s_lat[j] + np.where(curv > 1e-9, shift, 0.0) * (s_lat[1] - s_lat[0])
+    centres = np.column_stack([ts[ok], 0.5 * (0.5 * (lft[ok] + rgt[ok]) + dip_at[ok])])
     return centres, (rgt - lft)[ok].tolist(), depth[ok].tolist()
 
 

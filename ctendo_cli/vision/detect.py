@@ -1097,27 +1097,37 @@ MIN_SECTIONS = 8
 END_STRETCH_PX, END_BALANCE_FRACTION = 40.0, 0.15
 
 
-def _chord_deviation(pts: np.ndarray) -> float:
-    """Largest distance (px) of the points (M, 2) from the chord through the first and last."""
+def _chord_deviation(pts: np.ndarray, skip: int = 0) -> float:
+    """Largest distance (px) of the points (M, 2) from the chord through the first and last,
+    leaving out the ``skip`` farthest."""
     a, d = pts[0], pts[-1] - pts[0]
     L = float(np.linalg.norm(d))
     if L < 1e-6:
         return np.inf
-    return float(np.max(np.abs((pts[:, 0] - a[0]) * d[1] - (pts[:, 1] - a[1]) * d[0]))) / L
+    dev = np.abs((pts[:, 0] - a[0]) * d[1] - (pts[:, 1] - a[1]) * d[0])
+    if skip <= 0:
+        return float(np.max(dev)) / L
+    return float(np.partition(dev, len(dev) - 1 - skip)[len(dev) - 1 - skip]) / L if len(dev) > skip else 0.0
 
 
 def _straight_start(branch: np.ndarray, config: DetectConfig, scale: float = 1.0) -> bool:
     """The shape prior's rigid shaft: the first ``straight_shaft_px`` of the branch from the
     border deviate at most ``straight_tol_px`` from their chord (a skull contour does not);
     the tolerance grows with the mask's pixel (``scale`` full-res px), whose skeleton is jagged.
-    The first ``2 scale`` px are left out: a skeleton hooks where its mask meets the border."""
+    The first ``2 scale`` px are left out: a skeleton hooks where its mask meets the border; so
+    are the :data:`STRAIGHT_SKIP` points farthest from the chord (a crossing's jog)."""
     cum = np.concatenate([[0.0], np.cumsum(_segment_lengths(branch))])
     n = int(np.searchsorted(cum, min(config.straight_shaft_px, 0.6 * cum[-1])))
     i0 = min(int(np.searchsorted(cum, 2.0 * scale)), max(n - 2, 0))
     if n - i0 < 2:
         return True
-    return _chord_deviation(branch[i0:n + 1]) <= max(config.straight_tol_px, 1.6 * scale)
+    return _chord_deviation(branch[i0:n + 1], STRAIGHT_SKIP) <= max(config.straight_tol_px, 1.6 * scale)
 
+
+#: :func:`_straight_start` leaves out this many skeleton points farthest from the chord: where a
+#: wire crosses the shaft, the skeleton's junction jogs the path a few px for a point or two
+#: (three development frames had no candidate left; none changed otherwise).
+STRAIGHT_SKIP = 2
 
 #: The bending part's length in the image, over ``bending_length_mm / pixel_mm``: magnification
 #: (the scope up to ~50 mm nearer the source than gamma_p: 1.09) times the jagged skeleton's

@@ -303,7 +303,8 @@ def test_a_fainter_line_after_the_end_is_still_cut():
 
 
 def test_rigid_shaft_prior_ignores_the_skeletons_border_hook():
-    """A straight shaft whose skeleton hooks at the border passes; a skull-like arc does not."""
+    """A straight shaft whose skeleton hooks at the border or jogs at a crossing passes; a
+    skull-like arc does not."""
     cfg = detect.load_detect_config()
     s = np.arange(2.0, 140.0, 2.0)
     shaft = np.vstack([[[0.0, 234.0], [0.0, 236.0]], np.column_stack([s, 238.0 + 0.18 * s])])
@@ -311,6 +312,13 @@ def test_rigid_shaft_prior_ignores_the_skeletons_border_hook():
     a = np.linspace(0.0, 1.2, 80)
     arc = np.column_stack([200.0 * np.sin(a), 200.0 * (1.0 - np.cos(a))])
     assert not detect._straight_start(arc, cfg, scale=2.0)
+    # A wire crossing the shaft jogs its skeleton for two points: still straight; a longer
+    # excursion is not.
+    jog = shaft.copy()
+    jog[20:22, 1] += 5.0
+    assert detect._straight_start(jog, cfg, scale=2.0)
+    jog[20:26, 1] += 5.0
+    assert not detect._straight_start(jog, cfg, scale=2.0)
 
 
 def test_scope_path_prefers_a_path_that_passes_verification(monkeypatch):

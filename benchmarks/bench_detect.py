@@ -134,7 +134,7 @@ def _print_stages(detect, imgs: list) -> None:
                 calls[name] += 1
         return wrapper
 
-    names = ["normalise_image", "_candidates", "find_scope_end", "refine_tip", "verify_scope_path",
+    names = ["normalise_image", "_candidates", "scope_end_cuts", "refine_tip", "verify_scope_path",
              "smooth_frame"]
     saved = {n: getattr(detect, n) for n in names}
     seg = det.segmenter.segment

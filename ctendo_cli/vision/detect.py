@@ -701,7 +701,11 @@ def _tangents(pts: np.ndarray) -> np.ndarray:
 def _running_median(x: np.ndarray, win: int) -> np.ndarray:
     """Medians (N - win + 1,) of every ``win`` consecutive values of ``x`` (N,) (``np.median``
     of the sliding windows, the same values, by one sort)."""
-    w = np.sort(np.lib.stride_tricks.sliding_window_view(x, win), axis=1)  # short windows
+    x = np.ascontiguousarray(x)
+    # as_strided: sliding_window_view's argument checks cost more than these short sorts.
+    view = np.lib.stride_tricks.as_strided(x, (len(x) - win + 1, win), (x.strides[0],) * 2,
+                                           writeable=False)
+    w = np.sort(view, axis=1)
     k = win // 2
     return w[:, k] if win % 2 else 0.5 * (w[:, k - 1] + w[:, k])
 
@@ -1068,7 +1072,7 @@ def verify_scope_path(sm: np.ndarray, path: np.ndarray, config: DetectConfig, *,
     bal_end = _median(ratio[sec["t"] >= sec["t"][-1] - END_STRETCH_PX])
     if end_balance and bal_end < END_BALANCE_FRACTION * config.min_side_balance:
         return f"one-sided dark line at the path's end (side balance {bal_end:.2f}), not a tube"
-    w90 = float(np.percentile(sec["width"], 90)) / (2.0 * 0.866 * r_px)
+    w90 = _percentile(sec["width"], 90.0) / (2.0 * 0.866 * r_px)
     if w90 < config.min_path_width_ratio:
         return f"thinner than the scope along its path (width ratio {w90:.2f})"
     # A wire that runs onto a wider rim: the rim's sections make the widest tenth, its own the
@@ -1224,6 +1228,16 @@ def _first_rise(prof: np.ndarray, xs: np.ndarray, i0: np.ndarray, level: np.ndar
     f = (level - pi) / (pj - pi + 1e-12)
     x = xs[i] + f * (xs[j] - xs[i])
     return np.where(any_hit, x, np.nan)
+
+
+def _percentile(x: np.ndarray, q: float) -> float:
+    """``np.percentile(x, q)`` (linear interpolation) of a short 1-D array, without its
+    overhead."""
+    a = np.sort(np.asarray(x, dtype=float).ravel())
+    pos = (len(a) - 1) * q / 100.0
+    i = int(np.floor(pos))
+    j = min(i + 1, len(a) - 1)
+    return float(a[i] + (a[j] - a[i]) * (pos - i))
 
 
 def _median(x) -> float:

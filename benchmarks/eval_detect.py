@@ -13,10 +13,13 @@ The development set the detector was tuned on (never the held-out one) is the sa
 ``--phantom-seeds 500,501,502,503,504,505 --synthetic-seeds 600,601,602,603,604,605 --seed 11``;
 many frames without a scope: ``--no-scope-fraction 1 --n 400 --seed 13`` over those seeds.
 More development sets (600 frames each): phantoms 510-515 / heads 610-615 seed 12 ("dev2"),
-520-525 / 620-625 seed 15 ("dev3"); without a scope (``--no-scope-fraction 1``): 510-515 /
+520-525 / 620-625 seed 15 ("dev3"), 310-315 / 410-415 seed 8 ("dev4"), 340-345 / 440-445
+seed 19 ("dev5"); without a scope (``--no-scope-fraction 1``): 510-515 /
 610-615 seed 14 (400 frames), 530-535 / 630-635 seed 16, 540-545 / 640-645 seed 17, 550-555 /
 650-655 seed 18. ``--failures FILE`` lists every miss and false find, ``--save-set FILE`` keeps
-the frames, for diagnosis (on development sets).
+the frames, for diagnosis (on development sets). Sets kept out of all tuning, as checks
+beside the held-out one: 320-325 / 420-425 seed 9, 330-335 / 430-435 seed 10, 350-355 /
+450-455 seed 20, 360-365 / 460-465 seed 21.
 """
 
 from __future__ import annotations

@@ -864,14 +864,17 @@ def scope_end_cuts(image: np.ndarray, branch: np.ndarray, config: DetectConfig, 
         if j_end is not None:
             end = int(ii[j_end])
             if rim_exit:
-                exit_dark = (RIM_EXIT_DARK * _median(dark[first:end]), int(round(RIM_EXIT_WITHIN_PX / step)))
-                j_exit = _first_end(c[ii], bg[ii], dark[ii], bad, levels, dlev, starts, need, within,
-                                    exit_dark)
+                exit_dark = (RIM_EXIT_DARK * _median(dark[first:end]),
+                             int(round(RIM_EXIT_WITHIN_PX / step)))
+                j_exit = _first_end(c[ii], bg[ii], dark[ii], bad, levels, dlev, starts, need,
+                                    within, exit_dark)
                 end_exit = len(branch) if j_exit is None else int(ii[j_exit])
-    paths = tuple(None if e is None else _scope_end_path(branch, head, e, c, sm, r_px, win, k, off,
-                                                          margin, max_extend_px, extend_box)
-                  for e in (end, end_exit if end_exit != end else None))
-    return paths[0], paths[1]
+
+    def path_to(e: int) -> np.ndarray:
+        return _scope_end_path(branch, head, e, c, sm, r_px, win, k, off, margin, max_extend_px,
+                               extend_box)
+
+    return path_to(end), (path_to(end_exit) if end_exit != end else None)
 
 
 def _scope_end_path(branch: np.ndarray, head: np.ndarray, end: int, c: np.ndarray,
@@ -1111,7 +1114,10 @@ def _chord_deviation(pts: np.ndarray, skip: int = 0) -> float:
     dev = np.abs((pts[:, 0] - a[0]) * d[1] - (pts[:, 1] - a[1]) * d[0])
     if skip <= 0:
         return float(np.max(dev)) / L
-    return float(np.partition(dev, len(dev) - 1 - skip)[len(dev) - 1 - skip]) / L if len(dev) > skip else 0.0
+    if len(dev) <= skip:
+        return 0.0
+    k = len(dev) - 1 - skip
+    return float(np.partition(dev, k)[k]) / L
 
 
 def _straight_start(branch: np.ndarray, config: DetectConfig, scale: float = 1.0) -> bool:
@@ -1125,7 +1131,8 @@ def _straight_start(branch: np.ndarray, config: DetectConfig, scale: float = 1.0
     i0 = min(int(np.searchsorted(cum, 2.0 * scale)), max(n - 2, 0))
     if n - i0 < 2:
         return True
-    return _chord_deviation(branch[i0:n + 1], STRAIGHT_SKIP) <= max(config.straight_tol_px, 1.6 * scale)
+    tol = max(config.straight_tol_px, 1.6 * scale)
+    return _chord_deviation(branch[i0:n + 1], STRAIGHT_SKIP) <= tol
 
 
 #: :func:`_straight_start` leaves out this many skeleton points farthest from the chord: where a
@@ -1590,10 +1597,12 @@ class TipDetector:
 
         def cut(i: int) -> np.ndarray:
             if i not in cuts:
-                cuts[i], past_rim = scope_end_cuts(img, paths[i], self.config, smoothed=self._smoothed,
-                                                   extend_box=box, rim_exit=True)
+                cuts[i], past_rim = scope_end_cuts(img, paths[i], self.config,
+                                                   smoothed=self._smoothed, extend_box=box,
+                                                   rim_exit=True)
                 # The path past a rim's exit where it passes the path test (see scope_end_cuts).
-                if past_rim is not None and not verify_scope_path(self._smoothed, past_rim, self.config):
+                if past_rim is not None and not verify_scope_path(self._smoothed, past_rim,
+                                                                  self.config):
                     cuts[i] = past_rim
             return cuts[i]
 

@@ -144,6 +144,14 @@ def _training_pool(phantom_seeds: str, synthetic_seeds: str):
     return pool, ps, ss
 
 
+def _training_meta(rep, *, n_frames: int, epochs: int, seed: int, phantom_seeds: list,
+                   synthetic_seeds: list, **extra) -> dict:
+    """The weights file's ``meta``: how it was trained (both training commands)."""
+    return {"n_frames": n_frames, "epochs": epochs, "seed": seed, "phantom_seeds": phantom_seeds,
+            "synthetic_seeds": synthetic_seeds, **extra, "losses": rep.losses,
+            "train_time_s": round(rep.time_s, 1), "params": rep.params}
+
+
 def _trained(rep, out: Path) -> None:
     console.note(f"trained {rep.params} parameters in {rep.time_s:.0f} s; loss {rep.losses[0]:.3f} -> "
                  f"{rep.losses[-1]:.3f}")
@@ -175,9 +183,8 @@ def train_tip_cmd(
     console.note(f"simulated {len(X)} frames over {len(pool)} phantoms")
     model, rep = unet.train_unet(X, Y, T if heatmap else None, epochs=epochs, seed=seed, threads=threads,
                                  max_steps=max_steps, crop_px=crop_px, log=console.note)
-    meta = {"n_frames": n_frames, "epochs": epochs, "seed": seed, "phantom_seeds": ps,
-            "synthetic_seeds": ss, "crop_px": crop_px, "heatmap": heatmap, "losses": rep.losses, "train_time_s": round(rep.time_s, 1),
-            "params": rep.params}
+    meta = _training_meta(rep, n_frames=n_frames, epochs=epochs, seed=seed, phantom_seeds=ps,
+                          synthetic_seeds=ss, crop_px=crop_px, heatmap=heatmap)
     unet.save_weights(model, out, input_px=128, meta=meta)
     _trained(rep, out)
 
@@ -217,9 +224,8 @@ def train_tip_refiner_cmd(
                  f"({int(np.isfinite(T[:, 0]).sum())} with the tip)")
     model, rep = tip_refiner.train_refiner(X, T, epochs=epochs, seed=seed, threads=threads,
                                            max_steps=max_steps, log=console.note)
-    meta = {"n_frames": n_frames, "epochs": epochs, "seed": seed, "phantom_seeds": ps,
-            "synthetic_seeds": ss, "mine": mine, "n_patches": len(X), "losses": rep.losses,
-            "train_time_s": round(rep.time_s, 1), "params": rep.params}
+    meta = _training_meta(rep, n_frames=n_frames, epochs=epochs, seed=seed, phantom_seeds=ps,
+                          synthetic_seeds=ss, mine=mine, n_patches=len(X))
     tip_refiner.save_refiner(model, out, meta=meta)
     _trained(rep, out)
 

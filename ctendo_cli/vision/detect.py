@@ -1594,6 +1594,7 @@ class TipDetector:
         raw = [float(_segment_lengths(p).sum()) for p in paths]
         order = sorted(range(len(paths)), key=lambda i: -raw[i])  # ties: the paper's branch first
         cuts: dict[int, np.ndarray] = {}
+        passed: set[int] = set()  # cut paths already known to pass verify_scope_path
 
         def cut(i: int) -> np.ndarray:
             if i not in cuts:
@@ -1604,6 +1605,7 @@ class TipDetector:
                 if past_rim is not None and not verify_scope_path(self._smoothed, past_rim,
                                                                   self.config):
                     cuts[i] = past_rim
+                    passed.add(i)
             return cuts[i]
 
         rejected: list[int] = []  # failed verify_scope_path
@@ -1624,7 +1626,7 @@ class TipDetector:
             if best is None:
                 break
             chosen = chosen or (best, best_i)
-            reason = verify_scope_path(self._smoothed, best, self.config)
+            reason = "" if best_i in passed else verify_scope_path(self._smoothed, best, self.config)
             self._verified = (best, reason)
             if not reason:
                 chosen = (best, best_i)

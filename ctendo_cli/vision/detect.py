@@ -614,8 +614,10 @@ def _candidates(mask: np.ndarray, scale: float, full_shape: tuple[int, int],
         if max(bw, bh) * scale < 0.3 * config.min_length_px:
             continue
         crop = labels[y0:y0 + bh, x0:x0 + bw] == lab
-        bdist = _border_distance((h, w), (x0, y0, bw, bh))
-        if bdist[crop].min() > 2 and small is not None:
+        # Only a box within 2 px of the border can hold a pixel that is.
+        near = min(x0, y0, w - x0 - bw, h - y0 - bh) <= 2
+        bdist = _border_distance((h, w), (x0, y0, bw, bh)) if near or small is None else None
+        if small is not None and (bdist is None or bdist[crop].min() > 2):
             bdist = _saturation_distance(small, (int(x0), int(y0), int(bw), int(bh)))
             if bdist[crop].max() * scale < WHITE_REACH_PX:
                 bdist = np.maximum(bdist, 3.0)  # lies in the white: no entry from it
@@ -1245,7 +1247,7 @@ def _first_rise(prof: np.ndarray, xs: np.ndarray, i0: np.ndarray, level: np.ndar
     any_hit = hit.any(axis=1)
     # The nearest hit from i0 in the walking direction.
     j = np.where(any_hit, np.argmax(hit, axis=1) if step > 0 else S - 1 - np.argmax(hit[:, ::-1], axis=1), 0)
-    i = np.clip(j - step, 0, S - 1)
+    i = np.minimum(np.maximum(j - step, 0), S - 1)  # np.clip's wrapper costs 5x this
     rows = np.arange(K)
     pj, pi = prof[rows, j], prof[rows, i]
     f = (level - pi) / (pj - pi + 1e-12)
@@ -1320,10 +1322,10 @@ def _cross_sections(sm: np.ndarray, tip: np.ndarray, axis: np.ndarray, r_px: flo
     # a parabola through it and its neighbours). A wall touching one side drags that side's
     # edge outward; the dip moves less, but alone it is noisier (dev classic: 41 misses over
     # five sets with the midpoint, 40 with the dip, 38 with the mean).
-    j = np.clip(i0, 1, len(s_lat) - 2)
+    j = np.minimum(np.maximum(i0, 1), len(s_lat) - 2)
     y0, y1, y2 = prof[rows, j - 1], prof[rows, j], prof[rows, j + 1]
     curv = y0 - 2.0 * y1 + y2
-    shift = np.clip(0.5 * (y0 - y2) / np.maximum(curv, 1e-9), -1.0, 1.0)
+    shift = np.minimum(np.maximum(0.5 * (y0 - y2) / np.maximum(curv, 1e-9), -1.0), 1.0)
     dip_at = s_lat[j] + np.where(curv > 1e-9, shift, 0.0) * (s_lat[1] - s_lat[0])
     centres = np.column_stack([ts[ok], 0.5 * (0.5 * (lft[ok] + rgt[ok]) + dip_at[ok])])
     return centres, (rgt - lft)[ok].tolist(), depth[ok].tolist()
@@ -1467,7 +1469,7 @@ def refine_tip(image: np.ndarray, branch: np.ndarray, config: DetectConfig
         # top is wide: a scope clipped black over a dark background reads up to twice as wide,
         # and its end cap spreads as far past the edge level (1.35, the top before, left such
         # tips 1-3 px long).
-        t_tip = t_edge - END_OFFSET * float(np.clip(width, 0.9 * exp_w, 2.0 * exp_w))
+        t_tip = t_edge - END_OFFSET * min(max(float(width), 0.9 * exp_w), 2.0 * exp_w)
         new_tip = tip + t_tip * axis + np.polyval(coef, t_tip) * nrm
         tan = axis + np.polyval(np.polyder(coef), t_tip) * nrm
         moved = _norm2(new_tip - tip)
@@ -1488,8 +1490,8 @@ def _acceptance(snr: float, width_ratio: float, end_ratio: float, config: Detect
     """
     lo, hi = config.width_tolerance
     width_ok = lo <= width_ratio <= hi
-    conf = float(np.clip(min(snr / (2 * config.min_contrast_snr), 1.0) * min(end_ratio, 1.0)
-                         * (1.0 if width_ok else 0.0), 0.0, 1.0))
+    conf = min(max(float(min(snr / (2 * config.min_contrast_snr), 1.0) * min(end_ratio, 1.0)
+                         * (1.0 if width_ok else 0.0)), 0.0), 1.0)
     if snr < config.min_contrast_snr:
         return conf, f"low contrast (snr {snr:.1f})"
     if not width_ok:

@@ -217,6 +217,50 @@ def test_bfs_matches_scipy_shortest_path():
     assert np.array_equal(deg, [len(js) for js in nbs])
 
 
+def test_paths_to_other_ends_share_the_main_paths_prefix():
+    """Every path from the entry is the parent chain to its end (the shared shaft is not walked
+    again, but each path holds it)."""
+    comp = np.zeros((60, 90), dtype=bool)
+    comp[28:32, 2:88] = True
+    comp[5:32, 40:43] = True  # two side branches off the shaft
+    comp[28:55, 65:68] = True
+    vs, us, deg, nbs = detect._skeleton_graph(comp)
+    entry = int(np.argmin(us))
+    dark = np.zeros(comp.shape)
+    paths = detect._paths_from(entry, vs, us, deg, nbs, 6, dark)
+    _, par = detect._bfs(nbs, entry)
+    ends = np.flatnonzero(deg <= 1)
+    assert len(paths) == len(ends) - 1  # every end but the entry
+    for p in paths:
+        end = int(np.flatnonzero((us == p[-1, 0]) & (vs == p[-1, 1]))[0])
+        chain = [end]
+        while par[chain[-1]] >= 0:
+            chain.append(int(par[chain[-1]]))
+        assert np.array_equal(p, np.column_stack([us, vs])[chain[::-1]].astype(float))
+
+
+def test_sampling_and_axis_fit_match_their_reference_formulas():
+    """Bilinear samples (OpenCV's remap) match the textbook formula, edge-clamped; the axis fit
+    matches ``np.polyfit``."""
+    rng = np.random.default_rng(0)
+    img = rng.random((40, 50)).astype(np.float32)
+    u, v = rng.uniform(-3, 52, (7, 9)), rng.uniform(-3, 42, (7, 9))
+    uc, vc = np.clip(u, 0, 49 - 1e-9), np.clip(v, 0, 39 - 1e-9)
+    u0, v0 = np.floor(uc).astype(int), np.floor(vc).astype(int)
+    u1, v1 = np.minimum(u0 + 1, 49), np.minimum(v0 + 1, 39)
+    fu, fv = uc - u0, vc - v0
+    ref = ((img[v0, u0] * (1 - fu) + img[v0, u1] * fu) * (1 - fv)
+           + (img[v1, u0] * (1 - fu) + img[v1, u1] * fu) * fv)
+    got = detect._bilinear(img, u, v)
+    assert got.shape == u.shape and got.dtype == np.float64
+    assert np.abs(got - ref).max() < 5e-5
+    assert detect._bilinear(img, u[0], v[0]).shape == (9,)
+    t = np.array([-13.0, -10.5, -8.0, -5.5, -3.0])
+    y = 0.02 * t ** 2 - 0.3 * t + 1.0 + rng.normal(0, 0.05, 5)
+    for deg in (1, 2):
+        assert np.allclose(detect._polyfit(t, y, deg), np.polyfit(t, y, deg), atol=1e-9)
+
+
 def test_saturation_distance_in_a_box_matches_the_whole_frame():
     """The box-limited distance equals the whole frame's within its margin."""
     small = np.full((64, 64), 0.5, dtype=np.float32)

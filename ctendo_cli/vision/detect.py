@@ -1227,6 +1227,8 @@ def _bilinear(img: np.ndarray, u: np.ndarray, v: np.ndarray) -> np.ndarray:
 
     u, v = np.asarray(u, dtype=np.float32), np.asarray(v, dtype=np.float32)
     shape = u.shape
+    if u.size == 0:
+        return np.zeros(shape)  # remap rejects an empty map
     if u.ndim != 2:
         u, v = u.reshape(1, -1), v.reshape(1, -1)
     # OpenCV's remap interpolates float32 images with float weights (within 2e-5 of the textbook

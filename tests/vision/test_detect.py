@@ -255,6 +255,7 @@ def test_sampling_and_axis_fit_match_their_reference_formulas():
     assert got.shape == u.shape and got.dtype == np.float64
     assert np.abs(got - ref).max() < 5e-5
     assert detect._bilinear(img, u[0], v[0]).shape == (9,)
+    assert detect._bilinear(img, np.zeros((0, 9)), np.zeros((0, 9))).shape == (0, 9)
     t = np.array([-13.0, -10.5, -8.0, -5.5, -3.0])
     y = 0.02 * t ** 2 - 0.3 * t + 1.0 + rng.normal(0, 0.05, 5)
     for deg in (1, 2):

@@ -196,7 +196,7 @@ class ClassicSegmenter:
         resp = bar_response(g, self.bar_offset_px)
         # Noise per 32 x 32 block (quantum noise varies with attenuation): MAD of the
         # high-pass of the unsmoothed image, scaled to the smoothed response.
-        noise = _block_noise(small - blur1, 32)
+        noise = _block_noise(cv2.absdiff(small, blur1), 32)
         noise = cv2.resize(noise, (small.shape[1], small.shape[0]), interpolation=cv2.INTER_LINEAR)
         noise *= 0.6 / max(cfg.ridge_sigma_px, 0.5)
         floor = 0.015
@@ -281,18 +281,19 @@ def _label_medians(lab: np.ndarray, val: np.ndarray, n: int) -> np.ndarray:
     return out
 
 
-def _block_noise(hp: np.ndarray, block: int) -> np.ndarray:
-    """Noise std of high-pass ``hp`` in ``block`` x ``block`` tiles (H // block, W // block).
+def _block_noise(abs_hp: np.ndarray, block: int) -> np.ndarray:
+    """Noise std of a high-pass image, from its absolute value ``abs_hp`` (H, W) (a work array:
+    overwritten), in ``block`` x ``block`` tiles (H // block, W // block).
 
     Mean absolute value times sqrt(pi / 2) (the Gaussian relation), in two passes: the second
-    clips ``|hp|`` at twice the first pass's tile value, so the strong edges of a dark scope do
+    clips ``abs_hp`` at twice the first pass's tile value, so the strong edges of a dark scope do
     not inflate the noise (and the threshold) of the tiles it crosses.
     """
     import cv2
 
-    h, w = hp.shape
+    h, w = abs_hp.shape
     hb, wb = max(h // block, 1), max(w // block, 1)
-    a = np.abs(hp[: hb * block, : wb * block])
+    a = np.ascontiguousarray(abs_hp[: hb * block, : wb * block])
     t = cv2.resize(a, (wb, hb), interpolation=cv2.INTER_AREA)
     # Clipped in place, the cap broadcast over each tile (no full-size cap image).
     tiles = a.reshape(hb, a.shape[0] // hb, wb, a.shape[1] // wb)
@@ -1278,13 +1279,17 @@ def _percentile(x: np.ndarray, q: float) -> float:
 def _median(x) -> float:
     """``np.median`` of a 1-D array or list (the same value), without its overhead: the
     detector takes medians of many small arrays per frame."""
-    a = np.asarray(x, dtype=float).ravel()
+    a = np.asarray(x)
+    if a.dtype != np.float32:  # float32 stays: the same order statistics, selected faster
+        a = a.astype(float)
+    a = a.ravel()
     n = a.size
     if n == 0:
         return float("nan")
     k = n // 2
     part = np.sort(a) if n <= 256 else np.partition(a, [k - 1, k] if n % 2 == 0 else k)
-    return float(part[k]) if n % 2 else float(0.5 * (part[k - 1] + part[k]))
+    # The mean of the middle two in float64, as for float64 input (float32 values are exact).
+    return float(part[k]) if n % 2 else 0.5 * (float(part[k - 1]) + float(part[k]))
 
 
 def _patch_noise(patch: np.ndarray) -> float:

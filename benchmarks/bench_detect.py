@@ -1,8 +1,11 @@
 """Speed of tip detection on 512 x 512 frames, ONE CPU core, beside the paper's 1.16 s (LISA).
 
-    .venv/bin/python benchmarks/bench_detect.py [--n 100] [--stages]
+    .venv/bin/python benchmarks/bench_detect.py [--n 100] [--stages] [--against DIR]
 
 The learned method is also timed without its tip refiner, and the refiner per call.
+``--against DIR`` also times the classic detector of another checkout (e.g. a ``git worktree``
+of an earlier commit) frame by frame, alternating with this one, and prints the paired ratio:
+this VM's speed drifts by +-30 % over minutes, which separate runs cannot tell from a change.
 
 Targets (issue #6): classic <= 5 ms per frame, learned <= 30 ms. Also times the X-ray
 renderer (the closed loop renders at 15 fps of simulated time) and the DRR set-up.
@@ -27,6 +30,8 @@ def main() -> None:
     ap.add_argument("--stages", action="store_true",
                     help="also the classic detector's time per stage (ms per frame, nested stages "
                          "counted in their callers too)")
+    ap.add_argument("--against", metavar="DIR",
+                    help="another checkout whose classic detector is timed alternately with this one")
     a = ap.parse_args()
     import cv2
     import torch
@@ -64,6 +69,8 @@ def main() -> None:
     _print_refiner(detect.TipDetector("learned"), imgs)
     if a.stages:
         _print_stages(detect, imgs)
+    if a.against:
+        _print_against(detect, a.against, imgs)
 
 
 def _time_method(det, label: str, target: float | None, imgs: list) -> None:
@@ -150,6 +157,51 @@ def _print_stages(detect, imgs: list) -> None:
     print(f"classic per stage (with the timers: median {1e3 * np.median(ts):.2f} ms per frame):")
     for name, t in sorted(total.items(), key=lambda x: -x[1]):
         print(f"  {name:18s} {1e3 * t / len(imgs):5.2f} ms per frame  ({calls[name] / len(imgs):.1f} calls)")
+
+
+def _load_detect_from(root: str):
+    """The ``ctendo_cli.vision.detect`` module of the checkout at ``root``, imported beside this
+    checkout's (whose modules are put back in ``sys.modules`` afterwards)."""
+    import importlib
+    import sys
+
+    ours = {k: m for k, m in sys.modules.items() if k == "ctendo_cli" or k.startswith("ctendo_cli.")}
+    for k in ours:
+        del sys.modules[k]
+    sys.path.insert(0, root)
+    try:
+        other = importlib.import_module("ctendo_cli.vision.detect")
+    finally:
+        sys.path.remove(root)
+        for k in [k for k in sys.modules if k == "ctendo_cli" or k.startswith("ctendo_cli.")]:
+            del sys.modules[k]
+        sys.modules.update(ours)
+    if other.__file__ and other.__file__.startswith(os.path.dirname(os.path.dirname(__file__))):
+        raise SystemExit(f"--against {root}: that is this checkout's detector")
+    return other
+
+
+def _print_against(detect, root: str, imgs: list, reps: int = 3) -> None:
+    """Median time per frame of this checkout's classic detector and of the one at ``root``,
+    frame by frame in turn over ``reps`` passes, and the median of the per-frame ratios."""
+    other = _load_detect_from(os.path.abspath(root))
+    ours, theirs = detect.TipDetector("classic"), other.TipDetector("classic")
+    for im in imgs[:3]:
+        ours.detect(im)
+        theirs.detect(im)
+    t_ours, t_theirs = [], []
+    for _ in range(reps):
+        for im in imgs:
+            t = time.perf_counter()
+            theirs.detect(im)
+            t_theirs.append(time.perf_counter() - t)
+            t = time.perf_counter()
+            ours.detect(im)
+            t_ours.append(time.perf_counter() - t)
+    a, b = np.array(t_ours), np.array(t_theirs)
+    print(f"classic, alternating with {root} ({reps} x {len(imgs)} frames): this "
+          f"{1e3 * np.median(a):.2f} ms, that {1e3 * np.median(b):.2f} ms per frame (medians); "
+          f"this / that per frame: median {np.median(a / b):.3f}")
 
 
 if __name__ == "__main__":

@@ -176,8 +176,6 @@ def _load_detect_from(root: str):
         for k in [k for k in sys.modules if k == "ctendo_cli" or k.startswith("ctendo_cli.")]:
             del sys.modules[k]
         sys.modules.update(ours)
-    if other.__file__ and other.__file__.startswith(os.path.dirname(os.path.dirname(__file__))):
-        raise SystemExit(f"--against {root}: that is this checkout's detector")
     return other
 
 
@@ -185,6 +183,8 @@ def _print_against(detect, root: str, imgs: list, reps: int = 3) -> None:
     """Median time per frame of this checkout's classic detector and of the one at ``root``,
     frame by frame in turn over ``reps`` passes, and the median of the per-frame ratios."""
     other = _load_detect_from(os.path.abspath(root))
+    if os.path.realpath(other.__file__) == os.path.realpath(detect.__file__):
+        raise SystemExit(f"--against {root}: that is this checkout's detector")
     ours, theirs = detect.TipDetector("classic"), other.TipDetector("classic")
     for im in imgs[:3]:
         ours.detect(im)

@@ -63,6 +63,11 @@ def main() -> None:
     for method, target in targets.items():
         det = detect.TipDetector(method)
         _time_method(det, method, target, imgs)
+        if method == "classic":
+            _print_second_looks(det, imgs)
+            # Frames without a scope take every look (no tip to be sure of).
+            empty = [sim.render(None, 1.5, rng, scope=False).image for _ in range(max(a.n // 4, 5))]
+            _time_method(det, "classic, frames without a scope", None, empty)
     # The learned method's tip refiner: its share, side by side with the method without it.
     _time_method(detect.TipDetector("learned", config=detect.load_detect_config({"learned_refiner": False})),
                  "learned without the refiner", None, imgs)
@@ -89,9 +94,37 @@ def _time_method(det, label: str, target: float | None, imgs: list) -> None:
     med_cpu = float(np.median(cpu))
     verdict = ("" if target is None else f"(target <= {target:.0f} ms: "
                f"{'PASS' if 1e3 * min(med, med_cpu) <= target else 'FAIL'})  ")
-    print(f"{label:8s} wall median {1e3 * med:6.2f} ms (p95 {1e3 * np.percentile(ts, 95):6.2f})  "
-          f"cpu median {1e3 * med_cpu:6.2f} ms  {verdict}"
+    print(f"{label:8s} wall median {1e3 * med:6.2f} ms (mean {1e3 * np.mean(ts):6.2f}, "
+          f"p95 {1e3 * np.percentile(ts, 95):6.2f})  cpu median {1e3 * med_cpu:6.2f} ms  {verdict}"
           f"paper 1.16 s -> {PAPER_S / med:.0f}x faster (wall)")
+
+
+def _print_second_looks(det, imgs: list) -> None:
+    """How many frames of ``imgs`` the classic detector ``det`` looks at more than once
+    (its segmenter's calls in one more pass, over the frames)."""
+    seg = det.segmenter
+    looks = [seg, *[s for s, _ in seg.second_looks() if s is not seg]]
+    calls = [0]
+
+    def counted(fn):
+        def wrapper(image):
+            calls[0] += 1
+            return fn(image)
+        return wrapper
+
+    for s in looks:
+        s.segment = counted(s.segment)
+    try:
+        again = 0
+        for im in imgs:
+            before = calls[0]
+            det.detect(im)
+            again += calls[0] - before > 1
+    finally:
+        for s in looks:
+            del s.segment
+    print(f"classic second looks (second_look_below {det.config.second_look_below:g}): "
+          f"{again} of {len(imgs)} frames")
 
 
 def _print_refiner(det, imgs: list) -> None:

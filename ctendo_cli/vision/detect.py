@@ -64,6 +64,9 @@ class DetectConfig(StrictModel):
     min_confidence: float = 0.3
     min_side_balance: float = 0.6
     min_path_width_ratio: float = 0.9
+    second_look_below: float = 0.7
+    second_look_sigma_px: float = 1.4
+    second_look_min_clip: float = 0.1
     learned_weights: str = ""
     learned_threshold: float = 0.2
     learned_refiner: bool = True
@@ -111,7 +114,10 @@ class Segmenter(Protocol):
     segmenter's own tip near a path's end and how sure it is (the learned method's refiner,
     :mod:`ctendo_cli.vision.tip_refiner`), and
     ``last_tip_uv``, a whole-frame tip estimate; either is a hint that step 3 follows where its
-    profile's tip lies farther than :data:`HINT_GUARD_PX` from it.
+    profile's tip lies farther than :data:`HINT_GUARD_PX` from it; and
+    ``second_looks(image) -> [(segmenter, from_min), ...]``, the views of the raw frame that
+    :meth:`TipDetector.detect` tries in turn where this one finds no tip or an unsure one
+    (``from_min``: the frame normalised with ``normalise_image(..., from_min=True)``).
     """
 
     name: str
@@ -120,10 +126,14 @@ class Segmenter(Protocol):
 
 
 # --------------------------------------------------------------------------- image handling
-def normalise_image(image: np.ndarray, *, invert: bool = False, out: np.ndarray | None = None
-                    ) -> np.ndarray:
+def normalise_image(image: np.ndarray, *, invert: bool = False, out: np.ndarray | None = None,
+                    from_min: bool = False) -> np.ndarray:
     """(H, W) float32 in [0, 1] (robust 0.1-99.9 percentile stretch), scope dark.
 
+    ``from_min``: stretch from the frame's minimum instead of its 0.1th percentile. In a frame
+    that is mostly bright air the percentile lies above the dark rims of bone, so the scope
+    over them and the rims all clip to black; from the minimum they stay apart (the classic
+    method's second look, :meth:`ClassicSegmenter.second_looks`).
     ``out``: an (H, W) float32 array to write into (a detector reuses one per frame size:
     writing a fresh 1 MB array costs more than the arithmetic, in page faults; other dtypes are
     converted into it). Raises :class:`CtendoError` for images that are not 2-D, too small,
@@ -148,12 +158,11 @@ def normalise_image(image: np.ndarray, *, invert: bool = False, out: np.ndarray 
     # that propagate NaN and show Inf (half the cost of one pairwise sum).
     if not integer and not (np.isfinite(a.min()) and np.isfinite(a.max())):
         raise CtendoError("image contains NaN or Inf")
-    sub = a[::4, ::4].ravel()
-    k_lo, k_hi = int(0.001 * (sub.size - 1)), int(0.999 * (sub.size - 1))
-    # Two single-order partitions: numpy's partition for two orders at once is ~5x slower.
-    lo, hi = float(np.partition(sub, k_lo)[k_lo]), float(np.partition(sub, k_hi)[k_hi])
+    lo, hi = _stretch_limits(a)
     if hi - lo <= 1e-9 * max(abs(hi), 1.0):
         raise CtendoError("image is empty (constant)")
+    if from_min:
+        lo = float(a.min())
     # One scaled pass and the clip, with OpenCV's vector loops (60 % of numpy's three passes).
     scale = 1.0 / (hi - lo)
     cv2.addWeighted(a, scale, a, 0.0, -lo * scale, dst=out)
@@ -162,6 +171,23 @@ def normalise_image(image: np.ndarray, *, invert: bool = False, out: np.ndarray 
     if invert:
         np.subtract(np.float32(1.0), out, out=out)
     return out
+
+
+def _stretch_limits(a: np.ndarray) -> tuple[float, float]:
+    """The 0.1th and 99.9th percentiles of a 2-D array (every 4th pixel each way)."""
+    sub = a[::4, ::4].ravel()
+    k_lo, k_hi = int(0.001 * (sub.size - 1)), int(0.999 * (sub.size - 1))
+    # Two single-order partitions: numpy's partition for two orders at once is ~5x slower.
+    return float(np.partition(sub, k_lo)[k_lo]), float(np.partition(sub, k_hi)[k_hi])
+
+
+def dark_clip_depth(image: np.ndarray) -> float:
+    """How far the frame's (H, W) minimum lies below the low end of
+    :func:`normalise_image`'s stretch, in units of the stretch's range (0: nothing is clipped
+    dark; the stretch from the minimum then differs little)."""
+    a = np.asarray(image, dtype=np.float32)
+    lo, hi = _stretch_limits(a)
+    return (lo - float(a.min())) / max(hi - lo, 1e-12)
 
 
 # --------------------------------------------------------------------------- classic step 1
@@ -181,6 +207,7 @@ class ClassicSegmenter:
         self.config = config if config is not None else load_detect_config()
         self.last_response: np.ndarray | None = None
         self.last_blurred: np.ndarray | None = None
+        self._wider: ClassicSegmenter | None = None  # second_looks' smoother filter
 
     def segment(self, image: np.ndarray) -> np.ndarray:
         import cv2
@@ -230,6 +257,30 @@ class ClassicSegmenter:
         mask = np.zeros(low.size, dtype=bool)
         mask[idx[keep]] = True
         return mask.reshape(low.shape)
+
+    def second_looks(self, image: np.ndarray) -> list[tuple["ClassicSegmenter", bool]]:
+        """The views :meth:`TipDetector.detect` tries, in turn, where this one finds no tip in
+        the frame ``image`` (raw, (H, W)) or an unsure one:
+
+        - the same filter on the frame stretched from its minimum, where that lies at least
+          ``second_look_min_clip`` of the stretch's range below its low end
+          (:func:`dark_clip_depth`): the rims that the percentile stretch clips to the scope's
+          black stay apart;
+        - the filter smoothed more (``second_look_sigma_px``): a faint or noisy shaft holds
+          together, a crossing wire or a thin rim weakens.
+
+        None where ``second_look_below`` is 0.
+        """
+        cfg = self.config
+        if cfg.second_look_below <= 0:
+            return []
+        if self._wider is None:
+            self._wider = ClassicSegmenter(cfg.model_copy(update={
+                "ridge_sigma_px": cfg.second_look_sigma_px, "second_look_below": 0.0}))
+        looks = [(self._wider, False)]
+        if dark_clip_depth(image) >= cfg.second_look_min_clip:
+            looks.insert(0, (self, True))
+        return looks
 
     @property
     def bar_offset_px(self) -> int:
@@ -1694,11 +1745,11 @@ class TipDetector:
         return u0, v0, u1, v1
 
     def _tip_on(self, img: np.ndarray, path: np.ndarray, hint: np.ndarray | None,
-                skeleton_path: np.ndarray | None = None) -> TipDetection:
+                skeleton_path: np.ndarray | None = None, locate=None) -> TipDetection:
         """Steps 3 and the checks on one path (M, 2) after the end cut (``skeleton_path``: the
-        same before it): the refined tip, accepted or not."""
+        same before it; ``locate``: the segmenter's ``locate_tip``, if it has one): the refined
+        tip, accepted or not."""
         uv, conf, width, axis, reason = refine_tip(img, path, self.config)
-        locate = getattr(self.segmenter, "locate_tip", None)
         # A segmenter that finds the tip near this path's end (the learned method's refiner)
         # gives this path's hint; else the segmenter's whole-frame one, if any.
         near = locate(img, uv if np.all(np.isfinite(uv)) else path[-1]) if locate is not None else None
@@ -1771,29 +1822,56 @@ class TipDetector:
         return uv, _unit(skeleton_path[j] - skeleton_path[max(j - 8, 0)])
 
     def detect(self, image: np.ndarray, *, prior_uv: np.ndarray | None = None) -> TipDetection:
+        """The tip in one frame (H, W), any numeric dtype, scope dark unless ``invert``;
+        ``prior_uv`` (2,) px: where the tip is expected (a tracker's prediction), which ranks
+        the candidates.
+
+        Where the segmenter finds no tip, or one less confident than ``second_look_below``,
+        its ``second_looks`` (if any) are tried in turn; a later look's tip replaces the one so
+        far only when found and, against a found one, more confident by
+        :data:`SECOND_LOOK_MARGIN`. The reported time covers every look.
+        """
         t0 = time.perf_counter()
+        best = self._look(image, prior_uv, self.segmenter, from_min=False)
+        looks = getattr(self.segmenter, "second_looks", None)
+        if looks is not None and (not best.found
+                                  or best.confidence < self.config.second_look_below):
+            for segmenter, from_min in looks(image):
+                det = self._look(image, prior_uv, segmenter, from_min=from_min)
+                if det.found and (not best.found
+                                  or det.confidence > best.confidence + SECOND_LOOK_MARGIN):
+                    best = det
+        best.time_s = time.perf_counter() - t0
+        return best
+
+    def _look(self, image: np.ndarray, prior_uv: np.ndarray | None, segmenter: Segmenter, *,
+              from_min: bool) -> TipDetection:
+        """Steps 1-3 on one view of the frame: ``segmenter`` on it normalised with
+        ``from_min`` (see :func:`normalise_image`)."""
         img = normalise_image(image, invert=self.config.invert,
-                              out=self._buffer("frame", np.shape(image)))
+                              out=self._buffer("frame", np.shape(image)), from_min=from_min)
         self._smoothed = None  # blurred frame, made on first use by _scope_paths
         self._verified: tuple = (None, "")  # (path, verify_scope_path's reason) of the last check
-        mask = np.asarray(self.segmenter.segment(img))
+        mask = np.asarray(segmenter.segment(img))
         if mask.dtype != bool:
             mask = mask > 0.5
         if mask.ndim != 2 or mask.shape[0] == 0:
-            raise CtendoError(f"segmenter {self.method!r} returned a mask of shape {mask.shape}")
+            name = getattr(segmenter, "name", type(segmenter).__name__)
+            raise CtendoError(f"segmenter {name!r} returned a mask of shape {mask.shape}")
         scale = img.shape[1] / mask.shape[1]
         # A segmenter may also point at the tip (the learned net's heat map): it ranks the
         # candidates and guards the sub-pixel step against walking onto a touching wall.
-        hint = getattr(self.segmenter, "last_tip_uv", None)
+        hint = getattr(segmenter, "last_tip_uv", None)
         if hint is not None and not np.all(np.isfinite(hint)):
             hint = None
+        locate = getattr(segmenter, "locate_tip", None)
         best: TipDetection | None = None
-        blurred = getattr(self.segmenter, "last_blurred", None)
+        blurred = getattr(segmenter, "last_blurred", None)
         for cand in _candidates(mask, scale, img.shape, self.config,
                                 prior_uv if prior_uv is not None else hint, image=img,
                                 blurred=blurred):
             for path, skeleton_path in self._scope_paths(img, cand):
-                det = self._tip_on(img, path, hint, skeleton_path)
+                det = self._tip_on(img, path, hint, skeleton_path, locate)
                 if best is None or det.found or det.confidence > best.confidence:
                     best = det
                 if det.found:
@@ -1804,9 +1882,12 @@ class TipDetector:
             best = TipDetection(False, np.full(2, np.nan), 0.0, 0.0, reason="no line-like object")
         if not best.found:
             best.uv = np.full(2, np.nan) if not np.all(np.isfinite(best.uv)) else best.uv
-        best.time_s = time.perf_counter() - t0
         return best
 
+
+#: How much more confident a second look's tip must be to replace a found one
+#: (:meth:`TipDetector.detect`).
+SECOND_LOOK_MARGIN = 0.2
 
 _DETECTORS: dict[str, TipDetector] = {}
 

@@ -566,3 +566,65 @@ def test_path_verification_rejects_a_band_wider_than_blur_can_make_the_tube():
     path = np.column_stack([np.full(60, 256.0), np.linspace(0.0, 290.0, 60)])
     reason = detect.verify_scope_path(detect.smooth_frame(_band_frame(0.45, 0.45, 13)), path, cfg)
     assert "wider than the scope" in reason
+
+
+def test_normalise_from_min_keeps_what_the_percentile_clips_apart():
+    """The 0.1th percentile of a mostly bright frame lies above a small dark structure: the
+    default stretch clips it and a darker one to the same 0; ``from_min`` keeps them apart."""
+    img = np.random.default_rng(0).uniform(0.5, 1.0, (512, 512)).astype(np.float32)
+    img[10:20, 10:20] = 0.0  # 100 px each: together less than 0.1 % of the frame
+    img[30:40, 10:20] = 0.3
+    clipped = detect.normalise_image(img)
+    assert clipped[15, 15] == 0.0 and clipped[35, 15] == 0.0
+    kept = detect.normalise_image(img, from_min=True)
+    assert kept[15, 15] == 0.0 and 0.25 < kept[35, 15] < 0.35
+    assert kept.max() == 1.0 and kept[100:, 100:].min() > 0.45
+
+
+class _CountingSegmenter(detect.ClassicSegmenter):
+    """The classic segmenter, counting its calls; ``blind`` calls return an empty mask."""
+
+    def __init__(self, looks=(), blind: int = 0) -> None:
+        super().__init__()
+        self.calls, self.blind, self.looks = 0, blind, list(looks)
+
+    def segment(self, image):
+        self.calls += 1
+        mask = super().segment(image)
+        return np.zeros_like(mask) if self.calls <= self.blind else mask
+
+    def second_looks(self, image):
+        return self.looks
+
+
+def test_second_looks_run_only_for_a_missing_or_unsure_tip():
+    frame = _band_frame(0.6, 0.6, 7)
+    later = _CountingSegmenter()
+    sure = _CountingSegmenter([(later, True)])
+    first = detect.TipDetector(sure).detect(frame)
+    assert first.found and first.confidence >= 0.7 and later.calls == 0  # a sure tip: one look
+    blind = _CountingSegmenter([(later, True)], blind=1)  # the first look finds nothing
+    d = detect.TipDetector(blind).detect(frame)
+    assert later.calls == 1 and d.found and np.linalg.norm(d.uv - first.uv) < 0.5
+    off = detect.TipDetector(_CountingSegmenter([(later, True)], blind=1),
+                             config=detect.load_detect_config({"second_look_below": 1.1}))
+    assert off.detect(frame).found and later.calls == 2  # below 1.1: every frame looks again
+    assert detect.ClassicSegmenter(detect.load_detect_config({"second_look_below": 0.0})
+                                   ).second_looks(frame) == []
+    # The look from the minimum only where the percentile stretch clips a part of the range.
+    seg = detect.ClassicSegmenter()
+    assert [m for _, m in seg.second_looks(frame)] == [False]
+    dark = frame.copy()
+    dark[10:20, 10:20] = -0.5  # 100 px below 0.1 % of the frame: clipped by the stretch
+    assert detect.dark_clip_depth(dark) > 0.5
+    assert [m for _, m in seg.second_looks(dark)] == [True, False]
+
+
+def test_second_looks_find_a_tip_the_first_look_missed(sim):
+    """A frame (synthetic head, an occluder) where the one-look classic detector finds no end
+    edge; the looks at the unclipped frame find the tip."""
+    fr, _ = scope_frames(sim, 1, 1155, occlusion=True)[0]
+    one = detect.TipDetector("classic", config=detect.load_detect_config({"second_look_below": 0.0}))
+    assert not one.detect(fr.image).found
+    d = detect.TipDetector("classic").detect(fr.image)
+    assert d.found and np.linalg.norm(d.uv - fr.tip_uv) <= 3.0

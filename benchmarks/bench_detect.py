@@ -100,20 +100,15 @@ def _time_method(det, label: str, target: float | None, imgs: list) -> None:
 
 
 def _print_second_looks(det, imgs: list) -> None:
-    """How many frames of ``imgs`` the classic detector ``det`` looks at more than once
-    (its segmenter's calls in one more pass, over the frames)."""
-    seg = det.segmenter
-    looks = [seg, *[s for s, _ in seg.second_looks() if s is not seg]]
-    calls = [0]
+    """How many frames of ``imgs`` the classic detector ``det`` looks at more than once (its
+    looks counted in one more pass)."""
+    look, calls = det._look, [0]
 
-    def counted(fn):
-        def wrapper(image):
-            calls[0] += 1
-            return fn(image)
-        return wrapper
+    def counted(*args, **kwargs):
+        calls[0] += 1
+        return look(*args, **kwargs)
 
-    for s in looks:
-        s.segment = counted(s.segment)
+    det._look = counted
     try:
         again = 0
         for im in imgs:
@@ -121,8 +116,7 @@ def _print_second_looks(det, imgs: list) -> None:
             det.detect(im)
             again += calls[0] - before > 1
     finally:
-        for s in looks:
-            del s.segment
+        del det._look
     print(f"classic second looks (second_look_below {det.config.second_look_below:g}): "
           f"{again} of {len(imgs)} frames")
 
@@ -234,7 +228,8 @@ def _print_against(detect, root: str, imgs: list, reps: int = 3) -> None:
     a, b = np.array(t_ours), np.array(t_theirs)
     print(f"classic, alternating with {root} ({reps} x {len(imgs)} frames): this "
           f"{1e3 * np.median(a):.2f} ms, that {1e3 * np.median(b):.2f} ms per frame (medians); "
-          f"this / that per frame: median {np.median(a / b):.3f}")
+          f"this / that per frame: median {np.median(a / b):.3f}; means {1e3 * a.mean():.2f} "
+          f"and {1e3 * b.mean():.2f} ms")
 
 
 if __name__ == "__main__":

@@ -130,10 +130,12 @@ def normalise_image(image: np.ndarray, *, invert: bool = False, out: np.ndarray 
                     from_min: bool = False) -> np.ndarray:
     """(H, W) float32 in [0, 1] (robust 0.1-99.9 percentile stretch), scope dark.
 
-    ``from_min``: stretch from the frame's minimum instead of its 0.1th percentile. In a frame
-    that is mostly bright air the percentile lies above the dark rims of bone, so the scope
-    over them and the rims all clip to black; from the minimum they stay apart (the classic
-    method's second look, :meth:`ClassicSegmenter.second_looks`).
+    ``from_min``: stretch from the frame's minimum instead of its 0.1th percentile (with
+    ``invert``, to its maximum: the scope's end of the range either way). In a frame that is
+    mostly bright air the percentile lies above the dark rims of bone, so the scope over them
+    and the rims all clip to black; from the minimum they stay apart (the classic method's
+    second look, :meth:`ClassicSegmenter.second_looks`).
+
     ``out``: an (H, W) float32 array to write into (a detector reuses one per frame size:
     writing a fresh 1 MB array costs more than the arithmetic, in page faults; other dtypes are
     converted into it). Raises :class:`CtendoError` for images that are not 2-D, too small,
@@ -161,7 +163,9 @@ def normalise_image(image: np.ndarray, *, invert: bool = False, out: np.ndarray 
     lo, hi = _stretch_limits(a)
     if hi - lo <= 1e-9 * max(abs(hi), 1.0):
         raise CtendoError("image is empty (constant)")
-    if from_min:
+    if from_min and invert:
+        hi = float(a.max())
+    elif from_min:
         lo = float(a.min())
     # One scaled pass and the clip, with OpenCV's vector loops (60 % of numpy's three passes).
     scale = 1.0 / (hi - lo)
@@ -181,13 +185,15 @@ def _stretch_limits(a: np.ndarray) -> tuple[float, float]:
     return float(np.partition(sub, k_lo)[k_lo]), float(np.partition(sub, k_hi)[k_hi])
 
 
-def dark_clip_depth(image: np.ndarray) -> float:
+def dark_clip_depth(image: np.ndarray, *, invert: bool = False) -> float:
     """How far the frame's (H, W) minimum lies below the low end of
     :func:`normalise_image`'s stretch, in units of the stretch's range (0: nothing is clipped
-    dark; the stretch from the minimum then differs little)."""
+    dark; the stretch from the minimum then differs little). With ``invert`` (scope bright),
+    how far its maximum lies above the high end."""
     a = np.asarray(image, dtype=np.float32)
     lo, hi = _stretch_limits(a)
-    return (lo - float(a.min())) / max(hi - lo, 1e-12)
+    beyond = float(a.max()) - hi if invert else lo - float(a.min())
+    return beyond / max(hi - lo, 1e-12)
 
 
 # --------------------------------------------------------------------------- classic step 1
@@ -278,7 +284,7 @@ class ClassicSegmenter:
             self._wider = ClassicSegmenter(cfg.model_copy(update={
                 "ridge_sigma_px": cfg.second_look_sigma_px, "second_look_below": 0.0}))
         looks = [(self._wider, False)]
-        if dark_clip_depth(image) >= cfg.second_look_min_clip:
+        if dark_clip_depth(image, invert=cfg.invert) >= cfg.second_look_min_clip:
             looks.insert(0, (self, True))
         return looks
 

@@ -579,6 +579,10 @@ def test_normalise_from_min_keeps_what_the_percentile_clips_apart():
     kept = detect.normalise_image(img, from_min=True)
     assert kept[15, 15] == 0.0 and 0.25 < kept[35, 15] < 0.35
     assert kept.max() == 1.0 and kept[100:, 100:].min() > 0.45
+    # A bright scope (invert): the same from the maximum.
+    inv = detect.normalise_image(1.0 - img, invert=True, from_min=True)
+    assert np.allclose(inv, kept, atol=1e-3)  # the percentiles mirror to within a sample
+    assert detect.dark_clip_depth(1.0 - img, invert=True) == pytest.approx(detect.dark_clip_depth(img), abs=1e-3)
 
 
 class _CountingSegmenter(detect.ClassicSegmenter):

@@ -18,8 +18,9 @@ seed 19 ("dev5"); without a scope (``--no-scope-fraction 1``): 510-515 /
 610-615 seed 14 (400 frames), 530-535 / 630-635 seed 16, 540-545 / 640-645 seed 17, 550-555 /
 650-655 seed 18. ``--failures FILE`` lists every miss and false find, ``--save-set FILE`` keeps
 the frames, for diagnosis (on development sets). Sets kept out of all tuning, as checks
-beside the held-out one: 320-325 / 420-425 seed 9, 330-335 / 430-435 seed 10, 350-355 /
-450-455 seed 20, 360-365 / 460-465 seed 21.
+beside the held-out one (they only confirm a change chosen on the development sets): 320-325 /
+420-425 seed 9, 330-335 / 430-435 seed 10, 350-355 / 450-455 seed 20, 360-365 / 460-465
+seed 21.
 """
 
 from __future__ import annotations

@@ -65,7 +65,7 @@ class DetectConfig(StrictModel):
     min_side_balance: float = 0.6
     min_path_width_ratio: float = 0.9
     second_look_below: float = 0.7
-    second_look_sigma_px: float = 1.4
+    second_look_sigmas_px: tuple[float, ...] = (2.0,)
     second_look_min_clip: float = 0.1
     learned_weights: str = ""
     learned_threshold: float = 0.2
@@ -213,7 +213,7 @@ class ClassicSegmenter:
         self.config = config if config is not None else load_detect_config()
         self.last_response: np.ndarray | None = None
         self.last_blurred: np.ndarray | None = None
-        self._wider: ClassicSegmenter | None = None  # second_looks' smoother filter
+        self._smoother: list[ClassicSegmenter] | None = None  # second_looks' smoother filters
 
     def segment(self, image: np.ndarray) -> np.ndarray:
         import cv2
@@ -272,18 +272,19 @@ class ClassicSegmenter:
           ``second_look_min_clip`` of the stretch's range below its low end
           (:func:`dark_clip_depth`): the rims that the percentile stretch clips to the scope's
           black stay apart;
-        - the filter smoothed more (``second_look_sigma_px``): a faint or noisy shaft holds
-          together, a crossing wire or a thin rim weakens.
+        - the filter smoothed more (``ridge_sigma_px`` from ``second_look_sigmas_px``, in turn):
+          a faint or noisy shaft holds together, a crossing wire or a thin rim weakens.
 
         None where ``second_look_below`` is 0.
         """
         cfg = self.config
         if cfg.second_look_below <= 0:
             return []
-        if self._wider is None:
-            self._wider = ClassicSegmenter(cfg.model_copy(update={
-                "ridge_sigma_px": cfg.second_look_sigma_px, "second_look_below": 0.0}))
-        looks = [(self._wider, False)]
+        if self._smoother is None:
+            self._smoother = [ClassicSegmenter(cfg.model_copy(update={
+                "ridge_sigma_px": float(sig), "second_look_below": 0.0}))
+                for sig in cfg.second_look_sigmas_px]
+        looks = [(seg, False) for seg in self._smoother]
         if dark_clip_depth(image, invert=cfg.invert) >= cfg.second_look_min_clip:
             looks.insert(0, (self, True))
         return looks

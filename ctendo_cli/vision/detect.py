@@ -65,7 +65,7 @@ class DetectConfig(StrictModel):
     min_side_balance: float = 0.6
     min_path_width_ratio: float = 0.9
     second_look_below: float = 0.7
-    second_look_sigmas_px: tuple[float, ...] = (2.0,)
+    second_look_sigmas_px: tuple[float, ...] = (1.4,)
     second_look_min_clip: float = 0.1
     learned_weights: str = ""
     learned_threshold: float = 0.2

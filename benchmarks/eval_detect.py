@@ -20,7 +20,9 @@ seed 19 ("dev5"); without a scope (``--no-scope-fraction 1``): 510-515 /
 the frames, for diagnosis (on development sets). Sets kept out of all tuning, as checks
 beside the held-out one (they only confirm a change chosen on the development sets): 320-325 /
 420-425 seed 9, 330-335 / 430-435 seed 10, 350-355 / 450-455 seed 20, 360-365 / 460-465
-seed 21.
+seed 21. Fresh sets, first run once on the final code of the second looks (2026-12-15):
+370-375 / 470-475 seed 22, 380-385 / 480-485 seed 23, 390-395 / 490-495 seed 24, 560-565 /
+660-665 seed 25.
 """
 
 from __future__ import annotations

@@ -65,7 +65,7 @@ def main() -> None:
         _time_method(det, method, target, imgs)
         if method == "classic":
             _print_second_looks(det, imgs)
-            # Frames without a scope take every look (no tip to be sure of).
+            # Frames without a scope take the second looks (no tip to be sure of).
             empty = [sim.render(None, 1.5, rng, scope=False).image for _ in range(max(a.n // 4, 5))]
             _time_method(det, "classic, frames without a scope", None, empty)
     # The learned method's tip refiner: its share, side by side with the method without it.

@@ -610,9 +610,14 @@ def test_second_looks_run_only_for_a_missing_or_unsure_tip():
     blind = _CountingSegmenter([(later, True)], blind=1)  # the first look finds nothing
     d = detect.TipDetector(blind).detect(frame)
     assert later.calls == 1 and d.found and np.linalg.norm(d.uv - first.uv) < 0.5
-    off = detect.TipDetector(_CountingSegmenter([(later, True)], blind=1),
-                             config=detect.load_detect_config({"second_look_below": 1.1}))
-    assert off.detect(frame).found and later.calls == 2  # below 1.1: every frame looks again
+    always = detect.TipDetector(_CountingSegmenter([(later, True)]),
+                                config=detect.load_detect_config({"second_look_below": 1.1}))
+    assert always.detect(frame).found and later.calls == 2  # a sure tip, but below 1.1
+    # A later look that finds nothing leaves the tip found so far.
+    nothing = _CountingSegmenter(blind=10**6)
+    kept = detect.TipDetector(_CountingSegmenter([(nothing, False)]),
+                              config=detect.load_detect_config({"second_look_below": 1.1})).detect(frame)
+    assert nothing.calls == 1 and kept.found and np.allclose(kept.uv, first.uv)
     assert detect.ClassicSegmenter(detect.load_detect_config({"second_look_below": 0.0})
                                    ).second_looks(frame) == []
     # The look from the minimum only where the percentile stretch clips a part of the range.
@@ -626,7 +631,7 @@ def test_second_looks_run_only_for_a_missing_or_unsure_tip():
 
 def test_second_looks_find_a_tip_the_first_look_missed(sim):
     """A frame (synthetic head, an occluder) where the one-look classic detector finds no end
-    edge; the looks at the unclipped frame find the tip."""
+    edge; the look with the ridge filter smoothed more finds the tip."""
     fr, _ = scope_frames(sim, 1, 1155, occlusion=True)[0]
     one = detect.TipDetector("classic", config=detect.load_detect_config({"second_look_below": 0.0}))
     assert not one.detect(fr.image).found

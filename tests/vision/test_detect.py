@@ -629,11 +629,16 @@ def test_second_looks_run_only_for_a_missing_or_unsure_tip():
     assert [m for _, m in seg.second_looks(dark)] == [True, False]
 
 
-def test_second_looks_find_a_tip_the_first_look_missed(sim):
-    """A frame (synthetic head, an occluder) where the one-look classic detector finds no end
-    edge; the look with the ridge filter smoothed more finds the tip."""
-    fr, _ = scope_frames(sim, 1, 1155, occlusion=True)[0]
+@pytest.mark.parametrize("seed, occlusion, look", [
+    (1155, True, {"second_look_min_clip": 10.0}),  # the ridge filter smoothed more
+    (4827, False, {"second_look_sigmas_px": []}),  # the frame stretched from its minimum
+])
+def test_second_looks_find_a_tip_the_first_look_missed(sim, seed, occlusion, look):
+    """Frames (synthetic head) where the one-look classic detector finds no tip; one second
+    look alone (``look``: the other one switched off) finds it."""
+    fr, _ = scope_frames(sim, 1, seed, occlusion=occlusion)[0]
     one = detect.TipDetector("classic", config=detect.load_detect_config({"second_look_below": 0.0}))
     assert not one.detect(fr.image).found
-    d = detect.TipDetector("classic").detect(fr.image)
-    assert d.found and np.linalg.norm(d.uv - fr.tip_uv) <= 3.0
+    for cfg in ({}, look):
+        d = detect.TipDetector("classic", config=detect.load_detect_config(cfg)).detect(fr.image)
+        assert d.found and np.linalg.norm(d.uv - fr.tip_uv) <= 3.0

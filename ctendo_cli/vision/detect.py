@@ -190,7 +190,7 @@ def dark_clip_depth(image: np.ndarray, *, invert: bool = False) -> float:
     :func:`normalise_image`'s stretch, in units of the stretch's range (0: nothing is clipped
     dark; the stretch from the minimum then differs little). With ``invert`` (scope bright),
     how far its maximum lies above the high end."""
-    a = np.asarray(image, dtype=np.float32)
+    a = np.asarray(image)  # any numeric dtype: no float copy of the frame for two order statistics
     lo, hi = _stretch_limits(a)
     beyond = float(a.max()) - hi if invert else lo - float(a.min())
     return beyond / max(hi - lo, 1e-12)

@@ -60,14 +60,15 @@ def main() -> None:
     print(f"phantom + DRR set-up: {t_drr:.2f} s; render: median {1e3 * np.median(t_render):.2f} ms "
           f"(target <= 10 ms)")
     targets = {"classic": 5.0, "learned": 30.0}
+    # Frames without a scope take the classic second looks and the learned method's classic
+    # fallback (no tip to be sure of).
+    empty = [sim.render(None, 1.5, rng, scope=False).image for _ in range(max(a.n // 4, 5))]
     for method, target in targets.items():
         det = detect.TipDetector(method)
         _time_method(det, method, target, imgs)
         if method == "classic":
             _print_second_looks(det, imgs)
-            # Frames without a scope take the second looks (no tip to be sure of).
-            empty = [sim.render(None, 1.5, rng, scope=False).image for _ in range(max(a.n // 4, 5))]
-            _time_method(det, "classic, frames without a scope", None, empty)
+        _time_method(det, f"{method}, frames without a scope", None, empty)
     # The learned method's tip refiner: its share, side by side with the method without it.
     _time_method(detect.TipDetector("learned", config=detect.load_detect_config({"learned_refiner": False})),
                  "learned without the refiner", None, imgs)

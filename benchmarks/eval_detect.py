@@ -22,7 +22,13 @@ beside the held-out one (they only confirm a change chosen on the development se
 420-425 seed 9, 330-335 / 430-435 seed 10, 350-355 / 450-455 seed 20, 360-365 / 460-465
 seed 21. Fresh sets, first run once on the final code of the second looks (2026-12-15):
 370-375 / 470-475 seed 22, 380-385 / 480-485 seed 23, 390-395 / 490-495 seed 24, 560-565 /
-660-665 seed 25.
+660-665 seed 25. These eight then served, with 570-575 / 670-675 seed 26, 580-585 / 680-685
+seed 27, 590-595 / 690-695 seed 28 and 700-705 / 800-805 seed 29, to try changes to the
+classic end cut and the vote of its looks (not kept: no gain on the last four) and to choose
+the learned method's classic fallback; the four sets first run on the final code of that:
+710-715 / 810-815 seed 30, 720-725 / 820-825 seed 31, 730-735 / 830-835 seed 32, 740-745 /
+840-845 seed 33. Any of them: ``--n 600 --phantom-seeds A,...,F --synthetic-seeds G,...,L
+--seed S``.
 """
 
 from __future__ import annotations

@@ -71,6 +71,7 @@ class DetectConfig(StrictModel):
     learned_threshold: float = 0.2
     learned_refiner: bool = True
     learned_refiner_weights: str = ""
+    learned_fallback: bool = True
     refiner_min_peak: float = 0.5
     refiner_sure_peak: float = 0.95
     plugin: str = ""
@@ -117,7 +118,9 @@ class Segmenter(Protocol):
     profile's tip lies farther than :data:`HINT_GUARD_PX` from it; and
     ``second_looks(image) -> [(segmenter, from_min), ...]``, the views of the raw frame that
     :meth:`TipDetector.detect` tries in turn where this one finds no tip or an unsure one
-    (``from_min``: the frame normalised with ``normalise_image(..., from_min=True)``).
+    (``from_min``: the frame normalised with ``normalise_image(..., from_min=True)``), with
+    ``second_look_below``, the confidence below which a tip is unsure (default: the config's
+    ``second_look_below``; 0: only where no tip is found).
     """
 
     name: str
@@ -1622,8 +1625,11 @@ def _learned_factory(config: DetectConfig) -> Segmenter:
     from ctendo_cli.vision.unet import LearnedSegmenter
 
     refiner = TipRefiner.load(config.learned_refiner_weights or None) if config.learned_refiner else None
-    return LearnedSegmenter.load(config.learned_weights or None, threshold=config.learned_threshold,
-                                 refiner=refiner)
+    seg = LearnedSegmenter.load(config.learned_weights or None, threshold=config.learned_threshold,
+                                refiner=refiner)
+    if config.learned_fallback:
+        seg.fallback = ClassicSegmenter(config)
+    return seg
 
 
 def _plugin_factory(config: DetectConfig) -> Segmenter:
@@ -1833,16 +1839,18 @@ class TipDetector:
         ``prior_uv`` (2,) px: where the tip is expected (a tracker's prediction), which ranks
         the candidates.
 
-        Where the segmenter finds no tip, or one less confident than ``second_look_below``,
-        its ``second_looks`` (if any) are tried in turn; a later look's tip replaces the one so
+        Where the segmenter finds no tip, or one less confident than ``second_look_below``
+        (the segmenter's own, else the config's), its ``second_looks`` (if any: the classic
+        detector's other views of the frame, the learned one's classic fallback) are tried in
+        turn; a later look's tip replaces the one so
         far only when found and, against a found one, more confident by
         :data:`SECOND_LOOK_MARGIN`. The reported time covers every look.
         """
         t0 = time.perf_counter()
         best = self._look(image, prior_uv, self.segmenter, from_min=False)
         looks = getattr(self.segmenter, "second_looks", None)
-        if looks is not None and (not best.found
-                                  or best.confidence < self.config.second_look_below):
+        below = getattr(self.segmenter, "second_look_below", self.config.second_look_below)
+        if looks is not None and (not best.found or best.confidence < below):
             for segmenter, from_min in looks(image):
                 det = self._look(image, prior_uv, segmenter, from_min=from_min)
                 if det.found and (not best.found

@@ -298,6 +298,15 @@ class LearnedSegmenter:
         self.downsample = 512 / self.input_px  # training frames were 512 px wide
         self.last_tip_uv: np.ndarray | None = None  # the heat map's tip, full-res px
         self.refiner: TipRefiner | None = None
+        # The detector to try where the network finds no tip (a faint or odd shaft it does not
+        # segment); a look only there: where it finds an unsure tip, the refiner's is better.
+        self.fallback = None
+        self.second_look_below = 0.0
+
+    def second_looks(self, image: np.ndarray) -> list:
+        """The fallback detector's look where this one finds no tip (see
+        :class:`~ctendo_cli.vision.detect.Segmenter`); none without a fallback."""
+        return [(self.fallback, False)] if self.fallback is not None else []
 
     @classmethod
     def load(cls, path: str | Path | None = None, *, threshold: float = 0.5,

@@ -629,6 +629,28 @@ def test_second_looks_run_only_for_a_missing_or_unsure_tip():
     assert [m for _, m in seg.second_looks(dark)] == [True, False]
 
 
+def test_learned_falls_back_to_classic_where_the_net_finds_no_tip(sim, monkeypatch):
+    fr, _ = scope_frames(sim, 1, 21)[0]
+    det = detect.TipDetector("learned")
+    seg = det.segmenter
+    assert isinstance(seg.fallback, detect.ClassicSegmenter) and seg.second_look_below == 0.0
+    sure = det.detect(fr.image)
+    assert sure.found and np.linalg.norm(sure.uv - fr.tip_uv) <= 3.0
+    # A found tip takes no fallback look, even below second_look_below (the refiner's is better).
+    counting = _CountingSegmenter()
+    seg.fallback = counting
+    always = detect.TipDetector(seg, config=detect.load_detect_config({"second_look_below": 1.1}))
+    assert always.detect(fr.image).found and counting.calls == 0
+    seg.fallback = detect.ClassicSegmenter()
+    monkeypatch.setattr(seg, "segment", lambda image: np.zeros((128, 128), dtype=bool))
+    blind = det.detect(fr.image)  # the network finds nothing: the classic detector's tip
+    assert blind.found and np.linalg.norm(blind.uv - fr.tip_uv) <= 3.0
+    off = detect.TipDetector("learned", config=detect.load_detect_config({"learned_fallback": False}))
+    assert off.segmenter.fallback is None and off.segmenter.second_looks(fr.image) == []
+    monkeypatch.setattr(off.segmenter, "segment", lambda image: np.zeros((128, 128), dtype=bool))
+    assert not off.detect(fr.image).found
+
+
 @pytest.mark.parametrize("seed, occlusion, look", [
     (1155, True, {"second_look_min_clip": 10.0}),  # the ridge filter smoothed more
     (4827, False, {"second_look_sigmas_px": []}),  # the frame stretched from its minimum

@@ -1842,9 +1842,8 @@ class TipDetector:
         Where the segmenter finds no tip, or one less confident than ``second_look_below``
         (the segmenter's own, else the config's), its ``second_looks`` (if any: the classic
         detector's other views of the frame, the learned one's classic fallback) are tried in
-        turn; a later look's tip replaces the one so
-        far only when found and, against a found one, more confident by
-        :data:`SECOND_LOOK_MARGIN`. The reported time covers every look.
+        turn; a later look's tip replaces the one so far only when found and, against a found
+        one, more confident by :data:`SECOND_LOOK_MARGIN`. The reported time covers every look.
         """
         t0 = time.perf_counter()
         best = self._look(image, prior_uv, self.segmenter, from_min=False)

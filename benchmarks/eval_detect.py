@@ -7,7 +7,8 @@ per frame and a fraction of frames without a scope.
 
     .venv/bin/python benchmarks/eval_detect.py --n 600 [--methods classic,learned,learned-profile]
 
-(``learned-profile``: the learned method without its tip refiner, for comparison.)
+(``learned-profile``: the learned method without its tip refiner, ``learned-alone``: without
+its classic fallback, for comparison.)
 
 The development set the detector was tuned on (never the held-out one) is the same script with
 ``--phantom-seeds 500,501,502,503,504,505 --synthetic-seeds 600,601,602,603,604,605 --seed 11``;
@@ -96,8 +97,10 @@ def main() -> None:
         overrides = {"learned_weights": a.learned_weights} if a.learned_weights else {}
         if method == "learned-profile":  # the learned method without its tip refiner
             overrides["learned_refiner"] = False
+        if method == "learned-alone":  # the learned method without its classic fallback
+            overrides["learned_fallback"] = False
         cfg = detect.load_detect_config(overrides)
-        det = detect.TipDetector(method.removesuffix("-profile"), config=cfg)
+        det = detect.TipDetector(method.removesuffix("-profile").removesuffix("-alone"), config=cfg)
         errs, along, false_found, times = [], [], 0, []
         for k, f in enumerate(frames):
             d = det.detect(f.image)

@@ -12,12 +12,14 @@ STAMP := $(VENV)/.stamp-install
 CTENDO := $(BIN)/ctendo
 SEED ?= 0
 
-.PHONY: help install demo test bench experiment clean
+.PHONY: help install demo test bench eval-detect experiment clean
 
 help:
 	@echo "make demo        install, run the pipeline on the default phantom into out/demo/"
 	@echo "make test        install, run the test suite"
 	@echo "make bench       install, run benchmarks/ (figures and ratios)"
+	@echo "make eval-detect tip detection's acceptance over the sets outside development (~10 min;"
+	@echo "                 DETECT_SETS=held-out for the held-out set alone) into out/eval/"
 	@echo "make experiment  the paper's protocol (5 trials) into out/experiment/"
 	@echo "make clean       remove out/ (keeps .venv)"
 
@@ -50,6 +52,13 @@ test: $(STAMP)
 
 bench: $(STAMP)
 	@for b in benchmarks/bench_*.py; do echo "== $$b"; $(BIN)/python $$b; done
+
+# Issue #6's acceptance figures per set and pooled (benchmarks/eval_detect.py: SETS, GROUPS).
+DETECT_SETS ?= outside-dev
+eval-detect: $(STAMP)
+	@mkdir -p out/eval
+	$(BIN)/python benchmarks/eval_detect.py --sets $(DETECT_SETS) --methods classic,learned \
+	  --json out/eval/detect.json --failures out/eval/detect-failures.json
 
 # ---------------------------------------------------------------- the pipeline, as templates
 # Each stage's target is a real output file with its inputs and configs as prerequisites, so a

@@ -18,7 +18,7 @@ help:
 	@echo "make demo        install, run the pipeline on the default phantom into out/demo/"
 	@echo "make test        install, run the test suite"
 	@echo "make bench       install, run benchmarks/ (figures and ratios)"
-	@echo "make eval-detect tip detection's acceptance over the sets outside development (~10 min;"
+	@echo "make eval-detect tip detection's acceptance over the sets outside development (~9 min;"
 	@echo "                 DETECT_SETS=held-out for the held-out set alone) into out/eval/"
 	@echo "make experiment  the paper's protocol (5 trials) into out/experiment/"
 	@echo "make clean       remove out/ (keeps .venv)"

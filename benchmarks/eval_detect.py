@@ -15,8 +15,8 @@ its classic fallback, for comparison.)
 adds the pooled figure over them with a 95 % interval from a bootstrap over phantoms: a set's
 misses cluster in a few phantoms, so its 500 frames alone resolve a success rate to about
 +-0.5 % at best (the held-out set reads 99.6 % for both methods, the 16 sets ``A``-``P`` about
-98.6 % for ``classic``). Each set takes about a minute to simulate and, per method, 600 frames
-of detection; ``outside-dev`` (17 sets, 10 200 frames) about 25 minutes for two methods.
+98.6 % for ``classic``). A set takes about 20 s to simulate; ``outside-dev`` (17 sets, 10 200
+frames) ran in 8.5 minutes for ``classic,learned`` on one core of a 2-core VM.
 
 What each set served for: the development sets (``dev``-``dev5``) tuned the detector; the
 check sets ``A``-``D`` only confirmed changes chosen on them; ``E``-``H`` were first run once

@@ -291,15 +291,8 @@ def _finite(x: float) -> float | None:
 
 
 def _runs(arc: np.ndarray, flags: np.ndarray) -> list[list[float]]:
-    """[start, end] arc-length intervals (mm) where ``flags`` is set."""
-    out, start = [], None
-    for s, f in zip(arc, flags):
-        if f and start is None:
-            start = s
-        if not f and start is not None:
-            out.append([float(start), float(prev)])
-            start = None
-        prev = s
-    if start is not None:
-        out.append([float(start), float(arc[-1])])
-    return out
+    """[start, end] arc-length intervals (mm) where ``flags`` is set: from the first to the
+    last sample of each run."""
+    edges = np.diff(np.concatenate([[0], np.asarray(flags, dtype=np.int8), [0]]))
+    starts, ends = np.flatnonzero(edges == 1), np.flatnonzero(edges == -1) - 1
+    return [[float(arc[a]), float(arc[b])] for a, b in zip(starts, ends)]

@@ -4,7 +4,7 @@ import pytest
 from plan_synthetic import dense_segment_clearance
 from ctendo_cli.errors import CtendoError
 from ctendo_cli.planning.plane import PlaneClearance, lps_to_plane
-from ctendo_cli.planning.planner import PlanConfig, plan_path
+from ctendo_cli.planning.planner import PlanConfig, _runs, plan_path
 from ctendo_cli.planning.reference import reference_path
 from ctendo_cli.planning.validity import PlaneValidity
 
@@ -87,3 +87,10 @@ def test_edge_check_cannot_cross_a_thin_wall():
         if v.motion_ok(*a, *b):
             t = np.linspace(0, 1, 2000)[:, None]
             assert img(a + t * (b - a)).min() >= 2.0
+
+
+def test_curvature_flag_runs_span_first_to_last_flagged_sample():
+    arc = np.arange(8.0) * 1.5
+    assert _runs(arc, np.array([0, 1, 1, 0, 0, 1, 0, 1], bool)) == [[1.5, 3.0], [7.5, 7.5], [10.5, 10.5]]
+    assert _runs(arc, np.ones(8, bool)) == [[0.0, 10.5]]
+    assert _runs(arc, np.zeros(8, bool)) == []

@@ -20,10 +20,11 @@ frames) ran in 8.5 minutes for ``classic,learned`` on one core of a 2-core VM.
 
 What each set served for: the development sets (``dev``-``dev5``) tuned the detector; the
 check sets ``A``-``D`` only confirmed changes chosen on them; ``E``-``H`` were first run once
-on the final code of the classic second looks (2026-12-15); ``E``-``L`` then served to try
+on the final code of the classic second looks (2026-12-15); ``A``-``L`` then served to try
 changes to the classic end cut and the vote of its looks (not kept: no gain on ``I``-``L``)
 and to choose the learned method's classic fallback; ``M``-``P`` were first run on the final
-code of that. Frames without a scope, for false finds (``--no-scope-fraction 1``): the ``dev``
+code of that. Since then all sixteen have served to try changes to the classic detector (none
+kept), so the pooled figure is no longer one of code that never saw them. Frames without a scope, for false finds (``--no-scope-fraction 1``): the ``dev``
 seeds with ``--n 400 --seed 13``; 510-515 / 610-615 seed 14 (400 frames), 530-535 / 630-635
 seed 16, 540-545 / 640-645 seed 17, 550-555 / 650-655 seed 18. ``--failures FILE`` lists
 every miss and false find, ``--save-set FILE`` keeps the frames (one set), for diagnosis on

@@ -24,10 +24,10 @@ on the final code of the classic second looks (2026-12-15); ``A``-``L`` then ser
 changes to the classic end cut and the vote of its looks (not kept: no gain on ``I``-``L``)
 and to choose the learned method's classic fallback; ``M``-``P`` were first run on the final
 code of that. Since then all sixteen have served to try changes to the classic detector (none
-kept: its code is that of the first run of ``E``-``H``), so a change chosen on them needs new
-seeds to be judged. Frames without a scope, for false finds (``--no-scope-fraction 1``): the ``dev``
-seeds with ``--n 400 --seed 13``; 510-515 / 610-615 seed 14 (400 frames), 530-535 / 630-635
-seed 16, 540-545 / 640-645 seed 17, 550-555 / 650-655 seed 18. ``--failures FILE`` lists
+kept), so a change chosen on them needs new seeds to be judged. Frames without a scope, for
+false finds (``--no-scope-fraction 1``): the ``dev`` seeds with ``--n 400 --seed 13``;
+510-515 / 610-615 seed 14 (400 frames), 530-535 / 630-635 seed 16, 540-545 / 640-645 seed 17,
+550-555 / 650-655 seed 18. ``--failures FILE`` lists
 every miss and false find, ``--save-set FILE`` keeps the frames (one set), for diagnosis on
 development sets.
 """

@@ -12,10 +12,11 @@ varied per frame and a fraction of frames without a scope.
 its classic fallback, for comparison.)
 
 ``--sets`` runs named sets of 600 frames (:data:`SETS`; a group name runs its members) and
-adds the pooled figure over them with a 95 % interval from a bootstrap over phantoms: a set's
-misses cluster in a few phantoms, so its 500 frames alone resolve a success rate to about
-+-0.5 % at best (the held-out set reads 99.6 % for both methods, the 16 sets ``A``-``P`` about
-98.6 % for ``classic``). A set takes about 20 s to simulate; ``outside-dev`` (17 sets, 10 200
+adds the pooled figure over them with a 95 % interval from a bootstrap over phantoms (frames
+of one phantom are not independent draws; over ``outside-dev`` the interval came out as wide
+as the binomial one, the misses spread over 91 of 203 phantoms). One set's 500 frames resolve
+a success rate near 99 % to about +-0.9 % only: the held-out set reads 99.6 % for both
+methods, the 16 sets ``A``-``P`` 98.6 % for ``classic``. A set takes about 20 s to simulate; ``outside-dev`` (17 sets, 10 200
 frames) ran in 8.5 minutes for ``classic,learned`` on one core of a 2-core VM.
 
 What each set served for: the development sets (``dev``-``dev5``) tuned the detector; the

@@ -12,14 +12,15 @@ STAMP := $(VENV)/.stamp-install
 CTENDO := $(BIN)/ctendo
 SEED ?= 0
 
-.PHONY: help install demo test bench eval-detect experiment clean
+.PHONY: help install demo test bench eval-detect train-tip experiment clean
 
 help:
 	@echo "make demo        install, run the pipeline on the default phantom into out/demo/"
 	@echo "make test        install, run the test suite"
 	@echo "make bench       install, run benchmarks/ (figures and ratios)"
-	@echo "make eval-detect tip detection's acceptance over the sets outside development (~9 min;"
-	@echo "                 DETECT_SETS=held-out for the held-out set alone) into out/eval/"
+	@echo "make eval-detect tip detection per family of frames, incl. renderers training never"
+	@echo "                 calls (DETECT_FAMILIES=all, DETECT_N=300) into out/eval/detect.json"
+	@echo "make train-tip   retrain the shipped tip detector weights (~45 min on 2 cores)"
 	@echo "make experiment  the paper's protocol (5 trials) into out/experiment/"
 	@echo "make clean       remove out/ (keeps .venv)"
 
@@ -53,12 +54,17 @@ test: $(STAMP)
 bench: $(STAMP)
 	@for b in benchmarks/bench_*.py; do echo "== $$b"; $(BIN)/python $$b; done
 
-# Issue #6's acceptance figures per set and pooled (benchmarks/eval_detect.py: SETS, GROUPS).
-DETECT_SETS ?= outside-dev
+# Issue #20's acceptance figures per family (ctendo_cli/evaluation/detect_eval.py).
+DETECT_FAMILIES ?= all
+DETECT_N ?= 300
 eval-detect: $(STAMP)
 	@mkdir -p out/eval
-	$(BIN)/python benchmarks/eval_detect.py --sets $(DETECT_SETS) --methods classic,learned \
-	  --json out/eval/detect.json --failures out/eval/detect-failures.json
+	$(BIN)/python benchmarks/eval_detect.py --families $(DETECT_FAMILIES) --n $(DETECT_N) \
+	  --methods learned,classic --json out/eval/detect.json
+
+# The shipped weights of the learned tip detector (see README: the command and its run time).
+train-tip: $(STAMP)
+	$(CTENDO) train-tip $(TRAIN_TIP_ARGS) --out ctendo_cli/vision/weights/tipnet.onnx
 
 # ---------------------------------------------------------------- the pipeline, as templates
 # Each stage's target is a real output file with its inputs and configs as prerequisites, so a

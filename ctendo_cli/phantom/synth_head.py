@@ -8,24 +8,14 @@ shell, nasal passage and sinus air cavities, random septa and dense patches.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
-
 import numpy as np
 
 from ctendo_cli import frames
-
-
-@dataclass
-class HuVolume:
-    """A CT volume: HU (k, j, i) float32 and ``ijk_to_lps`` (4, 4) (duck-types ``CtVolume``)."""
-
-    hu: np.ndarray
-    ijk_to_lps: np.ndarray
-    info: dict = field(default_factory=dict)
+from ctendo_cli.io.dicom import CtVolume
 
 
 def synthetic_head_ct(rng: np.random.Generator, *, spacing_mm: float = 1.2
-                      ) -> tuple[HuVolume, np.ndarray]:
+                      ) -> tuple[CtVolume, np.ndarray]:
     """A random head CT and its ``ct_from_phantom`` (4, 4).
 
     The phantom frame has its origin at the nostril, x toward the back of the head (toward the
@@ -74,4 +64,4 @@ def synthetic_head_ct(rng: np.random.Generator, *, spacing_mm: float = 1.2
     ct_from_phantom = frames.make_transform(rot[:3, :3] if rot.shape == (4, 4) else rot,
                                             rng.normal(0, 20, 3))
     ijk_to_lps = ct_from_phantom @ phantom_from_ijk
-    return HuVolume(hu.astype(np.float32), ijk_to_lps, {"synthetic": True}), ct_from_phantom
+    return CtVolume(hu.astype(np.float32), ijk_to_lps, {"synthetic": True}), ct_from_phantom

@@ -1,10 +1,10 @@
-"""Labelled simulated frames for training and evaluating the tip detector.
+"""Labelled frames of the project's own C-arm renderer (:mod:`ctendo_cli.phantom.xray`), the
+family ``own-renderer`` of the tip detector's evaluation.
 
 :func:`simulator_pool` builds X-ray simulators over several random phantoms (the phantom
 helper's anatomy generator, :func:`ctendo_cli.phantom.anatomy.build_anatomy`, and the cruder
-but more varied synthetic heads of :mod:`ctendo_cli.vision.synth`); :func:`simulated_frames`
-draws frames over random scope shapes, imaging parameters and occluders. Training and the
-held-out evaluation use disjoint phantom seeds and frame seeds.
+but more varied synthetic heads of :mod:`ctendo_cli.phantom.synth_head`); :func:`simulated_frames`
+draws frames over random scope shapes, imaging parameters and occluders.
 """
 
 from __future__ import annotations
@@ -36,19 +36,19 @@ def anatomy_simulator(seed: int, setup: Setup, *, spacing_mm: float = 1.0,
     """Simulator over the anatomy generator's phantom ``seed`` (planning plane from its landmarks)."""
     from ctendo_cli.phantom.anatomy import build_anatomy
     from ctendo_cli.phantom.ct_image import synthesize_hu
-    from ctendo_cli.vision.synth import HuVolume
+    from ctendo_cli.io.dicom import CtVolume
 
     a = build_anatomy(int(seed), spacing_mm=spacing_mm)
     hu = synthesize_hu(a.labels, np.random.default_rng(int(seed)))
     lm = a.landmarks_lps
     ct_from_phantom = frames.plane_frame(lm["nostril"], lm["ostium"], lm["target"])
-    return xray.XraySimulator(HuVolume(hu, a.ijk_to_lps), setup, ct_from_phantom, config=config)
+    return xray.XraySimulator(CtVolume(hu, a.ijk_to_lps), setup, ct_from_phantom, config=config)
 
 
 def synthetic_simulator(seed: int, setup: Setup, *, config: xray.XrayConfig | None = None
                         ) -> xray.XraySimulator:
-    """Simulator over a synthetic head (:func:`ctendo_cli.vision.synth.synthetic_head_ct`)."""
-    from ctendo_cli.vision.synth import synthetic_head_ct
+    """Simulator over a synthetic head (:func:`ctendo_cli.phantom.synth_head.synthetic_head_ct`)."""
+    from ctendo_cli.phantom.synth_head import synthetic_head_ct
 
     ct, ct_from_phantom = synthetic_head_ct(np.random.default_rng(int(seed)))
     return xray.XraySimulator(ct, setup, ct_from_phantom, config=config)
@@ -89,27 +89,3 @@ def simulated_frames(pool: list[tuple[str, xray.XraySimulator]], n: int, seed: i
                if occlusion else None)
         fr = sim.render(cl_base, radius_mm, rng, occlusion=occ, scope=has_scope)
         yield LabelledFrame(fr.image, fr.tip_uv, fr.mask, has_scope, cl_base, name)
-
-
-def make_training_set(pool, n: int, seed: int, *, input_px: int = 128, no_scope_fraction: float = 0.1,
-                      occlusion: bool = True, with_tips: bool = False):
-    """(N, s, s) float32 network inputs (normalised, downsampled) and (N, s, s) uint8 masks;
-    with ``with_tips`` also (N, 2) tip positions in input pixels (NaN without a scope)."""
-    import cv2
-
-    from ctendo_cli.vision.detect import normalise_image
-
-    xs, ys, ts = [], [], []
-    for f in simulated_frames(pool, n, seed, no_scope_fraction=no_scope_fraction, occlusion=occlusion):
-        img = normalise_image(f.image)
-        h, w = img.shape
-        s = max(w, h) / input_px
-        size = (int(round(w / s)), int(round(h / s)))
-        xs.append(cv2.resize(img, size, interpolation=cv2.INTER_AREA))
-        m = cv2.resize(f.mask.astype(np.float32), size, interpolation=cv2.INTER_AREA)
-        ys.append((m > 0.25).astype(np.uint8))
-        ts.append((f.tip_uv + 0.5) / s - 0.5)
-    if with_tips:
-        return np.stack(xs).astype(np.float32), np.stack(ys), np.stack(ts)
-    return np.stack(xs).astype(np.float32), np.stack(ys)
-

@@ -1,0 +1,150 @@
+"""Tip detection figures per family of frames (``make eval-detect``, ``benchmarks/eval_detect.py``).
+
+A *family* is a source of labelled frames. Those whose code the training never calls are the
+ones that judge generalisation:
+
+- the independent renderer's families (:mod:`ctendo_cli.evaluation.xray_families`: ``rings``,
+  ``wires``, ``ct-drr`` (DRRs of a real CT that training never sees), ``scale-0.25``,
+  ``scale-0.8``, ``no-scope``), written separately from the training generator, and
+  ``head-drr``, its lateral DRRs of procedural head CTs of seeds training never draws;
+- ``own-renderer``: the project's C-arm simulator (:mod:`ctendo_cli.phantom.xray`, which the
+  closed loop uses) over anatomy phantoms and synthetic heads of seeds outside training;
+
+beside ``generator``, the training generator itself on a seed stream training never drew (a
+seen family: its figure is a claim, not a result).
+
+Per family and method: success (tip within :data:`TOLERANCE_PX` of the truth) over frames
+with a scope, with a 95 % Wilson interval; the median and 90th percentile error of the
+successes; false "found" over frames without a scope; time per frame, median and p99 (ms).
+The detector is given the frame's pixel size only where the family says a user would know it
+(``scale-*``: the acceptance asks for the same success at 0.25 and 0.8 mm/px); elsewhere it
+assumes ``detect.toml: pixel_mm`` as a user with the shipped defaults does.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+TOLERANCE_PX = 3.0
+OWN_RENDERER_SEEDS = ((300, 301, 302), (400, 401))  # anatomy, synthetic heads: outside training
+GENERATOR_SEED = 990_001  # the training generator's held-out stream
+HELD_OUT_HEAD_SEEDS = (880_001, 880_002, 880_003)  # procedural heads training never draws
+
+
+@dataclass
+class EvalFrame:
+    """``image`` (H, W), ``tip_uv`` (2,) px (NaN: no scope), ``has_scope``, ``pixel_mm``."""
+
+    image: np.ndarray
+    tip_uv: np.ndarray
+    has_scope: bool
+    pixel_mm: float
+
+
+def family_names() -> list[str]:
+    from ctendo_cli.evaluation.xray_families import FAMILIES
+
+    return ["own-renderer", "generator", *FAMILIES]
+
+
+PIXEL_KNOWN = ("scale-0.25", "scale-0.8")
+
+
+def family_frames(name: str, n: int, seed: int = 0) -> list[EvalFrame]:
+    """``n`` labelled frames of family ``name`` (deterministic for ``seed``)."""
+    if name == "own-renderer":
+        from ctendo_cli.phantom.xray_frames import simulated_frames, simulator_pool
+
+        pool = simulator_pool(list(OWN_RENDERER_SEEDS[0]), synthetic_seeds=list(OWN_RENDERER_SEEDS[1]))
+        return [EvalFrame(f.image, f.tip_uv, f.has_scope, 0.42)
+                for f in simulated_frames(pool, n, seed + 17, no_scope_fraction=0.1)]
+    if name == "generator":
+        from ctendo_cli.phantom.xray_random import BackgroundBank, RandomXray, default_volumes
+
+        rng = np.random.default_rng(GENERATOR_SEED + seed)
+        gen = RandomXray(BackgroundBank(default_volumes(rng, n_heads=2, anatomy_seeds=(105,)), rng))
+        return [EvalFrame(f.image, f.tip_uv, f.has_scope, f.pixel_mm)
+                for f in (gen.frame(rng) for _ in range(n))]
+    from ctendo_cli.evaluation.xray_families import render_family
+
+    volumes = None
+    if name == "head-drr":
+        from ctendo_cli.phantom.head import procedural_head
+
+        volumes = [procedural_head(np.random.default_rng(s)) for s in HELD_OUT_HEAD_SEEDS]
+    return [EvalFrame(f.image, f.tip_uv, f.has_scope, f.pixel_mm)
+            for f in render_family(name, n, seed, volumes=volumes)]
+
+
+def run_family(detector, frames: list[EvalFrame], *, pixel_known: bool) -> list[dict]:
+    """One row per frame: truth, answer, error (px), time (s)."""
+    rows = []
+    for k, f in enumerate(frames):
+        det = detector.detect(f.image, pixel_mm=f.pixel_mm if pixel_known else None)
+        err = (float(np.linalg.norm(det.uv - f.tip_uv)) if f.has_scope and np.all(np.isfinite(det.uv))
+               else math.inf)
+        rows.append({"index": k, "has_scope": bool(f.has_scope), "found": bool(det.found),
+                     "error_px": err, "confidence": float(det.confidence), "time_s": float(det.time_s),
+                     "truth": [float(x) for x in f.tip_uv], "uv": [float(x) for x in det.uv]})
+    return rows
+
+
+def wilson(k: int, n: int, z: float = 1.96) -> tuple[float, float]:
+    """95 % Wilson score interval of a proportion k / n."""
+    if n == 0:
+        return (math.nan, math.nan)
+    p = k / n
+    d = 1 + z * z / n
+    c = (p + z * z / (2 * n)) / d
+    h = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / d
+    return (max(c - h, 0.0), min(c + h, 1.0))
+
+
+def figures(rows: list[dict]) -> dict:
+    """Success, errors, false finds and times of :func:`run_family`'s rows."""
+    scope = [r for r in rows if r["has_scope"]]
+    empty = [r for r in rows if not r["has_scope"]]
+    ok = [r for r in scope if r["found"] and r["error_px"] <= TOLERANCE_PX]
+    errs = np.array([r["error_px"] for r in ok])
+    t = np.array([r["time_s"] for r in rows]) * 1e3
+    n_ff = sum(r["found"] for r in empty)
+    return {
+        "n_scope": len(scope), "n_success": len(ok),
+        "success": len(ok) / len(scope) if scope else math.nan,
+        "success_interval": wilson(len(ok), len(scope)),
+        "median_error_px": float(np.median(errs)) if len(errs) else math.nan,
+        "p90_error_px": float(np.percentile(errs, 90)) if len(errs) else math.nan,
+        "n_empty": len(empty), "n_false_found": int(n_ff),
+        "false_found": n_ff / len(empty) if empty else math.nan,
+        "median_ms": float(np.median(t)) if len(t) else math.nan,
+        "p99_ms": float(np.percentile(t, 99)) if len(t) else math.nan,
+    }
+
+
+def evaluate_detection(families: list[str], methods: list[str], *, n: int, seed: int = 0,
+                       config=None, log=None) -> dict:
+    """``{family: {method: figures + rows}}`` over ``n`` frames per family."""
+    from ctendo_cli.vision.detector import TipDetector
+
+    dets = {m: TipDetector(m, config=config) for m in methods}
+    out: dict = {}
+    for fam in families:
+        frames = family_frames(fam, n, seed)
+        out[fam] = {}
+        for m, det in dets.items():
+            rows = run_family(det, frames, pixel_known=fam in PIXEL_KNOWN)
+            out[fam][m] = {**figures(rows), "rows": rows}
+            if log:
+                log(format_row(fam, m, out[fam][m]))
+    return out
+
+
+def format_row(family: str, method: str, f: dict) -> str:
+    lo, hi = f["success_interval"]
+    return (f"{family:<13} {method:<8} success {100 * f['success']:6.2f} % ({f['n_success']}/{f['n_scope']}, "
+            f"95 % {100 * lo:.1f}-{100 * hi:.1f})  median {f['median_error_px']:.2f} px  "
+            f"false found {f['n_false_found']}/{f['n_empty']}  time median {f['median_ms']:.1f} / "
+            f"p99 {f['p99_ms']:.1f} ms")

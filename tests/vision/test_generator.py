@@ -1,0 +1,68 @@
+"""The randomised X-ray generator of train-tip: truth, ranges, scope geometry, backgrounds."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from ctendo_cli.phantom import xray_random as xr
+
+
+@pytest.fixture(scope="module")
+def frames():
+    gen = xr.RandomXray(None)
+    rng = np.random.default_rng(11)
+    return [gen.frame(rng) for _ in range(24)]
+
+
+def test_frames_cover_the_ranges_and_are_deterministic(frames):
+    for f in frames:
+        h, w = f.image.shape
+        assert xr.IMAGE_PX[0] <= min(h, w) and max(h, w) <= xr.IMAGE_PX[1]
+        assert xr.PIXEL_MM[0] <= f.pixel_mm <= xr.PIXEL_MM[1]
+        assert f.width_px == pytest.approx(3.0 / f.pixel_mm)
+        assert f.image.dtype == np.float32 and 0.0 <= f.image.min() and f.image.max() <= 1.0
+        assert f.has_scope == bool(np.isfinite(f.tip_uv).all()) == bool(f.mask.any())
+    again = xr.RandomXray(None).frame(np.random.default_rng(11))
+    assert np.array_equal(again.image, frames[0].image)
+    assert sum(f.has_scope for f in frames) >= 16
+
+
+def test_truth_tip_is_the_centre_of_the_end_cap():
+    chord, mask = xr.tube_integral((64, 96), np.array([[-10.0, 30.0], [50.0, 30.0]]), 4.0)
+    # The cap's far edge lies one radius past the tip point (50, 30); the chord is 2 r there.
+    assert chord[30, 50] == pytest.approx(8.0, abs=0.01)
+    assert mask[30, 53] and not mask[30, 55] and chord[30, 55] == 0.0
+    flat, fmask = xr.tube_integral((64, 96), np.array([[-10.0, 30.0], [50.0, 30.0]]), 4.0, flat_end=True)
+    assert fmask[30, 50] and not fmask[30, 51]
+
+
+def test_scope_enters_from_a_border_with_the_tip_inside(frames):
+    for f in frames:
+        if not f.has_scope:
+            continue
+        h, w = f.mask.shape
+        margin = xr.TIP_MARGIN_MM / f.pixel_mm
+        assert margin - 1 <= f.tip_uv[0] <= w - margin and margin - 1 <= f.tip_uv[1] <= h - margin
+        border = np.concatenate([f.mask[0], f.mask[-1], f.mask[:, 0], f.mask[:, -1]])
+        assert border.any()
+
+
+def test_kinematic_centreline_respects_the_endoscope_geometry():
+    from ctendo_cli.kinematics.endoscope_config import load_endoscope_config
+
+    e = load_endoscope_config()
+    c = xr.kinematic_centreline(np.random.default_rng(2), e)
+    seg = np.linalg.norm(np.diff(c, axis=0), axis=1)
+    distal = e.flexible_length_mm + e.wrist_d_c_mm + e.wrist_d_f_mm
+    assert distal + 20.0 - 1.0 <= seg.sum() <= e.scope_length_mm + 1.0
+    assert np.all(seg <= 0.51)
+
+
+def test_background_bank_samples_drrs_at_any_pixel_size():
+    from ctendo_cli.phantom.head import procedural_head
+
+    rng = np.random.default_rng(0)
+    bank = xr.BackgroundBank([("head", procedural_head(rng))], rng, views_per_volume=2)
+    name, p = bank.sample(rng, (300, 200), 0.3)
+    assert name.startswith("head/") and p.shape == (200, 300) and np.isfinite(p).all() and p.max() > 0

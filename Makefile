@@ -62,9 +62,13 @@ eval-detect: $(STAMP)
 	$(BIN)/python benchmarks/eval_detect.py --families $(DETECT_FAMILIES) --n $(DETECT_N) \
 	  --methods learned,classic --json out/eval/detect.json
 
-# The shipped weights of the learned tip detector (see README: the command and its run time).
+# The shipped weights of the learned tip detector (README: run times on 2 cores): a run from
+# scratch, then a fine-tune on frames of another seed; both only on the randomised generator.
+TIP_WEIGHTS := ctendo_cli/vision/weights/tipnet.onnx
 train-tip: $(STAMP)
-	$(CTENDO) train-tip $(TRAIN_TIP_ARGS) --out ctendo_cli/vision/weights/tipnet.onnx
+	$(CTENDO) train-tip --n-frames 10000 --epochs 4 --seed 100 --peak-ce-weight 0 --out out/train/tipnet_v1.onnx
+	$(CTENDO) train-tip --n-frames 8000 --epochs 2 --seed 200 --lr 0.002 \
+	  --init out/train/tipnet_v1.pt --out $(TIP_WEIGHTS)
 
 # ---------------------------------------------------------------- the pipeline, as templates
 # Each stage's target is a real output file with its inputs and configs as prerequisites, so a

@@ -141,29 +141,46 @@ def detect_tip_cmd(
     "Train the learned tip detector (mask + tip heat map, CPU) on domain-randomised X-ray "
     "frames: DRRs of procedural heads, anatomy phantoms and any --ct, textures, random scope "
     "shapes and contrasts, distractors, display chains. Writes ONNX weights (and a .pt "
-    "checkpoint beside them).\n\nThe shipped weights: ctendo train-tip --n-frames 14000 "
-    "--epochs 4 --seed 100 --out ctendo_cli/vision/weights/tipnet.onnx"))
+    "checkpoint beside them).\n\nThe shipped weights: `make train-tip` (two runs: from "
+    "scratch, then a fine-tune; see the Makefile)."))
 def train_tip_cmd(
     out: Annotated[Path, typer.Option("--out", help="Weights file (.onnx).", rich_help_panel="Outputs")],
-    n_frames: Annotated[int, typer.Option("--n-frames", min=8, max=1_000_000,
-                                          help="Generated training frames (two samples each).")] = 4000,
+    n_frames: Annotated[int, typer.Option(
+        "--n-frames", min=8, max=1_000_000, help="Generated training frames (two samples each).")] = 4000,
     epochs: Annotated[int, typer.Option("--epochs", min=1, max=1000)] = 3,
     seed: Annotated[int, typer.Option("--seed", min=0, help="Generator and training seed.")] = 100,
-    heads: Annotated[int, typer.Option("--heads", min=0, max=200, help="Procedural head CTs for DRR backgrounds.")] = 6,
-    phantom_seeds: Annotated[str, typer.Option("--phantom-seeds", help="Anatomy phantom seeds for DRR backgrounds, comma-separated.")] = "101,102,103,104",
-    ct: Annotated[Optional[list[Path]], typer.Option("--ct", help="A CT (DICOM folder or NIfTI) as another background source; repeatable.")] = None,
+    heads: Annotated[int, typer.Option(
+        "--heads", min=0, max=200, help="Procedural head CTs for DRR backgrounds.")] = 6,
+    phantom_seeds: Annotated[str, typer.Option(
+        "--phantom-seeds", help="Anatomy phantom seeds for DRR backgrounds, comma-separated.")] = "101,102,103,104",
+    ct: Annotated[Optional[list[Path]], typer.Option(
+        "--ct", help="A CT (DICOM folder or NIfTI) as another background source; repeatable.")] = None,
     threads: Annotated[int, typer.Option("--threads", min=1, max=256, help="torch CPU threads.")] = 2,
-    processes: Annotated[int, typer.Option("--processes", min=1, max=256, help="Frame generator processes.")] = 2,
-    max_steps: Annotated[Optional[int], typer.Option("--max-steps", min=1, help="Stop after this many steps.")] = None,
-    init: Annotated[Optional[Path], typer.Option("--init", help="Start from this .pt checkpoint (fine-tuning).")] = None,
+    processes: Annotated[int, typer.Option(
+        "--processes", min=1, max=256, help="Frame generator processes.")] = 2,
+    max_steps: Annotated[Optional[int], typer.Option(
+        "--max-steps", min=1, help="Stop after this many steps.")] = None,
+    init: Annotated[Optional[Path], typer.Option(
+        "--init", help="Start from this .pt checkpoint (fine-tuning).")] = None,
+    lr: Annotated[Optional[float], typer.Option(
+        "--lr", min=1e-6, max=1.0,
+        help="Peak learning rate, one-cycle (default: vision/train.py LEARNING_RATE).")] = None,
+    peak_ce_weight: Annotated[Optional[float], typer.Option(
+        "--peak-ce-weight", min=0.0, max=100.0,
+        help="Weight of the heat map's spatial-softmax loss, which ranks the tip above tip-like "
+             "places (default: vision/train.py PEAK_CE_WEIGHT).")] = None,
+    samples_cache: Annotated[Optional[Path], typer.Option(
+        "--samples-cache", help="NPZ of the generated samples: read where it exists, else written.")] = None,
 ) -> None:
     require_suffix(out, (".onnx",), "--out")
-    from ctendo_cli.vision.train import train_tip
+    from ctendo_cli.vision.train import LEARNING_RATE, PEAK_CE_WEIGHT, train_tip
 
     res = train_tip(out, n_frames=n_frames, epochs=epochs, seed=seed, n_heads=heads,
                     anatomy_seeds=_int_list(phantom_seeds, "--phantom-seeds"), ct_paths=ct or [],
                     threads=threads, processes=processes, max_steps=max_steps, init=init,
-                    log=console.note)
+                    lr=LEARNING_RATE if lr is None else lr,
+                    peak_ce_weight=PEAK_CE_WEIGHT if peak_ce_weight is None else peak_ce_weight,
+                    samples_cache=samples_cache, log=console.note)
     held = res.held_out
     console.note(f"trained on {res.n_samples} samples in {res.train_time_s:.0f} s (total "
                  f"{res.total_time_s:.0f} s); loss {res.losses[0]:.3f} -> {res.losses[-1]:.3f}; "

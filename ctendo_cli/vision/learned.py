@@ -32,6 +32,9 @@ from ctendo_cli.vision.types import TipDetection
 # shift in widths, intercept) for weights whose meta lacks one.
 DEFAULT_CALIBRATION = (0.5, 1.0, -1.0, 0.0)
 NO_PEAK = 0.02  # below this coarse peak there is nothing tip-like: the fine pass is skipped
+CANDIDATES = 5                # coarse heat-map peaks weighed by their endness
+ENDNESS_RADIUS_WIDTHS = 1.5   # the circle endness samples the mask on, in scope widths from the peak
+ENDNESS_GAIN = 1.0            # a peak's heat counts up to (1 + this) times at a clear end
 
 
 def coarse_factor(shape: tuple[int, int], width_px: float, config: DetectConfig) -> float:
@@ -81,6 +84,35 @@ def peak_subpixel(heat: np.ndarray) -> tuple[np.ndarray, float]:
     return out, peak
 
 
+def peak_candidates(heat: np.ndarray, k: int) -> list[tuple[int, int]]:
+    """The ``k`` highest local maxima (u, v) of a heat map (3 x 3 neighbourhoods)."""
+    import cv2
+
+    local = heat >= cv2.dilate(heat, np.ones((3, 3), np.uint8))
+    vs, us = np.nonzero(local & (heat > NO_PEAK))
+    order = np.argsort(heat[vs, us])[::-1][:k]
+    return [(int(us[i]), int(vs[i])) for i in order]
+
+
+def endness(mask: np.ndarray, uv: tuple[int, int], radius_px: float) -> float:
+    """How much ``uv`` is the end of the scope's mask rather than a point along it, in [0, 1].
+
+    The mask (h, w) probabilities are sampled on a circle of ``radius_px`` around ``uv``: at
+    the end of a tube they lie in one direction only (the shaft), along it in two opposite ones
+    (a ring crossing the shaft makes a tip-like place there). 1 - (mask in the half-turn
+    opposite the strongest direction) / (mask in the strongest half-turn).
+    """
+    n = 32
+    a = np.arange(n) * (2 * np.pi / n)
+    u = np.clip(np.round(uv[0] + radius_px * np.cos(a)).astype(int), 0, mask.shape[1] - 1)
+    v = np.clip(np.round(uv[1] + radius_px * np.sin(a)).astype(int), 0, mask.shape[0] - 1)
+    p = mask[v, u]
+    q = np.convolve(np.concatenate([p[-4:], p, p[:4]]), np.ones(9) / 9, mode="valid")
+    i = int(np.argmax(q))
+    main, opposite = q[i], q[(i + n // 2) % n]
+    return float(np.clip(1.0 - opposite / main, 0.0, 1.0)) if main > 1e-3 else 0.0
+
+
 def _logit(p: float) -> float:
     p = min(max(p, 1e-4), 1 - 1e-4)
     return math.log(p / (1 - p))
@@ -121,9 +153,15 @@ class LearnedDetector:
         cfg = self.config
         fc = coarse_factor(image.shape, width_px, cfg)
         mask_c, heat_c = self.forward(rescale(image, fc))
-        uv_c_small, peak_c = peak_subpixel(heat_c)
-        if peak_c < NO_PEAK:
+        cands = peak_candidates(heat_c, CANDIDATES)
+        if not cands:
             return TipDetection.none("no tip-like structure in the frame", time.perf_counter() - t0)
+        # Among the heat map's peaks, prefer one at an end of the mask (see :func:`endness`).
+        r_end = ENDNESS_RADIUS_WIDTHS * cfg.coarse_scope_px
+        best = max(cands, key=lambda c: heat_c[c[1], c[0]] * (1.0 + ENDNESS_GAIN * endness(mask_c, c, r_end)))
+        win = heat_c[max(best[1] - 1, 0):best[1] + 2, max(best[0] - 1, 0):best[0] + 2]
+        uv_c_small, peak_c = peak_subpixel(win)
+        uv_c_small = uv_c_small + [max(best[0] - 1, 0), max(best[1] - 1, 0)]
         uv_c = to_full_px(uv_c_small, fc)
         ff = cfg.fine_scope_px / width_px
         crop, m = fine_crop(image, uv_c, ff, cfg.fine_crop_px)

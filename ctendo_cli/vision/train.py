@@ -5,8 +5,12 @@ of the detector's two passes, cut exactly as :mod:`ctendo_cli.vision.learned` cu
 inference (the coarse pass's rescaled frame, the fine pass's crop around a coarse tip that is off
 by up to a third of the crop), with the scope's width drawn around both passes' nominal widths
 (users' pixel sizes are wrong by tens of percent). Targets: the scope mask and a Gaussian heat
-map (sigma :data:`HEAT_SIGMA_PX` input pixels) at the tip. Loss: the mask's BCE plus the heat
-map's BCE weighted toward the peak. Then the confidence is calibrated on held-out frames.
+map (sigma :data:`HEAT_SIGMA_PX` input pixels) at the tip. Loss: the mask's BCE, the heat
+map's BCE weighted toward the peak, and, for crops with a tip, the cross-entropy of the heat
+map's spatial softmax against the normalised Gaussian: the BCE alone lets every tip-like place
+(a ring crossing the shaft, a wire's end) saturate near the same value, so the detector's
+argmax among them is noise; the softmax term ranks the tip above all of them. Then the
+confidence is calibrated on held-out frames.
 
 This module imports the detector's inference code to cut its inputs; nothing in inference
 imports it.
@@ -28,6 +32,8 @@ CROP_PX = 96               # training crop side (inference is fully convolutiona
 HEAT_SIGMA_PX = 1.2        # the heat map's Gaussian, input pixels
 WIDTH_ERROR = (0.65, 1.5)  # true width / assumed width, log-uniform: a wrong pixel size
 HEAT_PEAK_WEIGHT = 20.0    # the heat map's BCE weight is 1 + this * target
+LEARNING_RATE = 3e-3       # the one-cycle schedule's peak
+PEAK_CE_WEIGHT = 0.3       # weight of the cross-entropy of the heat map's spatial softmax
 
 
 @dataclass
@@ -146,8 +152,9 @@ def _dihedral(x, k: int):
     return x
 
 
-def train(samples: Samples, *, epochs: int, batch: int = 48, lr: float = 3e-3, seed: int = 0,
-          threads: int = 2, max_steps: int | None = None, log=None, model=None):
+def train(samples: Samples, *, epochs: int, batch: int = 48, lr: float = LEARNING_RATE, seed: int = 0,
+          threads: int = 2, max_steps: int | None = None, log=None, model=None,
+          peak_ce_weight: float = PEAK_CE_WEIGHT):
     """Train :func:`ctendo_cli.vision.net.build_tipnet` on ``samples``; returns ``(model, losses
     per epoch, seconds)``. Each batch gets one random flip/transpose (8 kinds)."""
     import torch
@@ -183,6 +190,12 @@ def train(samples: Samples, *, epochs: int, batch: int = 48, lr: float = 3e-3, s
             loss_h = (torch.nn.functional.binary_cross_entropy_with_logits(
                 out[:, 1:], h, reduction="none") * (1.0 + HEAT_PEAK_WEIGHT * h)).mean()
             loss = loss_m + 4.0 * loss_h
+            has = torch.from_numpy(np.isfinite(samples.tip[idx, 0]))
+            if peak_ce_weight > 0 and bool(has.any()):
+                logp = torch.log_softmax(out[has, 1].flatten(1), dim=1)
+                tgt = h[has, 0].flatten(1)
+                tgt = tgt / tgt.sum(dim=1, keepdim=True).clamp_min(1e-6)
+                loss = loss + peak_ce_weight * -(tgt * logp).sum(dim=1).mean()
             opt.zero_grad(set_to_none=True)
             loss.backward()
             opt.step()
@@ -254,11 +267,12 @@ class TrainResult:
 
 def train_tip(out_onnx, *, n_frames: int, epochs: int, seed: int, n_heads: int = 6,
               anatomy_seeds=(), ct_paths=(), threads: int = 2, processes: int = 2,
-              max_steps: int | None = None, n_calibration: int = 400, init=None, log=None
-              ) -> TrainResult:
+              max_steps: int | None = None, n_calibration: int = 400, init=None, lr: float = LEARNING_RATE,
+              peak_ce_weight: float = PEAK_CE_WEIGHT, samples_cache=None, log=None) -> TrainResult:
     """The whole of ``ctendo train-tip``: background volumes, generated frames, training,
     confidence calibration on frames of other seeds, and the ONNX weights (plus a ``.pt``
-    checkpoint beside them for fine-tuning with ``init``)."""
+    checkpoint beside them for fine-tuning with ``init``). ``samples_cache`` (.npz): the
+    samples are read from it where it exists, else generated and written to it."""
     from pathlib import Path
 
     from ctendo_cli.phantom.xray_random import BackgroundBank, RandomXray, default_volumes
@@ -274,14 +288,25 @@ def train_tip(out_onnx, *, n_frames: int, epochs: int, seed: int, n_heads: int =
     log(f"{len(bank.drrs)} DRR backgrounds from {len(vols)} volumes")
     gen = RandomXray(bank)
     cfg = load_detect_config({"learned_weights": str(out_onnx)})
-    samples = make_samples(gen, n_frames, seed, cfg, processes=processes, log=log)
+    cache = Path(samples_cache) if samples_cache else None
+    if cache is not None and cache.is_file():
+        with np.load(cache) as z:
+            samples = Samples(z["x"], z["mask"], z["tip"])
+        log(f"samples read from {cache}")
+    else:
+        samples = make_samples(gen, n_frames, seed, cfg, processes=processes, log=log)
+        if cache is not None:
+            cache.parent.mkdir(parents=True, exist_ok=True)
+            np.savez(cache, x=samples.x, mask=samples.mask, tip=samples.tip)
     log(f"{len(samples.x)} samples from {n_frames} frames")
     model = load_weights(init)[0] if init else None
-    model, losses, t_train = train(samples, epochs=epochs, seed=seed, threads=threads,
-                                   max_steps=max_steps, log=log, model=model)
+    model, losses, t_train = train(samples, epochs=epochs, seed=seed, threads=threads, lr=lr,
+                                   max_steps=max_steps, log=log, model=model,
+                                   peak_ce_weight=peak_ce_weight)
     out = Path(out_onnx)
     meta = {"n_frames": n_frames, "epochs": epochs, "seed": seed, "n_heads": n_heads,
             "anatomy_seeds": list(anatomy_seeds), "ct": [str(c) for c in ct_paths],
+            "init": str(init) if init else None, "lr": lr, "peak_ce_weight": peak_ce_weight,
             "losses": losses, "train_time_s": round(t_train, 1),
             "coarse_scope_px": cfg.coarse_scope_px, "fine_scope_px": cfg.fine_scope_px}
     export_onnx(model, out, meta=meta)

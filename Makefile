@@ -12,15 +12,14 @@ STAMP := $(VENV)/.stamp-install
 CTENDO := $(BIN)/ctendo
 SEED ?= 0
 
-.PHONY: help install demo test bench eval-detect train-tip experiment clean
+.PHONY: help install demo test bench eval-detect experiment clean
 
 help:
 	@echo "make demo        install, run the pipeline on the default phantom into out/demo/"
 	@echo "make test        install, run the test suite"
 	@echo "make bench       install, run benchmarks/ (figures and ratios)"
-	@echo "make eval-detect tip detection per family of frames, incl. renderers training never"
-	@echo "                 calls (DETECT_FAMILIES=all, DETECT_N=300) into out/eval/detect.json"
-	@echo "make train-tip   retrain the shipped tip detector weights (~45 min on 2 cores)"
+	@echo "make eval-detect tip detection per family of frames, most from renderers the training"
+	@echo "                 never calls (DETECT_FAMILIES=all, DETECT_N=300) into out/eval/detect.json"
 	@echo "make experiment  the paper's protocol (5 trials) into out/experiment/"
 	@echo "make clean       remove out/ (keeps .venv)"
 
@@ -54,21 +53,13 @@ test: $(STAMP)
 bench: $(STAMP)
 	@for b in benchmarks/bench_*.py; do echo "== $$b"; $(BIN)/python $$b; done
 
-# Issue #20's acceptance figures per family (ctendo_cli/evaluation/detect_eval.py).
+# Tip detection per family of frames (ctendo_cli/evaluation/detect_eval.py; issue #20).
 DETECT_FAMILIES ?= all
 DETECT_N ?= 300
 eval-detect: $(STAMP)
 	@mkdir -p out/eval
 	$(BIN)/python benchmarks/eval_detect.py --families $(DETECT_FAMILIES) --n $(DETECT_N) \
 	  --methods learned,classic --json out/eval/detect.json
-
-# The shipped weights of the learned tip detector (README: run times on 2 cores): a run from
-# scratch, then a fine-tune on frames of another seed; both only on the randomised generator.
-TIP_WEIGHTS := ctendo_cli/vision/weights/tipnet.onnx
-train-tip: $(STAMP)
-	$(CTENDO) train-tip --n-frames 10000 --epochs 4 --seed 100 --peak-ce-weight 0 --out out/train/tipnet_v1.onnx
-	$(CTENDO) train-tip --n-frames 8000 --epochs 2 --seed 200 --lr 0.002 \
-	  --init out/train/tipnet_v1.pt --out $(TIP_WEIGHTS)
 
 # ---------------------------------------------------------------- the pipeline, as templates
 # Each stage's target is a real output file with its inputs and configs as prerequisites, so a

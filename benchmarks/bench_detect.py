@@ -1,48 +1,236 @@
-"""Speed of tip detection on ONE CPU core, per family of 512 x 512 frames, beside the paper's
-1.16 s (LISA).
+"""Speed of tip detection on 512 x 512 frames, ONE CPU core, beside the paper's 1.16 s (LISA).
 
-    .venv/bin/python benchmarks/bench_detect.py [--n 200]
+    .venv/bin/python benchmarks/bench_detect.py [--n 100] [--stages] [--against DIR]
 
-Targets (issue #20): learned p99 <= 30 ms, classic p99 <= 10 ms on every family, hard ones
-included. Frames come from :func:`ctendo_cli.evaluation.detect_eval.family_frames`.
+The learned method is also timed without its tip refiner, and the refiner per call.
+``--against DIR`` also times the classic detector of another checkout (e.g. a ``git worktree``
+of an earlier commit) frame by frame, alternating with this one, and prints the paired ratio:
+this VM's speed drifts by +-30 % over minutes, which separate runs cannot tell from a change.
+
+Targets (issue #6): classic <= 5 ms per frame, learned <= 30 ms. Also times the X-ray
+renderer (the closed loop renders at 15 fps of simulated time) and the DRR set-up.
 """
 
 from __future__ import annotations
 
 import argparse
 import os
+import time
 
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 import numpy as np  # noqa: E402
 
 PAPER_S = 1.16
-TARGET_P99_MS = {"learned": 30.0, "classic": 10.0}
-FAMILIES = ("own-renderer", "rings", "wires", "no-scope")  # all 512 x 512
 
 
 def main() -> None:
     ap = argparse.ArgumentParser()
-    ap.add_argument("--n", type=int, default=200)
+    ap.add_argument("--n", type=int, default=100)
+    ap.add_argument("--stages", action="store_true",
+                    help="also the classic detector's time per stage (ms per frame, nested stages "
+                         "counted in their callers too)")
+    ap.add_argument("--against", metavar="DIR",
+                    help="another checkout whose classic detector is timed alternately with this one")
     a = ap.parse_args()
     import cv2
+    import torch
 
     cv2.setNumThreads(1)
-    from ctendo_cli.evaluation.detect_eval import family_frames
-    from ctendo_cli.vision.detector import TipDetector
+    torch.set_num_threads(1)
+    from ctendo_cli import frames
+    from ctendo_cli.phantom import xray
+    from ctendo_cli.phantom.setup import default_setup
+    from ctendo_cli.vision import detect
+    from ctendo_cli.vision.training import anatomy_simulator
 
-    print(f"one CPU core; {a.n} frames per family; load average {os.getloadavg()[0]:.1f} on "
-          f"{os.cpu_count()} cores")
-    frames = {f: [x.image for x in family_frames(f, a.n, seed=5)] for f in FAMILIES}
-    for method, target in TARGET_P99_MS.items():
-        det = TipDetector(method)
-        for fam, imgs in frames.items():
-            det.detect(imgs[0])  # warm-up: first-call allocations
-            t = np.array([det.detect(im).time_s for im in imgs]) * 1e3
-            p99 = float(np.percentile(t, 99))
-            print(f"{method:<8} {fam:<13} {imgs[0].shape[1]}x{imgs[0].shape[0]}: median {np.median(t):6.2f} ms"
-                  f"  p99 {p99:6.2f} ms (target <= {target:.0f} ms: {'ok' if p99 <= target else 'MISSED'})"
-                  f"  paper {PAPER_S * 1e3:.0f} ms: {PAPER_S * 1e3 / np.median(t):.0f}x faster")
+    setup = default_setup()
+    t0 = time.perf_counter()
+    sim = anatomy_simulator(301, setup)
+    t_drr = time.perf_counter() - t0
+    rng = np.random.default_rng(3)
+    imgs, t_render = [], []
+    for _ in range(a.n):
+        cl = frames.apply(setup.base_from_phantom, xray.random_centerline_phantom(rng))
+        t = time.perf_counter()
+        imgs.append(sim.render(cl, 1.5, rng).image)
+        t_render.append(time.perf_counter() - t)
+    print(f"one CPU core, {imgs[0].shape[1]} x {imgs[0].shape[0]} frames, {a.n} frames each; "
+          f"load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores")
+    print(f"phantom + DRR set-up: {t_drr:.2f} s; render: median {1e3 * np.median(t_render):.2f} ms "
+          f"(target <= 10 ms)")
+    targets = {"classic": 5.0, "learned": 30.0}
+    # Frames without a scope take the classic second looks and the learned method's classic
+    # fallback (no tip to be sure of).
+    empty = [sim.render(None, 1.5, rng, scope=False).image for _ in range(max(a.n // 4, 5))]
+    for method, target in targets.items():
+        det = detect.TipDetector(method)
+        _time_method(det, method, target, imgs)
+        if method == "classic":
+            _print_second_looks(det, imgs)
+        _time_method(det, f"{method}, frames without a scope", None, empty)
+    # The learned method's tip refiner: its share, side by side with the method without it.
+    _time_method(detect.TipDetector("learned", config=detect.load_detect_config({"learned_refiner": False})),
+                 "learned without the refiner", None, imgs)
+    _print_refiner(detect.TipDetector("learned"), imgs)
+    if a.stages:
+        _print_stages(detect, imgs)
+    if a.against:
+        _print_against(detect, a.against, imgs)
+
+
+def _time_method(det, label: str, target: float | None, imgs: list) -> None:
+    """Print the median wall and CPU time per frame of ``det`` over ``imgs`` (after a warm-up)."""
+    for im in imgs[:3]:
+        det.detect(im)  # warm-up (imports, first-call allocations)
+    ts, cpu = [], []
+    for im in imgs:
+        t, c = time.perf_counter(), time.process_time()
+        det.detect(im)
+        ts.append(time.perf_counter() - t)
+        cpu.append(time.process_time() - c)
+    med = float(np.median(ts))
+    # CPU time of this process: the wall time of an idle core (the figure a shared, loaded
+    # machine distorts least); both are printed.
+    med_cpu = float(np.median(cpu))
+    verdict = ("" if target is None else f"(target <= {target:.0f} ms: "
+               f"{'PASS' if 1e3 * min(med, med_cpu) <= target else 'FAIL'})  ")
+    print(f"{label:8s} wall median {1e3 * med:6.2f} ms (mean {1e3 * np.mean(ts):6.2f}, "
+          f"p95 {1e3 * np.percentile(ts, 95):6.2f})  cpu median {1e3 * med_cpu:6.2f} ms  {verdict}"
+          f"paper 1.16 s -> {PAPER_S / med:.0f}x faster (wall)")
+
+
+def _print_second_looks(det, imgs: list) -> None:
+    """How many frames of ``imgs`` the classic detector ``det`` looks at more than once (its
+    looks counted in one more pass)."""
+    look, calls = det._look, [0]
+
+    def counted(*args, **kwargs):
+        calls[0] += 1
+        return look(*args, **kwargs)
+
+    det._look = counted
+    try:
+        again = 0
+        for im in imgs:
+            before = calls[0]
+            det.detect(im)
+            again += calls[0] - before > 1
+    finally:
+        del det._look
+    print(f"classic second looks (second_look_below {det.config.second_look_below:g}): "
+          f"{again} of {len(imgs)} frames")
+
+
+def _print_refiner(det, imgs: list) -> None:
+    """The tip refiner's time per call and calls per frame in the learned method (one more
+    pass, with a timer around :meth:`TipRefiner.locate`)."""
+    ref = det.segmenter.refiner
+    for im in imgs[:3]:
+        det.detect(im)
+    times: list[float] = []
+
+    def timed(*args):
+        t = time.perf_counter()
+        try:
+            return locate(*args)
+        finally:
+            times.append(time.perf_counter() - t)
+
+    locate = ref.locate
+    ref.locate = timed
+    try:
+        for im in imgs:
+            det.detect(im)
+    finally:
+        del ref.locate
+    print(f"learned tip refiner: {1e3 * np.median(times):.2f} ms per call (median), "
+          f"{len(times) / len(imgs):.2f} calls per frame")
+
+
+def _print_stages(detect, imgs: list) -> None:
+    """Time per stage of the classic detector over ``imgs``, by wrapping the module's stage
+    functions (and the segmenter's ``segment``) for one more pass."""
+    import collections
+
+    det = detect.TipDetector("classic")
+    for im in imgs[:3]:
+        det.detect(im)
+    total = collections.Counter()
+    calls = collections.Counter()
+
+    def timed(name, fn):
+        def wrapper(*args, **kwargs):
+            t = time.perf_counter()
+            try:
+                return fn(*args, **kwargs)
+            finally:
+                total[name] += time.perf_counter() - t
+                calls[name] += 1
+        return wrapper
+
+    names = ["normalise_image", "_candidates", "scope_end_cuts", "refine_tip", "verify_scope_path",
+             "smooth_frame"]
+    saved = {n: getattr(detect, n) for n in names}
+    seg = det.segmenter.segment
+    try:
+        for n in names:
+            setattr(detect, n, timed(n, saved[n]))
+        det.segmenter.segment = timed("segment", seg)
+        ts = [det.detect(im).time_s for im in imgs]
+    finally:
+        for n, fn in saved.items():
+            setattr(detect, n, fn)
+        del det.segmenter.segment
+    print(f"classic per stage (with the timers: median {1e3 * np.median(ts):.2f} ms per frame):")
+    for name, t in sorted(total.items(), key=lambda x: -x[1]):
+        print(f"  {name:18s} {1e3 * t / len(imgs):5.2f} ms per frame  ({calls[name] / len(imgs):.1f} calls)")
+
+
+def _load_detect_from(root: str):
+    """The ``ctendo_cli.vision.detect`` module of the checkout at ``root``, imported beside this
+    checkout's (whose modules are put back in ``sys.modules`` afterwards)."""
+    import importlib
+    import sys
+
+    ours = {k: m for k, m in sys.modules.items() if k == "ctendo_cli" or k.startswith("ctendo_cli.")}
+    for k in ours:
+        del sys.modules[k]
+    sys.path.insert(0, root)
+    try:
+        other = importlib.import_module("ctendo_cli.vision.detect")
+    finally:
+        sys.path.remove(root)
+        for k in [k for k in sys.modules if k == "ctendo_cli" or k.startswith("ctendo_cli.")]:
+            del sys.modules[k]
+        sys.modules.update(ours)
+    return other
+
+
+def _print_against(detect, root: str, imgs: list, reps: int = 3) -> None:
+    """Median time per frame of this checkout's classic detector and of the one at ``root``,
+    frame by frame in turn over ``reps`` passes, and the median of the per-frame ratios."""
+    other = _load_detect_from(os.path.abspath(root))
+    if os.path.realpath(other.__file__) == os.path.realpath(detect.__file__):
+        raise SystemExit(f"--against {root}: that is this checkout's detector")
+    ours, theirs = detect.TipDetector("classic"), other.TipDetector("classic")
+    for im in imgs[:3]:
+        ours.detect(im)
+        theirs.detect(im)
+    t_ours, t_theirs = [], []
+    for _ in range(reps):
+        for im in imgs:
+            t = time.perf_counter()
+            theirs.detect(im)
+            t_theirs.append(time.perf_counter() - t)
+            t = time.perf_counter()
+            ours.detect(im)
+            t_ours.append(time.perf_counter() - t)
+    a, b = np.array(t_ours), np.array(t_theirs)
+    print(f"classic, alternating with {root} ({reps} x {len(imgs)} frames): this "
+          f"{1e3 * np.median(a):.2f} ms, that {1e3 * np.median(b):.2f} ms per frame (medians); "
+          f"this / that per frame: median {np.median(a / b):.3f}; means {1e3 * a.mean():.2f} "
+          f"and {1e3 * b.mean():.2f} ms")
 
 
 if __name__ == "__main__":

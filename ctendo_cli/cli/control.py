@@ -103,7 +103,7 @@ def run_control_cmd(
                                                  help="Imaging frame rate.")] = None,
     latency_ms: Annotated[Optional[float], typer.Option("--latency-ms", min=0.0,
                                                         help="Imaging latency, ms.")] = None,
-    detector: Annotated[Optional[str], typer.Option("--detector", help="detect-tip method (default: configs/detect.toml method).")] = None,
+    detector: Annotated[str, typer.Option("--detector", help="detect-tip method.")] = "classic",
     dropout_rate: Annotated[Optional[float], typer.Option(
         "--dropout-rate", min=0.0, max=1.0, help="Fraction of frames with the tip covered.",
         rich_help_panel=_FAULTS)] = None,
@@ -185,7 +185,7 @@ def run_control_cmd(
 
 
 def run_session(inputs, cfg, *, plant: str = "sim", feedback: str = "image", seed: int = 0,
-                ct=None, xray=None, detect_method: str | None = None, detect=None, progress=None,
+                ct=None, xray=None, detect_method: str = "classic", detect=None, progress=None,
                 setup=None) -> tuple[dict, dict, dict]:
     """Wire one run: controller pieces, plant (sim or tcp) and imager, loop, summary.
 

@@ -27,12 +27,10 @@ def _int_list(text: Optional[str], option: str) -> list[int]:
 
 # ----------------------------------------------------------------------------- detect-tip
 @app.command("detect-tip", no_args_is_help=True, help=(
-    "Find the endoscope tip in C-arm frames.\n\n"
+    "Find the endoscope tip in C-arm frames (the paper's segment -> skeleton -> endpoint).\n\n"
     "Input: a PNG (8/16-bit), an NPY image or (N, H, W) stack, a folder of them, an X-ray "
-    "frames .npz, or a (multi-frame) DICOM. The scope's width in pixels comes from its "
-    "diameter (configs/endoscope.toml) and the pixel size: --pixel-mm, else the frame's "
-    "(DICOM ImagerPixelSpacing, frames.npz), else --image-map, else detect.toml pixel_mm. "
-    "Writes tips.json (u, v sub-pixel, confidence, found, time per frame).\n\n"
+    "frames .npz, or a (multi-frame) DICOM. Writes tips.json (u, v sub-pixel, confidence, "
+    "found, time per frame).\n\n"
     "Example: ctendo detect-tip out/demo/xray/frames.npz --out out/demo/xray/tips.json "
     "--overlays out/demo/xray/overlays"))
 def detect_tip_cmd(
@@ -40,66 +38,48 @@ def detect_tip_cmd(
     out: Annotated[Path, typer.Option("--out", help="tips.json to write.",
                                       rich_help_panel="Outputs")] = Path("tips.json"),
     overlays: Annotated[Optional[Path], typer.Option(
-        "--overlays", help="Folder for PNG overlays (mask, tip, axis), one per frame, named after it.",
+        "--overlays", help="Folder for PNG overlays (mask, centerline, tip).",
         rich_help_panel="Outputs")] = None,
     method: Annotated[Optional[str], typer.Option(
-        "--method", help="learned | classic | plugin (default from configs/detect.toml).")] = None,
-    pixel_mm: Annotated[Optional[float], typer.Option(
-        "--pixel-mm", min=1e-3, max=10.0, help="mm per pixel of the frames (overrides the frames' own).")] = None,
-    image_map: Annotated[Optional[Path], typer.Option(
-        "--image-map", help="image_map.json: its scale gives the pixel size where the frames have none.")] = None,
+        "--method", help="classic | learned | plugin (default from configs/detect.toml).")] = None,
     segmenter: Annotated[Optional[str], typer.Option(
         "--segmenter", help="Plug-in segmenter 'module:Class' or entry-point name "
                             "(group ctendo.segmenters); implies --method plugin.")] = None,
     segmenter_weights: Annotated[Optional[Path], typer.Option(
-        "--segmenter-weights", help="Local weights for the plug-in segmenter or the learned detector (.onnx).")] = None,
+        "--segmenter-weights", help="Local weights for the plug-in or learned segmenter.")] = None,
     track: Annotated[bool, typer.Option(
         "--track", help="Video mode: Kalman tracking with gating; hidden tips are predicted.")] = False,
-    fps: Annotated[float, typer.Option("--fps", min=0.1, max=10000.0, help="Frame rate for --track.")] = 15.0,
+    fps: Annotated[float, typer.Option("--fps", min=0.1, help="Frame rate for --track.")] = 15.0,
     invert: Annotated[Optional[bool], typer.Option(
         "--invert/--no-invert", help="The scope is bright in these images.")] = None,
 ) -> None:
     require_suffix(out, (".json",), "--out")
-    import numpy as np
-
     from ctendo_cli.io.artifacts import TIPS, Manifest, StagedOutputs, write_json
-    from ctendo_cli.vision.config import load_detect_config
-    from ctendo_cli.vision.detector import TipDetector
+    from ctendo_cli.vision import detect as vd
     from ctendo_cli.vision.frames_io import load_frames
-    from ctendo_cli.vision.overlay import overlay, overlay_name
-    from ctendo_cli.vision.tracking import TipTracker
 
     if segmenter:
         method = "plugin"
     overrides = {"method": method, "invert": invert, "plugin": segmenter}
     if segmenter_weights is not None:
         overrides["plugin_weights" if (method or "") == "plugin" else "learned_weights"] = str(segmenter_weights)
-    cfg = load_detect_config(overrides)
-    map_pixel_mm = None
-    if image_map is not None:
-        from ctendo_cli.calibration.image_map import load_image_map
-
-        imap = load_image_map(image_map)
-        centre = np.array([[256.0, 256.0]])
-        map_pixel_mm = float(imap.mm_per_pixel(centre[0]))
+    cfg = vd.load_detect_config(overrides)
     frames_list = load_frames(frames_in)
-    detector = TipDetector(cfg.method, config=cfg)
-    manifest = Manifest.start("detect-tip", inputs=[frames_in] + ([image_map] if image_map else []),
-                              config=cfg)
-    tracker = TipTracker.from_config(cfg) if track else None
+    detector = vd.TipDetector(cfg.method, config=cfg)
+    manifest = Manifest.start("detect-tip", inputs=[frames_in], config=cfg)
+    tracker = vd.TipTracker.from_config(cfg) if track else None
     rows, overlay_imgs = [], []
     prior = None
-    for k, fr in enumerate(console.track(frames_list, "detecting tips")):
-        pix = pixel_mm or fr.pixel_mm or map_pixel_mm or cfg.pixel_mm
+    for k, (source, img) in enumerate(console.track(frames_list, "detecting tips")):
         try:
-            det = detector.detect(fr.image, prior_uv=prior, pixel_mm=pix)
+            det = detector.detect(img, prior_uv=prior)
         except CtendoError as exc:
-            raise CtendoError(f"{fr.source}: {exc.message}", frames_in) from None
-        row = {"index": k, "source": fr.source, "found": bool(det.found),
+            raise CtendoError(f"{source}: {exc.message}", frames_in) from None
+        row = {"index": k, "source": source, "found": bool(det.found),
                "u": float(det.uv[0]) if det.found else None,
                "v": float(det.uv[1]) if det.found else None,
                "confidence": round(float(det.confidence), 4), "time_s": round(det.time_s, 6),
-               "pixel_mm": round(float(pix), 6), "predicted": False}
+               "predicted": False}
         if not det.found and det.reason:
             row["reason"] = det.reason
         if tracker is not None:
@@ -111,8 +91,8 @@ def detect_tip_cmd(
                 prior = tr.uv
         rows.append(row)
         if overlays is not None:
-            overlay_imgs.append((overlay_name(fr.source), overlay(
-                fr.image, det, invert=cfg.invert, tracked=(row["u"], row["v"]) if tracker else None)))
+            overlay_imgs.append(vd.overlay(img, det, config=cfg,
+                                           tracked=(row["u"], row["v"]) if tracker else None))
     times = [r["time_s"] for r in rows]
     n_found = sum(r["found"] for r in rows)
     summary = {"n_frames": len(rows), "n_found": n_found,
@@ -124,8 +104,8 @@ def detect_tip_cmd(
         if overlays is not None:
             import cv2
 
-            for name, ov in overlay_imgs:
-                p = overlays / name
+            for k, ov in enumerate(overlay_imgs):
+                p = overlays / f"overlay_{k:04d}.png"
                 tmp = staged.path(p)
                 if not cv2.imwrite(str(tmp) + ".png", ov):
                     raise CtendoError("could not write overlay", p)
@@ -137,55 +117,117 @@ def detect_tip_cmd(
 
 
 # ----------------------------------------------------------------------------- train-tip
-@app.command("train-tip", help=(
-    "Train the learned tip detector (mask + tip heat map, CPU) on domain-randomised X-ray "
-    "frames: DRRs of procedural heads, anatomy phantoms and any --ct, textures, random scope "
-    "shapes and contrasts, distractors, display chains. Writes ONNX weights (and a .pt "
-    "checkpoint beside them).\n\nThe shipped weights: `make train-tip` (two runs: from "
-    "scratch, then a fine-tune; see the Makefile)."))
-def train_tip_cmd(
-    out: Annotated[Path, typer.Option("--out", help="Weights file (.onnx).", rich_help_panel="Outputs")],
-    n_frames: Annotated[int, typer.Option(
-        "--n-frames", min=8, max=1_000_000, help="Generated training frames (two samples each).")] = 4000,
-    epochs: Annotated[int, typer.Option("--epochs", min=1, max=1000)] = 3,
-    seed: Annotated[int, typer.Option("--seed", min=0, help="Generator and training seed.")] = 100,
-    heads: Annotated[int, typer.Option(
-        "--heads", min=0, max=200, help="Procedural head CTs for DRR backgrounds.")] = 6,
-    phantom_seeds: Annotated[str, typer.Option(
-        "--phantom-seeds", help="Anatomy phantom seeds for DRR backgrounds, comma-separated.")] = "101,102,103,104",
-    ct: Annotated[Optional[list[Path]], typer.Option(
-        "--ct", help="A CT (DICOM folder or NIfTI) as another background source; repeatable.")] = None,
-    threads: Annotated[int, typer.Option("--threads", min=1, max=256, help="torch CPU threads.")] = 2,
-    processes: Annotated[int, typer.Option(
-        "--processes", min=1, max=256, help="Frame generator processes.")] = 2,
-    max_steps: Annotated[Optional[int], typer.Option(
-        "--max-steps", min=1, help="Stop after this many steps.")] = None,
-    init: Annotated[Optional[Path], typer.Option(
-        "--init", help="Start from this .pt checkpoint (fine-tuning).")] = None,
-    lr: Annotated[Optional[float], typer.Option(
-        "--lr", min=1e-6, max=1.0,
-        help="Peak learning rate, one-cycle (default: vision/train.py LEARNING_RATE).")] = None,
-    peak_ce_weight: Annotated[Optional[float], typer.Option(
-        "--peak-ce-weight", min=0.0, max=100.0,
-        help="Weight of the heat map's spatial-softmax loss, which ranks the tip above tip-like "
-             "places (default: vision/train.py PEAK_CE_WEIGHT).")] = None,
-    samples_cache: Annotated[Optional[Path], typer.Option(
-        "--samples-cache", help="NPZ of the generated samples: read where it exists, else written.")] = None,
-) -> None:
-    require_suffix(out, (".onnx",), "--out")
-    from ctendo_cli.vision.train import LEARNING_RATE, PEAK_CE_WEIGHT, train_tip
+# Options both training commands take.
+_WeightsOut = Annotated[Path, typer.Option("--out", help="Weights file (.pt).", rich_help_panel="Outputs")]
+_NFrames = Annotated[int, typer.Option("--n-frames", min=8, help="Simulated training frames.")]
+_Epochs = Annotated[int, typer.Option("--epochs", min=1)]
+_FrameSeed = Annotated[int, typer.Option("--seed", help="Frame seed (keep disjoint from evaluation).")]
+_PhantomSeeds = Annotated[str, typer.Option("--phantom-seeds", help="Anatomy generator seeds, comma-separated.")]
+_SyntheticSeeds = Annotated[str, typer.Option("--synthetic-seeds", help="Synthetic head seeds, comma-separated.")]
+_Threads = Annotated[int, typer.Option("--threads", min=1, help="torch CPU threads.")]
+_MaxSteps = Annotated[Optional[int], typer.Option("--max-steps", min=1, help="Stop after this many steps.")]
+TRAIN_PHANTOM_SEEDS = "100,101,102,103,104,105"
+TRAIN_SYNTHETIC_SEEDS = "200,201,202,203,204,205"
 
-    res = train_tip(out, n_frames=n_frames, epochs=epochs, seed=seed, n_heads=heads,
-                    anatomy_seeds=_int_list(phantom_seeds, "--phantom-seeds"), ct_paths=ct or [],
-                    threads=threads, processes=processes, max_steps=max_steps, init=init,
-                    lr=LEARNING_RATE if lr is None else lr,
-                    peak_ce_weight=PEAK_CE_WEIGHT if peak_ce_weight is None else peak_ce_weight,
-                    samples_cache=samples_cache, log=console.note)
-    held = res.held_out
-    console.note(f"trained on {res.n_samples} samples in {res.train_time_s:.0f} s (total "
-                 f"{res.total_time_s:.0f} s); loss {res.losses[0]:.3f} -> {res.losses[-1]:.3f}; "
-                 f"calibration frames: {held['n_correct']}/{held['n_frames']} within 3 px")
+
+def _training_pool(phantom_seeds: str, synthetic_seeds: str):
+    """``(pool, anatomy seeds, synthetic seeds)`` for a training command; exit 1 on none."""
+    from ctendo_cli.vision import training
+
+    ps = _int_list(phantom_seeds, "--phantom-seeds")
+    ss = _int_list(synthetic_seeds, "--synthetic-seeds")
+    if not ps and not ss:
+        raise typer.BadParameter("give at least one phantom or synthetic seed", param_hint="--phantom-seeds")
+    pool = training.simulator_pool(ps, synthetic_seeds=ss)
+    if not pool:
+        raise CtendoError("no phantom could be built for the given seeds")
+    return pool, ps, ss
+
+
+def _training_meta(rep, *, n_frames: int, epochs: int, seed: int, phantom_seeds: list,
+                   synthetic_seeds: list, **extra) -> dict:
+    """The weights file's ``meta``: how it was trained (both training commands)."""
+    return {"n_frames": n_frames, "epochs": epochs, "seed": seed, "phantom_seeds": phantom_seeds,
+            "synthetic_seeds": synthetic_seeds, **extra, "losses": rep.losses,
+            "train_time_s": round(rep.time_s, 1), "params": rep.params}
+
+
+def _trained(rep, out: Path) -> None:
+    console.note(f"trained {rep.params} parameters in {rep.time_s:.0f} s; loss {rep.losses[0]:.3f} -> "
+                 f"{rep.losses[-1]:.3f}")
     console.result(str(out))
+
+
+@app.command("train-tip", help=(
+    "Train the learned tip segmenter (tiny U-Net, CPU) on simulated frames with domain "
+    "randomisation.\n\nExample: ctendo train-tip --n-frames 2000 --epochs 3 --seed 100 "
+    "--out ctendo_cli/vision/weights/tip_unet.pt"))
+def train_tip_cmd(
+    out: _WeightsOut,
+    n_frames: _NFrames = 2000,
+    epochs: _Epochs = 3,
+    seed: _FrameSeed = 100,
+    phantom_seeds: _PhantomSeeds = TRAIN_PHANTOM_SEEDS,
+    synthetic_seeds: _SyntheticSeeds = TRAIN_SYNTHETIC_SEEDS,
+    threads: _Threads = 2,
+    max_steps: _MaxSteps = None,
+    crop_px: Annotated[int, typer.Option("--crop-px", min=16, help="Training crop size.")] = 48,
+    heatmap: Annotated[bool, typer.Option("--heatmap/--no-heatmap",
+                                          help="Also learn a tip heat map (second output).")] = False,
+) -> None:
+    require_suffix(out, (".pt",), "--out")
+    from ctendo_cli.vision import training, unet
+
+    pool, ps, ss = _training_pool(phantom_seeds, synthetic_seeds)
+    X, Y, T = training.make_training_set(pool, n_frames, seed, with_tips=True)
+    console.note(f"simulated {len(X)} frames over {len(pool)} phantoms")
+    model, rep = unet.train_unet(X, Y, T if heatmap else None, epochs=epochs, seed=seed, threads=threads,
+                                 max_steps=max_steps, crop_px=crop_px, log=console.note)
+    meta = _training_meta(rep, n_frames=n_frames, epochs=epochs, seed=seed, phantom_seeds=ps,
+                          synthetic_seeds=ss, crop_px=crop_px, heatmap=heatmap)
+    unet.save_weights(model, out, input_px=128, meta=meta)
+    _trained(rep, out)
+
+
+# ----------------------------------------------------------------------------- train-tip-refiner
+@app.command("train-tip-refiner", help=(
+    "Train the learned method's tip refiner (a small net that finds the tip in a full-resolution "
+    "patch around the path's end) on simulated frames, with the patches where the detector "
+    "without it (classic and learned) puts the tip.\n\nExample: ctendo train-tip-refiner "
+    "--n-frames 6000 --epochs 6 --seed 102 --out ctendo_cli/vision/weights/tip_refiner.pt"))
+def train_tip_refiner_cmd(
+    out: _WeightsOut,
+    n_frames: _NFrames = 2000,
+    epochs: _Epochs = 6,
+    seed: _FrameSeed = 102,
+    phantom_seeds: _PhantomSeeds = TRAIN_PHANTOM_SEEDS,
+    synthetic_seeds: _SyntheticSeeds = TRAIN_SYNTHETIC_SEEDS,
+    threads: _Threads = 2,
+    max_steps: _MaxSteps = None,
+    mine: Annotated[bool, typer.Option("--mine/--no-mine", help=(
+        "Also train on the patches where the detectors without the refiner put the tip."))] = True,
+) -> None:
+    require_suffix(out, (".pt",), "--out")
+    import numpy as np
+    import torch
+
+    from ctendo_cli.vision import detect, tip_refiner
+
+    pool, ps, ss = _training_pool(phantom_seeds, synthetic_seeds)
+    dets = ()
+    if mine:
+        torch.set_num_threads(1)
+        cfg = detect.load_detect_config({"learned_refiner": False})
+        dets = (detect.TipDetector("learned", config=cfg), detect.TipDetector("classic", config=cfg))
+    X, T = tip_refiner.refiner_training_set(pool, n_frames, seed, detectors=dets)
+    console.note(f"{len(X)} patches from {n_frames} frames over {len(pool)} phantoms "
+                 f"({int(np.isfinite(T[:, 0]).sum())} with the tip)")
+    model, rep = tip_refiner.train_refiner(X, T, epochs=epochs, seed=seed, threads=threads,
+                                           max_steps=max_steps, log=console.note)
+    meta = _training_meta(rep, n_frames=n_frames, epochs=epochs, seed=seed, phantom_seeds=ps,
+                          synthetic_seeds=ss, mine=mine, n_patches=len(X))
+    tip_refiner.save_refiner(model, out, meta=meta)
+    _trained(rep, out)
 
 
 # ----------------------------------------------------------------------------- simulate xray
@@ -233,7 +275,7 @@ def simulate_xray_cmd(
     with console.status("ray-casting the DRR"):
         pool = [("ct", xray.XraySimulator(vol, setup, ct_from_plane, config=cfg))]
         if batch and phantom_seeds:
-            from ctendo_cli.phantom.xray_frames import simulator_pool
+            from ctendo_cli.vision.training import simulator_pool
 
             pool += simulator_pool(_int_list(phantom_seeds, "--phantom-seeds"), setup=setup, config=cfg)
     rng = np.random.default_rng(seed)

@@ -1,6 +1,6 @@
 """Perception step of the loop: find the tip in a frame and map it to the plane gamma_p.
 
-``detect_tip`` (``ctendo_cli.vision.detector``) on the image, then the calibrated image map K
+``detect_tip`` (``ctendo_cli.vision.detect``) on the image, then the calibrated image map K
 (``ctendo_cli.calibration.image_map``) from pixels to the plane (phantom frame, mm). The
 supervisor turns plane coordinates into the base frame and gates them.
 """
@@ -21,19 +21,19 @@ class TipPerception:
     image_map
         Object with ``to_plane(uv (N, 2)) -> (N, 2) mm`` and ``to_image(xy) -> uv``.
     method
-        Detector method passed to ``detect_tip`` (None: ``configs/detect.toml``'s).
+        Detector method passed to ``detect_tip``.
     detect
-        The detector (default ``ctendo_cli.vision.detector.detect_tip``); injectable for tests.
+        The detector (default ``ctendo_cli.vision.detect.detect_tip``); injectable for tests.
     roi_px, roi_trigger_px
         When the whole-frame detection is missing or farther than ``roi_trigger_px`` from
         the predicted tip, detect again in a ``roi_px`` square around the prediction (0: off)
         and keep the answer nearer the prediction.
     """
 
-    def __init__(self, image_map, *, method: str | None = None, detect=None, roi_px: int = 128,
+    def __init__(self, image_map, *, method: str = "classic", detect=None, roi_px: int = 128,
                  roi_trigger_px: float = 12.0):
         if detect is None:
-            from ctendo_cli.vision.detector import detect_tip as detect
+            from ctendo_cli.vision.detect import detect_tip as detect
         self.image_map = image_map
         self.method = method
         self._detect = detect

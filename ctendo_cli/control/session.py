@@ -62,7 +62,7 @@ class PreparedRun:
 def prepare_run(*, waypoints_plane: np.ndarray, ct_from_phantom: np.ndarray, sdf,
                 base_from_phantom_est: np.ndarray, model, d_o_mm: float, config: ControlConfig,
                 feedback: str = "image", image_map=None, calibrated: bool = True,
-                q_init: np.ndarray, detect=None, detect_method: str | None = None) -> PreparedRun:
+                q_init: np.ndarray, detect=None, detect_method: str = "classic") -> PreparedRun:
     """Build the controller pieces and the start configuration for one run.
 
     Parameters
@@ -86,7 +86,7 @@ def prepare_run(*, waypoints_plane: np.ndarray, ct_from_phantom: np.ndarray, sdf
     q_init : (11,)
         Seed of the start IK (the bench's measuring pose).
     detect
-        Tip detector override (tests); default ``vision.detector.detect_tip``.
+        Tip detector override (tests); default ``vision.detect.detect_tip``.
 
     Raises
     ------

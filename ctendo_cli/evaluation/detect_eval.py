@@ -56,7 +56,7 @@ PIXEL_KNOWN = ("scale-0.25", "scale-0.8")
 def family_frames(name: str, n: int, seed: int = 0) -> list[EvalFrame]:
     """``n`` labelled frames of family ``name`` (deterministic for ``seed``)."""
     if name == "own-renderer":
-        from ctendo_cli.phantom.xray_frames import simulated_frames, simulator_pool
+        from ctendo_cli.vision.training import simulated_frames, simulator_pool
 
         pool = simulator_pool(list(OWN_RENDERER_SEEDS[0]), synthetic_seeds=list(OWN_RENDERER_SEEDS[1]))
         return [EvalFrame(f.image, f.tip_uv, f.has_scope, 0.42)
@@ -79,7 +79,26 @@ def family_frames(name: str, n: int, seed: int = 0) -> list[EvalFrame]:
             for f in render_family(name, n, seed, volumes=volumes)]
 
 
-def run_family(detector, frames: list[EvalFrame], *, pixel_known: bool) -> list[dict]:
+class Detectors:
+    """The detector of ``method`` at a frame's pixel size (one per pixel size, cached), or at
+    ``detect.toml: pixel_mm`` where ``pixel_mm`` is None."""
+
+    def __init__(self, method: str, config=None) -> None:
+        from ctendo_cli.vision.detect import TipDetector, load_detect_config
+
+        self.method = method
+        self._make = lambda px: TipDetector(method, config=config if px is None else
+                                            load_detect_config({**(config.model_dump() if config else {}),
+                                                                "pixel_mm": px}))
+        self._cache: dict = {}
+
+    def detect(self, image: np.ndarray, *, pixel_mm: float | None = None):
+        if pixel_mm not in self._cache:
+            self._cache[pixel_mm] = self._make(pixel_mm)
+        return self._cache[pixel_mm].detect(image)
+
+
+def run_family(detector: Detectors, frames: list[EvalFrame], *, pixel_known: bool) -> list[dict]:
     """One row per frame: truth, answer, error (px), time (s)."""
     rows = []
     for k, f in enumerate(frames):
@@ -127,9 +146,7 @@ def figures(rows: list[dict]) -> dict:
 def evaluate_detection(families: list[str], methods: list[str], *, n: int, seed: int = 0,
                        config=None, log=None) -> dict:
     """``{family: {method: figures + rows}}`` over ``n`` frames per family."""
-    from ctendo_cli.vision.detector import TipDetector
-
-    dets = {m: TipDetector(m, config=config) for m in methods}
+    dets = {m: Detectors(m, config=config) for m in methods}
     out: dict = {}
     for fam in families:
         frames = family_frames(fam, n, seed)

@@ -19,8 +19,6 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
-from typing import Literal
-
 from pydantic import Field
 
 from ctendo_cli.config import StrictModel, load_section
@@ -33,7 +31,6 @@ class EndoscopeConfig(StrictModel):
     """
 
     scope_diameter_mm: float = Field(3.0, gt=0.0)
-    distal_face: Literal["hemisphere", "flat"] = "hemisphere"
     d_o_mm: float = Field(0.5, ge=0.0)
     shaft_length_mm: float = Field(150.0, gt=0.0)
     flexible_length_mm: float = Field(20.0, gt=0.0)

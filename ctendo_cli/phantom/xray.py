@@ -128,13 +128,6 @@ class XrayFrame:
     params: dict = field(default_factory=dict)
 
 
-def _distal_face() -> str:
-    """``configs/endoscope.toml: distal_face`` (hemisphere | flat), which the detector follows too."""
-    from ctendo_cli.kinematics.endoscope_config import load_endoscope_config
-
-    return load_endoscope_config().distal_face
-
-
 def _uniform(rng: np.random.Generator, lo_hi: tuple[float, float]) -> float:
     return float(rng.uniform(lo_hi[0], lo_hi[1]))
 
@@ -200,12 +193,8 @@ def compute_drr(mu_volume: np.ndarray, ijk_from_carm: np.ndarray, carm, *, downs
 
 def add_tube(acc: np.ndarray, uv: np.ndarray, radius_px: np.ndarray, radius_mm: float,
              mu_per_mm: float, obliquity: np.ndarray | None = None,
-             mask: np.ndarray | None = None, flat_end: bool = False) -> None:
+             mask: np.ndarray | None = None) -> None:
     """Add a tube's line integral ``mu * chord`` to ``acc`` (H, W) in place.
-
-    The distal end (the last point) is a hemisphere, or with ``flat_end`` a flat face through
-    the last point (``configs/endoscope.toml: distal_face``); either way the last point is the
-    centre of the end, the tip's convention.
 
     Parameters
     ----------
@@ -246,8 +235,7 @@ def add_tube(acc: np.ndarray, uv: np.ndarray, radius_px: np.ndarray, radius_mm: 
     # (M, S) distances of band pixels to every kept segment; take the nearest.
     px = P[:, 0:1] - A[None, :, 0]
     py = P[:, 1:2] - A[None, :, 1]
-    t_raw = (px * AB[None, :, 0] + py * AB[None, :, 1]) / L2[None, :]
-    tt = np.clip(t_raw, 0.0, 1.0)
+    tt = np.clip((px * AB[None, :, 0] + py * AB[None, :, 1]) / L2[None, :], 0.0, 1.0)
     dx = px - tt * AB[None, :, 0]
     dy = py - tt * AB[None, :, 1]
     d2 = dx * dx + dy * dy
@@ -257,8 +245,6 @@ def add_tube(acc: np.ndarray, uv: np.ndarray, radius_px: np.ndarray, radius_mm: 
     tj = tt[rows, j]
     r_here = (rpx[seg][j] * (1.0 - tj) + rpx[seg + 1][j] * tj).astype(np.float32)
     q = 1.0 - (d / r_here) ** 2
-    if flat_end:  # beyond the last point's plane, along the last segment: outside the tube
-        q[(seg[j] == len(uv) - 2) & (t_raw[rows, j] > 1.0)] = 0.0
     inside = q > 0.0
     chord = np.zeros_like(d)
     chord[inside] = 2.0 * radius_mm * np.sqrt(q[inside])
@@ -351,7 +337,6 @@ class XraySimulator:
     def __init__(self, ct, setup: Setup, ct_from_phantom: np.ndarray, *,
                  config: XrayConfig | None = None) -> None:
         self.config = config if config is not None else load_xray_config()
-        self.distal_face = _distal_face()
         self.setup = setup
         self.carm = setup.carm
         self.ct_from_phantom = np.asarray(ct_from_phantom, dtype=float)
@@ -371,7 +356,6 @@ class XraySimulator:
         """A simulator over a given background (H, W) of line integrals (e.g. a cached DRR)."""
         self = cls.__new__(cls)
         self.config = config if config is not None else load_xray_config()
-        self.distal_face = _distal_face()
         self.setup = setup
         self.carm = setup.carm
         self.ct_from_phantom = None
@@ -426,8 +410,7 @@ class XraySimulator:
             sin_a = np.sqrt(np.maximum(1.0 - d3[:, 2] ** 2, 0.0))
             obliq = np.minimum(1.0 / np.maximum(sin_a, 1e-6), cfg.scope_obliquity_max)
             mu = draw(cfg.scope_mu_per_mm)
-            add_tube(acc, uv, radius_mm * px_per_mm, radius_mm, mu, obliq, mask,
-                     flat_end=self.distal_face == "flat")
+            add_tube(acc, uv, radius_mm * px_per_mm, radius_mm, mu, obliq, mask)
             tip_uv = uv[-1].copy()
             tip_visible = bool(0 <= tip_uv[0] <= w - 1 and 0 <= tip_uv[1] <= h - 1)
             params["scope_mu_per_mm"] = mu

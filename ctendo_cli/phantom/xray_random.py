@@ -1,4 +1,5 @@
-"""Domain-randomised C-arm frames for training the tip detector (``ctendo train-tip``).
+"""Domain-randomised C-arm frames: the ``generator`` family of the tip detector's evaluation,
+and the training frames of its next learned method.
 
 Everything a real C-arm and bench vary is drawn per frame, so that a detector trained here has
 no single renderer's look to lean on. A frame is composed in line-integral space ``P`` (the sum
@@ -12,7 +13,7 @@ of ``mu * length`` along each ray; unit-less) and then imaged:
    from the kinematic model (shaft, notched bending section, wrist; projected from a random
    3-D pose) or a random smooth 2-D curve, entering from any border; its chord
    ``2 sqrt(r^2 - d^2)`` times an attenuation from faint (~10 % local contrast) to saturating,
-   with a hemispherical (or flat) distal end; sometimes the tip lies in dense bone or beside
+   with a hemispherical distal end; sometimes the tip lies in dense bone or beside
    a wall as dark as the scope, or part of the scope is covered;
 3. **distractors** as dark as or darker than the scope, often crossing it: wires, rings,
    leads with beads, screws and plates, a second tube through the frame, collimator and table
@@ -224,13 +225,12 @@ def place_in_frame(rng: np.random.Generator, curve_mm: np.ndarray, size_wh: tupl
 
 # ------------------------------------------------------------------------------ rendering
 def tube_integral(shape: tuple[int, int], centre_px: np.ndarray, radius_px: float, *,
-                  flat_end: bool = False, chord_gain: np.ndarray | None = None
-                  ) -> tuple[np.ndarray, np.ndarray]:
+                  chord_gain: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """``(chord (H, W) float32 in px, footprint (H, W) bool)`` of a tube along ``centre_px``
     (N, 2), the last point the centre of its distal end.
 
     The chord is ``2 sqrt(r^2 - d^2)`` with ``d`` the distance to the densely resampled
-    centreline, so the end is a hemisphere; ``flat_end`` cuts it at the last point's plane.
+    centreline, so the end is a hemisphere.
     ``chord_gain`` (N,) scales it per centreline point (foreshortening, denser parts).
     """
     from scipy.spatial import cKDTree
@@ -256,11 +256,6 @@ def tube_integral(shape: tuple[int, int], centre_px: np.ndarray, radius_px: floa
     d, idx = tree.query(q, distance_upper_bound=radius_px + 0.5)
     near = np.isfinite(d)
     d, idx, q = d[near], idx[near], q[near]
-    if flat_end:
-        t = dense[-1] - dense[-2]
-        t /= np.linalg.norm(t) + 1e-12
-        keep = (q - dense[-1]) @ t <= 0.0
-        d, idx, q = d[keep], idx[keep], q[keep]
     c = 2.0 * np.sqrt(np.maximum(radius_px ** 2 - d ** 2, 0.0))
     if gain is not None:
         c *= gain[idx]
@@ -428,8 +423,7 @@ class RandomXray:
         if has_scope:
             centre_px, gain = centre
             tip = centre_px[-1].copy()
-            flat = self.endoscope.distal_face == "flat"
-            chord, mask = tube_integral((h, w), centre_px, radius_px, flat_end=flat, chord_gain=gain)
+            chord, mask = tube_integral((h, w), centre_px, radius_px, chord_gain=gain)
             p = p + level * chord / (2 * radius_px)
             self._hard_tip(rng, p, tip, radius_px, level, pix)
         p = p + distractors(rng, (h, w), pix, centre[0] if has_scope else None, level)
@@ -494,16 +488,12 @@ class RandomXray:
 
 
 def default_volumes(rng: np.random.Generator, *, n_heads: int = 6, anatomy_seeds=(), ct_paths=()):
-    """``[(name, CtVolume)]`` for the background bank: procedural heads and as many of the
-    cruder synthetic heads (:mod:`ctendo_cli.phantom.synth_head`), anatomy phantoms at 1 mm,
-    and CTs read from ``ct_paths`` (DICOM folders or NIfTI files)."""
+    """``[(name, CtVolume)]`` for the background bank: procedural heads, anatomy phantoms at
+    1 mm, and CTs read from ``ct_paths`` (DICOM folders or NIfTI files)."""
     from ctendo_cli.phantom.head import procedural_head
-    from ctendo_cli.phantom.synth_head import synthetic_head_ct
 
-    vols = []
-    for k in range(n_heads):
-        vols.append((f"head-{k}", procedural_head(np.random.default_rng(rng.integers(2 ** 31)))))
-        vols.append((f"synth-head-{k}", synthetic_head_ct(np.random.default_rng(rng.integers(2 ** 31)))[0]))
+    vols = [(f"head-{k}", procedural_head(np.random.default_rng(rng.integers(2 ** 31))))
+            for k in range(n_heads)]
     for s in anatomy_seeds:
         from ctendo_cli.io.dicom import CtVolume
         from ctendo_cli.phantom.anatomy import build_anatomy

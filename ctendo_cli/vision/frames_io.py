@@ -1,29 +1,17 @@
 """Reading frames for ``ctendo detect-tip``: PNG (8/16-bit), NPY (2-D or a 3-D stack), a folder
 of PNG/NPY files, an XRAY_FRAMES ``.npz``, or a (multi-frame) DICOM file.
 
-Every reader returns ``[LoadedFrame]`` and raises :class:`CtendoError` naming the file for
-anything it cannot use (unreadable, wrong dimensions, empty). A DICOM frame carries its pixel
-size in mm (``ImagerPixelSpacing``, the detector's, as a C-arm writes it; else
-``PixelSpacing``); the other formats carry none (None).
+Every reader returns ``[(source, image (H, W))]`` and raises :class:`CtendoError` naming the
+file for anything it cannot use (unreadable, wrong dimensions, empty).
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
 from ctendo_cli.errors import CtendoError
-
-
-@dataclass
-class LoadedFrame:
-    """One frame: where it came from (``file`` or ``file[k]``), the image (H, W), mm per px."""
-
-    source: str
-    image: np.ndarray
-    pixel_mm: float | None = None
 
 IMAGE_SUFFIXES = (".png", ".npy", ".dcm")
 
@@ -36,7 +24,7 @@ def _check(img: np.ndarray, path: Path, what: str) -> np.ndarray:
     return img
 
 
-def _read_png(path: Path) -> list[LoadedFrame]:
+def _read_png(path: Path) -> list[tuple[str, np.ndarray]]:
     import cv2
 
     img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
@@ -44,33 +32,30 @@ def _read_png(path: Path) -> list[LoadedFrame]:
         raise CtendoError("not a readable PNG image", path)
     if img.ndim == 3:
         img = cv2.cvtColor(img, cv2.COLOR_BGRA2GRAY if img.shape[2] == 4 else cv2.COLOR_BGR2GRAY)
-    return [LoadedFrame(path.name, _check(img, path, "PNG"))]
+    return [(path.name, _check(img, path, "PNG"))]
 
 
-def _read_npy(path: Path) -> list[LoadedFrame]:
+def _read_npy(path: Path) -> list[tuple[str, np.ndarray]]:
     try:
         a = np.load(path, allow_pickle=False)
     except Exception as exc:
         raise CtendoError(f"not a readable NPY file ({exc.__class__.__name__})", path) from None
     if a.ndim == 3:
-        return [LoadedFrame(f"{path.name}[{k}]", _check(a[k], path, f"frame {k}")) for k in range(len(a))]
-    return [LoadedFrame(path.name, _check(a, path, "NPY"))]
+        return [(f"{path.name}[{k}]", _check(a[k], path, f"frame {k}")) for k in range(len(a))]
+    return [(path.name, _check(a, path, "NPY"))]
 
 
-def _read_npz(path: Path) -> list[LoadedFrame]:
+def _read_npz(path: Path) -> list[tuple[str, np.ndarray]]:
     from ctendo_cli.io.artifacts import XRAY_FRAMES, read_npz
 
     art = read_npz(path, XRAY_FRAMES)
     imgs = art["images"]
     if imgs.ndim != 3:
         raise CtendoError(f"images: expected (N, H, W), got shape {imgs.shape}", path)
-    pix = art.meta.get("pixel_mm_at_iso")
-    pix = float(pix) if isinstance(pix, (int, float)) and np.isfinite(pix) and pix > 0 else None
-    return [LoadedFrame(f"{path.name}[{k}]", _check(imgs[k], path, f"frame {k}"), pix)
-            for k in range(len(imgs))]
+    return [(f"{path.name}[{k}]", _check(imgs[k], path, f"frame {k}")) for k in range(len(imgs))]
 
 
-def _read_dicom(path: Path) -> list[LoadedFrame]:
+def _read_dicom(path: Path) -> list[tuple[str, np.ndarray]]:
     import pydicom
 
     try:
@@ -83,32 +68,13 @@ def _read_dicom(path: Path) -> list[LoadedFrame]:
     arr = arr.astype(np.float32) * slope + icpt
     if getattr(ds, "PhotometricInterpretation", "MONOCHROME2") == "MONOCHROME1":
         arr = arr.max() - arr
-    pix = _dicom_pixel_mm(ds, path)
     n = int(getattr(ds, "NumberOfFrames", 1) or 1)
     if n > 1 or arr.ndim == 3:
-        return [LoadedFrame(f"{path.name}[{k}]", _check(arr[k], path, f"frame {k}"), pix)
-                for k in range(arr.shape[0])]
-    return [LoadedFrame(path.name, _check(arr, path, "DICOM"), pix)]
+        return [(f"{path.name}[{k}]", _check(arr[k], path, f"frame {k}")) for k in range(arr.shape[0])]
+    return [(path.name, _check(arr, path, "DICOM"))]
 
 
-def _dicom_pixel_mm(ds, path: Path) -> float | None:
-    """The frame's pixel size, mm: the mean of ImagerPixelSpacing (at the detector, as XA/RF
-    write it), else PixelSpacing; None where neither is present."""
-    for tag in ("ImagerPixelSpacing", "PixelSpacing"):
-        v = getattr(ds, tag, None)
-        if v is None:
-            continue
-        try:
-            vals = [float(x) for x in v]
-        except (TypeError, ValueError):
-            raise CtendoError(f"{tag} is not numeric ({v!r})", path) from None
-        if len(vals) != 2 or not all(np.isfinite(x) and x > 0 for x in vals):
-            raise CtendoError(f"{tag} must be two positive numbers, got {v!r}", path)
-        return float(np.mean(vals))
-    return None
-
-
-def load_frames(path: str | Path) -> list[LoadedFrame]:
+def load_frames(path: str | Path) -> list[tuple[str, np.ndarray]]:
     """Frames from a file or a folder (PNG/NPY/DICOM files in name order)."""
     p = Path(path)
     if not p.exists():
@@ -117,7 +83,7 @@ def load_frames(path: str | Path) -> list[LoadedFrame]:
         files = sorted(f for f in p.iterdir() if f.suffix.lower() in IMAGE_SUFFIXES and f.is_file())
         if not files:
             raise CtendoError("folder holds no PNG, NPY or DICOM frames", p)
-        out: list[LoadedFrame] = []
+        out: list[tuple[str, np.ndarray]] = []
         for f in files:
             out += load_frames(f)
         return out

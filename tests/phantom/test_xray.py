@@ -9,8 +9,7 @@ from ctendo_cli import frames
 from ctendo_cli.phantom import xray
 from ctendo_cli.phantom.image_points import simulate_image_points
 from ctendo_cli.phantom.setup import default_setup
-from ctendo_cli.io.dicom import CtVolume as HuVolume
-from ctendo_cli.phantom.synth_head import synthetic_head_ct
+from ctendo_cli.vision.synth import HuVolume, synthetic_head_ct
 
 
 @pytest.fixture(scope="module")

@@ -9,7 +9,7 @@ from ctendo_cli import frames
 from ctendo_cli.io.artifacts import PATH, write_json
 from ctendo_cli.phantom import xray
 from ctendo_cli.phantom.setup import default_setup
-from ctendo_cli.phantom.synth_head import synthetic_head_ct
+from ctendo_cli.vision.synth import synthetic_head_ct
 
 
 @pytest.fixture(scope="session")

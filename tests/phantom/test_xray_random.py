@@ -1,4 +1,4 @@
-"""The randomised X-ray generator of train-tip: truth, ranges, scope geometry, backgrounds."""
+"""The randomised X-ray generator: truth, ranges, scope geometry, backgrounds."""
 
 from __future__ import annotations
 
@@ -33,8 +33,6 @@ def test_truth_tip_is_the_centre_of_the_end_cap():
     # The cap's far edge lies one radius past the tip point (50, 30); the chord is 2 r there.
     assert chord[30, 50] == pytest.approx(8.0, abs=0.01)
     assert mask[30, 53] and not mask[30, 55] and chord[30, 55] == 0.0
-    flat, fmask = xr.tube_integral((64, 96), np.array([[-10.0, 30.0], [50.0, 30.0]]), 4.0, flat_end=True)
-    assert fmask[30, 50] and not fmask[30, 51]
 
 
 def test_scope_enters_from_a_border_with_the_tip_inside(frames):

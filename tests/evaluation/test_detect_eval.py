@@ -1,0 +1,48 @@
+"""Tip detection figures per family: intervals, counting, detectors at a frame's pixel size."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from ctendo_cli.evaluation import detect_eval as de
+
+
+def test_wilson_interval_brackets_the_proportion():
+    lo, hi = de.wilson(97, 100)
+    assert lo < 0.97 < hi and hi - lo < 0.08
+    assert de.wilson(0, 10)[0] == 0.0 and de.wilson(10, 10)[1] == 1.0
+    assert all(math.isnan(x) for x in de.wilson(0, 0))
+
+
+def test_figures_count_successes_misses_and_false_finds():
+    rows = [{"has_scope": True, "found": True, "error_px": 0.4, "time_s": 0.01},
+            {"has_scope": True, "found": True, "error_px": 5.0, "time_s": 0.01},
+            {"has_scope": True, "found": False, "error_px": 0.2, "time_s": 0.01},
+            {"has_scope": False, "found": True, "error_px": math.inf, "time_s": 0.02},
+            {"has_scope": False, "found": False, "error_px": math.inf, "time_s": 0.02}]
+    f = de.figures(rows)
+    assert (f["n_scope"], f["n_success"], f["n_empty"], f["n_false_found"]) == (3, 1, 2, 1)
+    assert f["success"] == pytest.approx(1 / 3) and f["median_error_px"] == pytest.approx(0.4)
+    assert f["median_ms"] == pytest.approx(10.0)
+
+
+def test_every_family_is_named_and_an_unknown_one_is_refused():
+    names = de.family_names()
+    assert {"own-renderer", "generator", "rings", "ct-drr", "head-drr", "no-scope"} <= set(names)
+    from ctendo_cli.errors import CtendoError
+
+    with pytest.raises(CtendoError, match="unknown X-ray family"):
+        de.family_frames("nope", 1)
+
+
+def test_evaluation_runs_a_detector_per_pixel_size():
+    det = de.Detectors("classic")
+    frames = de.family_frames("scale-0.8", 3, seed=1)
+    rows = de.run_family(det, frames, pixel_known=True)
+    assert len(rows) == 3 and set(det._cache) == {0.8}
+    assert det._cache[0.8].config.pixel_mm == 0.8
+    for r, f in zip(rows, frames):
+        assert r["has_scope"] == f.has_scope and np.isfinite(r["time_s"])

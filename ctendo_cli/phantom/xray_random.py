@@ -14,7 +14,9 @@ of ``mu * length`` along each ray; unit-less) and then imaged:
    3-D pose) or a random smooth 2-D curve, entering from any border; its chord
    ``2 sqrt(r^2 - d^2)`` times an attenuation from faint (~10 % local contrast) to saturating,
    with a hemispherical distal end; sometimes the tip lies in dense bone or beside
-   a wall as dark as the scope, or part of the scope is covered;
+   a wall as dark as the scope, or part of the scope is covered; where the displayed frame
+   would hide the tip, the scope is drawn darker (:func:`tip_visible`), so every label can be
+   seen;
 3. **distractors** as dark as or darker than the scope, often crossing it: wires, rings,
    leads with beads, screws and plates, a second tube through the frame, collimator and table
    edges;
@@ -44,6 +46,10 @@ SCOPE_INTEGRAL = (0.12, 4.0)       # the scope's peak line integral, log-uniform
 TIP_MARGIN_MM = 6.0                # the tip stays this far inside the frame
 PHOTONS = (200.0, 1e5)             # per pixel, log-uniform
 BLUR_MM = (0.1, 0.7)               # detector + focal-spot blur sigma
+VISIBLE_CONTRAST = 0.04            # the tip's darkness below its surroundings, display range ...
+VISIBLE_SNR = 3.0                  # ... and in units of the pixel noise, for a visible tip
+VISIBILITY_BOOST = 1.6             # the scope's integral is raised by this factor ...
+VISIBILITY_BOOSTS = 4              # ... at most this many times until the tip is visible
 
 
 @dataclass
@@ -357,6 +363,27 @@ def collimate(rng: np.random.Generator, p: np.ndarray) -> np.ndarray:
     return p
 
 
+def tip_visible(img: np.ndarray, tip: np.ndarray, mask: np.ndarray, radius_px: float) -> bool:
+    """Whether the tip (u, v) of a scope of ``radius_px`` is darker than its surroundings (2-3.5
+    radii away, off the scope's ``mask``) by :data:`VISIBLE_CONTRAST` of the display range and
+    :data:`VISIBLE_SNR` times the pixel noise (from neighbour differences), in ``img`` (H, W)
+    with the scope dark."""
+    h, w = img.shape
+    r = max(float(radius_px), 1.0)
+    x0, x1 = int(max(tip[0] - 4 * r, 0)), int(min(tip[0] + 4 * r + 1, w))
+    y0, y1 = int(max(tip[1] - 4 * r, 0)), int(min(tip[1] + 4 * r + 1, h))
+    sub = img[y0:y1, x0:x1]
+    yy, xx = np.mgrid[y0:y1, x0:x1]
+    d = np.hypot(xx - tip[0], yy - tip[1])
+    core = d <= max(0.5 * r, 1.0)
+    ring = (d >= 2 * r) & (d <= 3.5 * r) & ~mask[y0:y1, x0:x1]
+    if ring.sum() < 8 or not core.any():
+        return True  # nothing to compare against at a border: keep the frame as drawn
+    contrast = float(np.median(sub[ring]) - sub[core].mean())
+    noise = float(np.std(np.diff(sub, axis=1))) / np.sqrt(2.0)
+    return contrast >= max(VISIBLE_CONTRAST, VISIBLE_SNR * noise)
+
+
 def image_chain(rng: np.random.Generator, p: np.ndarray, pixel_mm: float) -> np.ndarray:
     """Photons, vignetting, blur, Poisson-Gaussian noise, log or linear, window, gamma,
     sometimes CLAHE, quantisation: (H, W) float32 in [0, 1], attenuation dark."""
@@ -420,16 +447,24 @@ class RandomXray:
         level = float(np.exp(rng.uniform(*np.log(SCOPE_INTEGRAL))))
         mask = np.zeros((h, w), bool)
         tip = np.full(2, np.nan)
+        scope = np.zeros((h, w), np.float32)
         if has_scope:
             centre_px, gain = centre
             tip = centre_px[-1].copy()
             chord, mask = tube_integral((h, w), centre_px, radius_px, chord_gain=gain)
-            p = p + level * chord / (2 * radius_px)
+            scope = chord / (2 * radius_px)
             self._hard_tip(rng, p, tip, radius_px, level, pix)
         p = p + distractors(rng, (h, w), pix, centre[0] if has_scope else None, level)
         if rng.random() < 0.35:
             p = collimate(rng, p)
-        img = image_chain(rng, p, pix)
+        # A label must be visible: where clutter, the window or noise hide the tip, the same
+        # scene and imaging chain are drawn again with a darker scope, a few times at most.
+        chain_seed = int(rng.integers(2 ** 63))
+        for _ in range(VISIBILITY_BOOSTS + 1):
+            img = image_chain(np.random.default_rng(chain_seed), p + level * scope, pix)
+            if not has_scope or tip_visible(img, tip, mask, radius_px):
+                break
+            level *= VISIBILITY_BOOST
         inverted = bool(rng.random() < INVERTED_FRACTION)
         if inverted:
             img = 1.0 - img

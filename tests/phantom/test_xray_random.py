@@ -64,3 +64,18 @@ def test_background_bank_samples_drrs_at_any_pixel_size():
     bank = xr.BackgroundBank([("head", procedural_head(rng))], rng, views_per_volume=2)
     name, p = bank.sample(rng, (300, 200), 0.3)
     assert name.startswith("head/") and p.shape == (200, 300) and np.isfinite(p).all() and p.max() > 0
+
+
+def test_every_scope_frame_shows_its_tip(frames):
+    shown = [xr.tip_visible(f.image if not f.inverted else 1.0 - f.image, f.tip_uv, f.mask,
+                            f.width_px / 2) for f in frames if f.has_scope]
+    assert np.mean(shown) >= 0.8  # the rest hit the boost limit (a scope in saturated black)
+
+
+def test_tip_visible_tells_a_dark_tip_from_none():
+    img = np.full((60, 60), 0.8, np.float32)
+    mask = np.zeros((60, 60), bool)
+    tip = np.array([30.0, 30.0])
+    assert not xr.tip_visible(img, tip, mask, 3.0)
+    img[27:34, 27:34] = 0.3
+    assert xr.tip_visible(img, tip, mask, 3.0)

@@ -1,17 +1,19 @@
 """Tip detection figures per family of frames (``make eval-detect``, ``benchmarks/eval_detect.py``).
 
-A *family* is a source of labelled frames. Those whose code the training never calls are the
-ones that judge generalisation:
+A *family* is a source of labelled frames. Those whose code no detector was trained or tuned
+on are the ones that judge generalisation:
 
 - the independent renderer's families (:mod:`ctendo_cli.evaluation.xray_families`: ``rings``,
-  ``wires``, ``ct-drr`` (DRRs of a real CT that training never sees), ``scale-0.25``,
-  ``scale-0.8``, ``no-scope``), written separately from the training generator, and
-  ``head-drr``, its lateral DRRs of procedural head CTs of seeds training never draws;
-- ``own-renderer``: the project's C-arm simulator (:mod:`ctendo_cli.phantom.xray`, which the
-  closed loop uses) over anatomy phantoms and synthetic heads of seeds outside training;
+  ``wires``, ``ct-drr`` (DRRs of the real CT in ``shared/data``), ``scale-0.25``,
+  ``scale-0.8``, ``no-scope``), written without reading the project's renderers, and
+  ``head-drr``, its lateral DRRs of procedural head CTs of :data:`HELD_OUT_HEAD_SEEDS`;
+- ``generator``: the randomised generator (:mod:`ctendo_cli.phantom.xray_random`, the training
+  set meant for the next learned detector; none of the shipped detectors saw it).
 
-beside ``generator``, the training generator itself on a seed stream training never drew (a
-seen family: its figure is a claim, not a result).
+``own-renderer`` is the project's C-arm simulator (:mod:`ctendo_cli.phantom.xray`, which the
+closed loop uses and the shipped detectors were trained on, anatomy seeds 100-105, synthetic
+heads 200-205) over :data:`OWN_RENDERER_SEEDS`: the issue-6 held-out set's phantoms, which
+earlier sessions reported on repeatedly, so its figure is a claim on a seen renderer.
 
 Per family and method: success (tip within :data:`TOLERANCE_PX` of the truth) over frames
 with a scope, with a 95 % Wilson interval; the median and 90th percentile error of the
@@ -58,14 +60,18 @@ def family_frames(name: str, n: int, seed: int = 0) -> list[EvalFrame]:
     if name == "own-renderer":
         from ctendo_cli.vision.training import simulated_frames, simulator_pool
 
-        pool = simulator_pool(list(OWN_RENDERER_SEEDS[0]), synthetic_seeds=list(OWN_RENDERER_SEEDS[1]))
-        return [EvalFrame(f.image, f.tip_uv, f.has_scope, 0.42)
+        from ctendo_cli.phantom.setup import default_setup
+
+        setup = default_setup()
+        pool = simulator_pool(list(OWN_RENDERER_SEEDS[0]), synthetic_seeds=list(OWN_RENDERER_SEEDS[1]),
+                              setup=setup)
+        return [EvalFrame(f.image, f.tip_uv, f.has_scope, setup.carm.pixel_mm_at_iso)
                 for f in simulated_frames(pool, n, seed + 17, no_scope_fraction=0.1)]
     if name == "generator":
         from ctendo_cli.phantom.xray_random import BackgroundBank, RandomXray, default_volumes
 
         rng = np.random.default_rng(GENERATOR_SEED + seed)
-        gen = RandomXray(BackgroundBank(default_volumes(rng, n_heads=2, anatomy_seeds=(105,)), rng))
+        gen = RandomXray(BackgroundBank(default_volumes(rng, n_heads=2), rng))
         return [EvalFrame(f.image, f.tip_uv, f.has_scope, f.pixel_mm)
                 for f in (gen.frame(rng) for _ in range(n))]
     from ctendo_cli.evaluation.xray_families import render_family

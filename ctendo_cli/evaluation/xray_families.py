@@ -29,7 +29,9 @@ from scipy import ndimage
 from scipy.spatial import cKDTree
 
 from ctendo_cli.errors import CtendoError
-from ctendo_cli.io.dicom import read_ct
+from ctendo_cli.evaluation.xray_backgrounds import (
+    SHIFT, DrrSource, VolumesDrrSource, anatomy_background, drr_background, fix, grid,
+    log_uniform, poly, rot, soft_step, tip_hard_case)
 
 SCOPE_DIAMETER_MM = 3.0
 SUPERSAMPLE = 3                 # scope sub-samples per pixel side (area-averaged transmission)
@@ -59,14 +61,8 @@ WINDOW_PERCENTILES = ((0.0, 0.3), (99.5, 100.0))
 VISIBLE_CONTRAST = 0.05
 VISIBLE_FLOOR = 0.05
 MAX_FRAME_ATTEMPTS = 12
-MU_WATER_PER_MM = 0.02
 CT_FOLDER = "real-ct-abdomen"
 DEFAULT_SHARED_DIR = Path(__file__).resolve().parents[3] / "shared" / "data"
-# DRR rays, tilted (deg) from the slice normal towards i and j. The CT is a thin axial slab
-# (tens of mm): rays across it would give a strip a few tens of px high, which only invented
-# (mirrored) anatomy could stretch to a frame, so every ray runs through it.
-DRR_TILTS_DEG = ((0.0, 0.0), (20.0, 0.0), (0.0, 20.0), (-15.0, 15.0))
-SHIFT = 4                       # cv2 drawing: fractional bits, for sub-pixel geometry
 
 FAMILIES: dict[str, str] = {
     "rings": "512x512, 0.3-0.42 mm/px; smooth anatomy, thin dark rings and arcs over the scope",
@@ -137,29 +133,7 @@ class _Imaging:
     gain: np.ndarray         # (H, W) vignetting factor
 
 
-# ----------------------------------------------------------------------------- helpers
-
-
-def _fix(p) -> tuple[int, ...]:
-    return tuple(int(x) for x in np.round(np.ravel(p) * (1 << SHIFT)))
-
-
-def _poly(points) -> np.ndarray:
-    return np.round(np.asarray(points) * (1 << SHIFT)).astype(np.int32).reshape(-1, 1, 2)
-
-
-def _rot(a: float) -> np.ndarray:
-    return np.array([[np.cos(a), -np.sin(a)], [np.sin(a), np.cos(a)]])
-
-
-def _grid(shape) -> tuple[np.ndarray, np.ndarray]:
-    """u (1, W) and v (H, 1) pixel coordinates, broadcasting to (H, W)."""
-    return (np.arange(shape[1], dtype=np.float32)[None, :],
-            np.arange(shape[0], dtype=np.float32)[:, None])
-
-
-def _log_uniform(rng, lo_hi) -> float:
-    return float(np.exp(rng.uniform(*np.log(lo_hi))))
+# ----------------------------------------------------------------------------- scope
 
 
 def _integrate_curve(start, heading: float, kappa: np.ndarray, step: float) -> np.ndarray:
@@ -169,22 +143,6 @@ def _integrate_curve(start, heading: float, kappa: np.ndarray, step: float) -> n
     return np.vstack([start, start + np.cumsum(steps, axis=0)])
 
 
-def _soft_step(shape, point, normal_angle: float, width: float) -> np.ndarray:
-    """0 behind the line through ``point``, 1 beyond it (along the normal), edge ``width`` px."""
-    uu, vv = _grid(shape)
-    s = (uu - point[0]) * np.cos(normal_angle) + (vv - point[1]) * np.sin(normal_angle)
-    return (0.5 * (1.0 + np.tanh(s / max(width, 0.3)))).astype(np.float32)
-
-
-def _smooth_field(rng, shape, cells: int) -> np.ndarray:
-    """Zero-mean unit-std random field varying over about 1 / cells of the frame's long side."""
-    grid = [int(round(cells * n / max(shape))) + 3 for n in shape]   # isotropic features
-    g = rng.standard_normal(grid).astype(np.float32)
-    f = cv2.resize(g, (shape[1], shape[0]), interpolation=cv2.INTER_CUBIC)
-    return (f - f.mean()) / (f.std() + 1e-9)
-
-
-# ----------------------------------------------------------------------------- scope
 
 
 def _bend_profile(rng, n: int, step: float, kappa_max: float) -> np.ndarray:
@@ -239,7 +197,7 @@ def _scope_profile(scope: _Scope, shape):
     of each. Beyond the tip the nearest centreline sample is the tip itself, so the same
     formula makes the hemispherical cap."""
     mask = np.zeros(shape, np.uint8)
-    cv2.polylines(mask, [_poly(scope.line)], False, 1, int(np.ceil(scope.width_px + 4)),
+    cv2.polylines(mask, [poly(scope.line)], False, 1, int(np.ceil(scope.width_px + 4)),
                   cv2.LINE_8, SHIFT)
     vv, uu = np.nonzero(mask)
     off = (np.arange(SUPERSAMPLE) - (SUPERSAMPLE - 1) / 2.0) / SUPERSAMPLE
@@ -273,7 +231,7 @@ def _tip_contrast(L: np.ndarray, scope_L: np.ndarray, tip, sigma: float) -> floa
 def _choose_attenuation(rng, L, profile, scope: _Scope, im: _Imaging) -> float:
     """Centreline line integral: log-uniform, raised until the tip is MIN_TIP_SNR noise sigmas
     darker than its background (faint, but still labelled truthfully)."""
-    a = _log_uniform(rng, SCOPE_ATTENUATION)
+    a = log_uniform(rng, SCOPE_ATTENUATION)
     u, v = np.round(scope.tip).astype(int)
     counts = im.photons * im.gain[v, u] * np.exp(-L[v, u])
     need = min(0.98, MIN_TIP_SNR / np.sqrt(max(counts, 1.0)))
@@ -283,114 +241,6 @@ def _choose_attenuation(rng, L, profile, scope: _Scope, im: _Imaging) -> float:
             break
         a *= ATTENUATION_BOOST
     return a
-
-
-# ----------------------------------------------------------------------------- backgrounds
-
-
-def _anatomy_background(rng, shape, px: float) -> np.ndarray:
-    """Soft tissue (smooth fields), soft bone-like blobs with a cortex, smooth tissue edges."""
-    h, w = shape
-    L = (rng.uniform(0.5, 2.5) + rng.uniform(0.1, 0.5) * _smooth_field(rng, shape, 3)
-         + rng.uniform(0.05, 0.25) * _smooth_field(rng, shape, 10))
-    bones = np.zeros(shape, np.float32)
-    for _ in range(int(rng.integers(1, 7))):
-        layer = np.zeros(shape, np.float32)
-        c, axes = _fix(rng.uniform([0, 0], [w, h])), _fix(rng.uniform(4.0, 40.0, 2) / px)
-        angle, density = rng.uniform(0, 360), rng.uniform(0.3, 1.5)
-        cortex = max(1, int(rng.uniform(1.0, 4.0) / px))
-        cv2.ellipse(layer, c, axes, angle, 0, 360, 0.6 * density, -1, cv2.LINE_AA, SHIFT)
-        cv2.ellipse(layer, c, axes, angle, 0, 360, density, cortex, cv2.LINE_AA, SHIFT)
-        bones += layer
-    L += cv2.GaussianBlur(bones, (0, 0), rng.uniform(0.5, 3.0) / px)
-    for _ in range(int(rng.integers(0, 3))):
-        L += rng.uniform(0.2, 0.8) * _soft_step(shape, rng.uniform([0, 0], [w, h]),
-                                                rng.uniform(0, 2 * np.pi), rng.uniform(2, 8) / px)
-    return np.clip(L, 0.0, None).astype(np.float32)
-
-
-def _tip_hard_case(rng, shape, scope: _Scope, kind: str) -> np.ndarray:
-    """A dense flat-topped region under the tip, or a dense wall band beside it, parallel."""
-    w = scope.width_px
-    if kind == "dense":
-        uu, vv = _grid(shape)
-        c = scope.tip + rng.uniform(-0.5, 0.5, 2) * w
-        d = np.hypot(uu - c[0], vv - c[1]) / (rng.uniform(3.5, 6.0) * w)
-        return (rng.uniform(0.8, 2.5) / (1.0 + d ** 8)).astype(np.float32)
-    normal = rng.choice([-1.0, 1.0]) * np.array([-scope.direction[1], scope.direction[0]])
-    near = scope.tip + normal * rng.uniform(1.5, 2.5) * w
-    far = near + normal * rng.uniform(1.0, 4.0) * w     # a bony wall: a band, not a half-plane
-    angle, edge = np.arctan2(normal[1], normal[0]), rng.uniform(1.0, 3.0)
-    band = _soft_step(shape, near, angle, edge) - _soft_step(shape, far, angle, edge)
-    return rng.uniform(0.8, 2.5) * band
-
-
-class _DrrSource:
-    """The real CT's attenuation, read on first use, and its projections, one per tilt."""
-
-    def __init__(self, folder: Path):
-        self.folder = folder
-        self._mu: np.ndarray | None = None
-        self._cache: dict[int, np.ndarray] = {}
-
-    def _volume(self) -> np.ndarray:
-        if self._mu is None:
-            ct = read_ct(self.folder)
-            mu = MU_WATER_PER_MM * (1.0 + ct.hu / 1000.0)
-            self._mu = np.clip(mu, 0.0, None).astype(np.float32)
-            self.spacing = ct.spacing_mm                       # (di, dj, dk)
-        return self._mu
-
-    def projection(self, which: int) -> np.ndarray:
-        """(J, I) line integrals along DRR_TILTS_DEG[which]; pixels (di, dj) mm."""
-        if which not in self._cache:
-            mu = self._volume()
-            (k_n, j_n, i_n), (di, dj, dk) = mu.shape, self.spacing
-            tx, ty = np.tan(np.deg2rad(DRR_TILTS_DEG[which]))
-            out = np.zeros((j_n, i_n), np.float32)
-            for k, z in enumerate((np.arange(k_n) - (k_n - 1) / 2.0) * dk):
-                m = np.float32([[1, 0, tx * z / di], [0, 1, ty * z / dj]])
-                out += cv2.warpAffine(mu[k], m, (i_n, j_n), flags=cv2.INTER_LINEAR)
-            self._cache[which] = out * np.float32(dk * np.hypot(1.0, np.hypot(tx, ty)))
-        return self._cache[which]
-
-
-class _VolumesDrrSource(_DrrSource):
-    """Lateral projections (along the volume's i axis, LPS x for an axial head CT) of CT
-    volumes given in memory (``.hu`` (K, J, I) HU, ``.spacing_mm`` (di, dj, dk)), one per
-    volume and tilt; ``which`` picks both."""
-
-    def __init__(self, volumes):
-        self.volumes = list(volumes)
-        self._cache = {}
-        self.spacing = np.asarray(self.volumes[0].spacing_mm)[[1, 2]]  # image (u: j, v: k)
-
-    def projection(self, which: int) -> np.ndarray:
-        key = which % len(self.volumes)
-        if key not in self._cache:
-            vol = self.volumes[key]
-            mu = np.clip(MU_WATER_PER_MM * (1.0 + vol.hu / 1000.0), 0.0, None)
-            di = float(vol.spacing_mm[0])
-            # (K, J) image, flipped so the head is upright (v down toward the feet)
-            self._cache[key] = (mu.sum(axis=2) * di)[::-1].astype(np.float32)
-        return self._cache[key]
-
-
-def _drr_background(rng, shape, px: float, source: _DrrSource, anchor=None) -> np.ndarray:
-    """A rotated, possibly mirrored crop of a projection at ``px`` mm/px; ``anchor`` (u, v),
-    when given, lands on a dense part of the anatomy (the tip over bone)."""
-    n_views = len(DRR_TILTS_DEG) if not isinstance(source, _VolumesDrrSource) else len(source.volumes)
-    proj = source.projection(int(rng.integers(n_views)))
-    body = proj > 0.25 * proj.max()
-    jj, ii = np.nonzero(proj > np.percentile(proj[body], 85) if anchor is not None else body)
-    pick = int(rng.integers(len(ii)))
-    q = np.array([ii[pick], jj[pick]], float)
-    ref = np.asarray(anchor, float) if anchor is not None else np.array(shape[::-1]) / 2.0
-    lin = (np.diag(1.0 / source.spacing[:2]) @ _rot(rng.uniform(0, 2 * np.pi))
-           @ np.diag([rng.choice([-1.0, 1.0]), 1.0]) * px)
-    m = np.hstack([lin, (q - lin @ ref)[:, None]]).astype(np.float32)
-    return cv2.warpAffine(proj, m, shape[::-1], flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
-                          borderMode=cv2.BORDER_CONSTANT, borderValue=0.0)
 
 
 # ----------------------------------------------------------------------------- distractors
@@ -406,12 +256,12 @@ def _metal(rng, a_ref: float, thick: int) -> float:
 def _ellipse(rng, shape, px, anchor, a_ref, L_bg, arc: bool = False):
     """A thin dark ring (or an arc of one) through ``anchor``: O-rings, cerclage, wire loops."""
     axes, angle, t = rng.uniform(3.0, 25.0, 2) / px, rng.uniform(0, 360), rng.uniform(0, 2 * np.pi)
-    centre = anchor - _rot(np.deg2rad(angle)) @ (axes * [np.cos(t), np.sin(t)])
+    centre = anchor - rot(np.deg2rad(angle)) @ (axes * [np.cos(t), np.sin(t)])
     span = rng.uniform(60, 270) if arc else 360.0
     start = np.rad2deg(t) - rng.uniform(0.1, 0.9) * span if arc else 0.0
     thick = int(rng.integers(1, 4))
     layer = np.zeros(shape, np.float32)
-    cv2.ellipse(layer, _fix(centre), _fix(axes), angle, start, start + span, 1.0, thick,
+    cv2.ellipse(layer, fix(centre), fix(axes), angle, start, start + span, 1.0, thick,
                 cv2.LINE_AA, SHIFT)
     return layer * _metal(rng, a_ref, thick), False
 
@@ -428,13 +278,13 @@ def _wire(rng, shape, px, anchor, a_ref, L_bg, beads: bool = False):
                      _integrate_curve(anchor, heading, kappa, 1.0)[1:]])
     thick = int(rng.integers(1, 4))
     layer = np.zeros(shape, np.float32)
-    cv2.polylines(layer, [_poly(pts)], False, 1.0, thick, cv2.LINE_AA, SHIFT)
+    cv2.polylines(layer, [poly(pts)], False, 1.0, thick, cv2.LINE_AA, SHIFT)
     layer *= _metal(rng, a_ref, thick)
     if beads:
         spacing, radius = int(rng.uniform(8, 25) / px), rng.uniform(1.0, 2.5) / px
         dense = a_ref * rng.uniform(1.5, 3.0) + 1.0
         for p in pts[int(rng.integers(spacing))::spacing]:
-            cv2.circle(layer, _fix(p), int(radius * (1 << SHIFT)), dense, -1, cv2.LINE_AA, SHIFT)
+            cv2.circle(layer, fix(p), int(radius * (1 << SHIFT)), dense, -1, cv2.LINE_AA, SHIFT)
     return layer, False
 
 
@@ -447,20 +297,20 @@ def _plate_and_screws(rng, shape, px, anchor, a_ref, L_bg):
     corners = [centre + (sa * e * length + sb * n_ * width) / 2
                for sa, sb in ((-1, -1), (1, -1), (1, 1), (-1, 1))]
     plate, screws = np.zeros(shape, np.float32), np.zeros(shape, np.float32)
-    cv2.fillConvexPoly(plate, _poly(corners).reshape(-1, 2), 1.0, cv2.LINE_AA, SHIFT)
+    cv2.fillConvexPoly(plate, poly(corners).reshape(-1, 2), 1.0, cv2.LINE_AA, SHIFT)
     for h in np.arange(-length / 2 + 0.7 * width, length / 2 - 0.5 * width,
                        rng.uniform(1.2, 1.8) * width):
         c = centre + e * h
-        cv2.circle(plate, _fix(c), int(0.3 * width * (1 << SHIFT)), 0.0, -1, cv2.LINE_AA, SHIFT)
+        cv2.circle(plate, fix(c), int(0.3 * width * (1 << SHIFT)), 0.0, -1, cv2.LINE_AA, SHIFT)
         if rng.random() < 0.6:  # a threaded shank (serrated outline) with its head in the hole
-            d = _rot(rng.uniform(-0.35, 0.35)) @ n_ * rng.choice([-1, 1])
+            d = rot(rng.uniform(-0.35, 0.35)) @ n_ * rng.choice([-1, 1])
             t = np.arange(0.0, rng.uniform(15, 40) / px, max(2.0, 1.2 / px))
             half = rng.uniform(1.5, 2.5) / px + (np.arange(len(t)) % 2) * 0.4 / px
             side = half[:, None] * np.array([d[1], -d[0]])
             shank = c + np.outer(t, d)
-            cv2.fillPoly(screws, [_poly(np.vstack([shank + side, (shank - side)[::-1]]))], 1.0,
+            cv2.fillPoly(screws, [poly(np.vstack([shank + side, (shank - side)[::-1]]))], 1.0,
                          cv2.LINE_AA, SHIFT)
-            cv2.circle(screws, _fix(c), int(0.35 * width * (1 << SHIFT)), 1.0, -1, cv2.LINE_AA,
+            cv2.circle(screws, fix(c), int(0.35 * width * (1 << SHIFT)), 1.0, -1, cv2.LINE_AA,
                        SHIFT)
     return (plate * max(a_ref, 1.0) * rng.uniform(1.0, 2.0)
             + screws * max(a_ref, 1.5) * rng.uniform(1.5, 3.0)), False
@@ -473,7 +323,7 @@ def _collimator(rng, shape, px, anchor, a_ref, L_bg):
     depth = rng.uniform(0.03, 0.15) * (h if side < 2 else w)
     normal = (-np.pi / 2, np.pi / 2, np.pi, 0.0)[side] + np.deg2rad(rng.uniform(-5, 5))
     point = ((w / 2, depth), (w / 2, h - 1 - depth), (depth, h / 2), (w - 1 - depth, h / 2))[side]
-    beyond = _soft_step(shape, point, normal, rng.uniform(0.5, 2.0))
+    beyond = soft_step(shape, point, normal, rng.uniform(0.5, 2.0))
     if rng.random() < 0.7:
         return beyond * rng.uniform(3.0, 7.0), False
     return -beyond * L_bg, False                 # no patient there: the bare beam
@@ -481,7 +331,7 @@ def _collimator(rng, shape, px, anchor, a_ref, L_bg):
 
 def _table_edge(rng, shape, px, anchor, a_ref, L_bg):
     """An intensity step (the table's edge); the tip may lie on either side of it."""
-    step = _soft_step(shape, rng.uniform([0, 0], shape[::-1]), rng.uniform(0, 2 * np.pi),
+    step = soft_step(shape, rng.uniform([0, 0], shape[::-1]), rng.uniform(0, 2 * np.pi),
                       rng.uniform(1.0, 3.0))
     return rng.uniform(0.2, 0.7) * step, True
 
@@ -500,7 +350,7 @@ def _distractors(rng, kind: str, shape, px: float, L_bg, scope: _Scope | None,
     the tip, sometimes), redrawn when it would change the tip's own neighbourhood."""
     total = np.zeros(shape, np.float32)
     if scope is not None:
-        uu, vv = _grid(shape)
+        uu, vv = grid(shape)
         w = scope.width_px
         keep = np.hypot(uu - scope.tip[0], vv - scope.tip[1]) <= KEEP_OUT_WIDTHS * w + 2
         from_tip = (len(scope.line) - 1 - np.arange(len(scope.line))) * CENTRELINE_STEP_PX
@@ -529,11 +379,11 @@ def _distractors(rng, kind: str, shape, px: float, L_bg, scope: _Scope | None,
 def _sample_imaging(rng, shape) -> _Imaging:
     gain = np.ones(shape, np.float32)
     if rng.random() < P_VIGNETTE:
-        uu, vv = _grid(shape)
+        uu, vv = grid(shape)
         c = np.array(shape[::-1]) * rng.uniform(0.4, 0.6, 2)
         rho2 = ((uu - c[0]) ** 2 + (vv - c[1]) ** 2) / (0.25 * (shape[0] ** 2 + shape[1] ** 2))
         gain = np.clip(1.0 - rng.uniform(0.2, 0.5) * rho2, 0.2, 1.0).astype(np.float32)
-    return _Imaging(photons=_log_uniform(rng, PHOTONS),
+    return _Imaging(photons=log_uniform(rng, PHOTONS),
                     blur_sigma=float(rng.uniform(*BLUR_SIGMA_PX)),
                     poisson=bool(rng.random() < 0.5),
                     log_display=bool(rng.random() < P_LOG_DISPLAY),
@@ -558,7 +408,7 @@ def _expose(rng, L: np.ndarray, im: _Imaging) -> np.ndarray:
 def _tip_visible(image: np.ndarray, scope: _Scope) -> bool:
     """Tip darker than the median ~3 widths away, and than one width beyond its end."""
     w, (u, v) = scope.width_px, scope.tip
-    uu, vv = _grid(image.shape)
+    uu, vv = grid(image.shape)
     d = np.hypot(uu - u, vv - v)
     at_tip = image[d <= max(1.0, w / 4)].mean()
     around = np.median(image[(d >= 2.5 * w) & (d <= 3.5 * w)])
@@ -574,23 +424,23 @@ def _pick(rng, options):
     return options[int(rng.integers(len(options)))]
 
 
-def _render_frame(rng, spec: _Spec, drr: _DrrSource | None) -> FamilyFrame | None:
+def _render_frame(rng, spec: _Spec, drr: DrrSource | None) -> FamilyFrame | None:
     shape, px = _pick(rng, spec.sizes), float(rng.uniform(*spec.pixel_mm))
     scope = _sample_scope(rng, shape, px) if rng.random() >= spec.p_no_scope else None
     hard = "none" if scope is None else rng.choice(list(P_HARD_CASE), p=list(P_HARD_CASE.values()))
     if _pick(rng, spec.backgrounds) == "drr" and drr is not None:
         # real anatomy brings its own walls; only "dense" is arranged, by where the crop lies
-        L = _drr_background(rng, shape, px, drr, scope.tip if hard == "dense" else None)
+        L = drr_background(rng, shape, px, drr, scope.tip if hard == "dense" else None)
     else:  # anatomy; also for the mixed no-scope family when the CT is absent
-        L = _anatomy_background(rng, shape, px)
+        L = anatomy_background(rng, shape, px)
         if hard != "none":
-            L = L + _tip_hard_case(rng, shape, scope, hard)
+            L = L + tip_hard_case(rng, shape, scope, hard)
     im = _sample_imaging(rng, shape)
     # automatic exposure control, metered on the patient: PHOTONS is what its median pixel
     # gets, so a thick patient is not all quantum noise
     im.photons /= float(np.median(np.exp(-np.clip(L, 0.0, None))))
     if scope is None:
-        a = _log_uniform(rng, SCOPE_ATTENUATION)   # only sets how dark the distractors are
+        a = log_uniform(rng, SCOPE_ATTENUATION)   # only sets how dark the distractors are
     else:
         profile = _scope_profile(scope, shape)
         a = _choose_attenuation(rng, L, profile, scope, im)
@@ -634,9 +484,9 @@ def render_family(name: str, n: int, seed: int, *,
     if name == "head-drr":
         if not volumes:
             raise CtendoError("the head-drr family needs head CT volumes (volumes=...)")
-        drr = _VolumesDrrSource(volumes)
+        drr = VolumesDrrSource(volumes)
     else:
-        drr = _DrrSource(folder) if "drr" in spec.backgrounds and folder.is_dir() else None
+        drr = DrrSource(folder) if "drr" in spec.backgrounds and folder.is_dir() else None
     if name == "ct-drr" and drr is None:
         raise CtendoError("the ct-drr family needs this real CT folder; it is missing", folder)
     family_id = zlib.crc32(name.encode())

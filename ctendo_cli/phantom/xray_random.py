@@ -36,6 +36,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ctendo_cli.errors import CtendoError
+from ctendo_cli.phantom.drr import parallel_drr, random_view
 
 # Ranges drawn per frame; lengths in mm unless named _px.
 IMAGE_PX = (256, 1024)
@@ -78,8 +79,6 @@ class BackgroundBank:
 
     def __init__(self, volumes, rng: np.random.Generator, *, views_per_volume: int = 4,
                  drr_pixel_mm: float = 0.6) -> None:
-        from ctendo_cli.phantom.drr import parallel_drr, random_view
-
         self.drr_pixel_mm = float(drr_pixel_mm)
         self.drrs: list[tuple[str, np.ndarray]] = []
         kinds = ("lateral", "lateral", "oblique", "ap", "any")
@@ -147,15 +146,6 @@ def texture_background(rng: np.random.Generator, shape: tuple[int, int], pixel_m
 
 
 # ------------------------------------------------------------------------------ curves
-def _rotation(rng: np.random.Generator) -> np.ndarray:
-    q = rng.normal(size=4)
-    q /= np.linalg.norm(q)
-    a, b, c, d = q
-    return np.array([[a * a + b * b - c * c - d * d, 2 * (b * c - a * d), 2 * (b * d + a * c)],
-                     [2 * (b * c + a * d), a * a - b * b + c * c - d * d, 2 * (c * d - a * b)],
-                     [2 * (b * d - a * c), 2 * (c * d + a * b), a * a - b * b - c * c + d * d]])
-
-
 def kinematic_centreline(rng: np.random.Generator, endoscope) -> np.ndarray:
     """(N, 3) mm: a random pose of the endoscope model, mount -> tip, tip at the origin frame.
 
@@ -474,7 +464,7 @@ class RandomXray:
         """``(centre (N, 2) px, chord gain (N,))`` of a scope entering from a border, or None."""
         for _ in range(10):
             if rng.random() < 0.5:
-                c3 = kinematic_centreline(rng, self.endoscope) @ _rotation(rng).T
+                c3 = kinematic_centreline(rng, self.endoscope) @ random_view(rng, "any").T
                 seg = np.diff(c3, axis=0)
                 # Foreshortening: a tube tilted against the image plane is shorter in the image
                 # and its chord along the ray longer (capped as a real tube's end view would be).

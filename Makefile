@@ -12,7 +12,7 @@ STAMP := $(VENV)/.stamp-install
 CTENDO := $(BIN)/ctendo
 SEED ?= 0
 
-.PHONY: help install demo test bench eval-detect experiment clean
+.PHONY: help install demo test bench eval-detect eval-landmarks experiment clean
 
 help:
 	@echo "make demo        install, run the pipeline on the default phantom into out/demo/"
@@ -20,6 +20,8 @@ help:
 	@echo "make bench       install, run benchmarks/ (figures and ratios)"
 	@echo "make eval-detect tip detection per family of frames, most from renderers the training"
 	@echo "                 never calls (DETECT_FAMILIES=all, DETECT_N=300) into out/eval/detect.json"
+	@echo "make eval-landmarks  proposed nostril/ostium/target against the phantoms' truth, seeds"
+	@echo "                 LANDMARK_SEEDS=0-19, into out/eval/landmarks.json"
 	@echo "make experiment  the paper's protocol (5 trials) into out/experiment/"
 	@echo "make clean       remove out/ (keeps .venv)"
 
@@ -61,6 +63,13 @@ eval-detect: $(STAMP)
 	$(BIN)/python benchmarks/eval_detect.py --families $(DETECT_FAMILIES) --n $(DETECT_N) \
 	  --methods learned,classic --json out/eval/detect.json
 
+# Landmark proposal on phantom seeds against their truth (ctendo_cli/evaluation/landmarks_eval.py; issue #24).
+LANDMARK_SEEDS ?= 0-19
+eval-landmarks: $(STAMP)
+	@mkdir -p out/eval
+	$(BIN)/python benchmarks/eval_landmarks.py --seeds $(LANDMARK_SEEDS) --blocked-seeds 0-2 \
+	  --json out/eval/landmarks.json
+
 # ---------------------------------------------------------------- the pipeline, as templates
 # Each stage's target is a real output file with its inputs and configs as prerequisites, so a
 # second run re-runs nothing and a changed config re-runs only what depends on it. The stages
@@ -78,6 +87,12 @@ $(1)/segment/cavity.npz $(1)/segment/segment.json &: $(1)/phantom/phantom.json $
 
 $(1)/plan/path.json: $(1)/segment/cavity.npz $(1)/phantom/landmarks.mrk.json $$(call cfg,plan endoscope) | $$(STAMP)
 	$$(CTENDO) plan $(1)/segment/cavity.npz --landmarks $(1)/phantom/landmarks.mrk.json --seed $(2) --out $$@
+
+$(1)/landmarks/landmarks.mrk.json $(1)/landmarks/landmarks.json &: $(1)/segment/cavity.npz $(1)/phantom/landmarks.mrk.json $$(call cfg,landmarks endoscope) | $$(STAMP)
+	$$(CTENDO) landmarks $(1)/segment/cavity.npz --reference $(1)/phantom/landmarks.mrk.json --out $(1)/landmarks/landmarks.mrk.json
+
+$(1)/landmarks/path.json: $(1)/segment/cavity.npz $(1)/landmarks/landmarks.mrk.json $$(call cfg,plan endoscope) | $$(STAMP)
+	$$(CTENDO) plan $(1)/segment/cavity.npz --landmarks $(1)/landmarks/landmarks.mrk.json --seed $(2) --out $$@
 
 $(1)/register/markers.json: $(1)/plan/path.json $$(call cfg,setup register) | $$(STAMP)
 	$$(CTENDO) simulate markers --path $(1)/plan/path.json --seed $(2) --out $$@
@@ -128,7 +143,7 @@ $(DEMO)/xray/frames.npz: $(DEMO)/phantom/phantom.json $(DEMO)/plan/path.json $(c
 $(DEMO)/xray/tips.json: $(DEMO)/xray/frames.npz $(call cfg,detect) | $(STAMP)
 	$(CTENDO) detect-tip $(DEMO)/xray/frames.npz --out $@ --overlays $(DEMO)/xray/overlays
 
-demo: $(DEMO)/report/report.md $(DEMO)/xray/tips.json
+demo: $(DEMO)/report/report.md $(DEMO)/xray/tips.json $(DEMO)/landmarks/path.json
 	@echo "demo done: report at $(DEMO)/report/report.md (all outputs in $(DEMO)/)"
 
 # ---------------------------------------------------------------- make experiment: the paper's protocol

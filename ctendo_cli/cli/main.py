@@ -16,6 +16,7 @@ from ctendo_cli.errors import CtendoError
 # Registration order = order in --help.
 from ctendo_cli.cli import phantom as _phantom  # noqa: F401,E402
 from ctendo_cli.cli import segment as _segment  # noqa: F401,E402
+from ctendo_cli.cli import landmarks as _landmarks  # noqa: F401,E402
 from ctendo_cli.cli import plan as _plan  # noqa: F401,E402
 from ctendo_cli.cli import register as _register  # noqa: F401,E402
 from ctendo_cli.cli import calibrate as _calibrate  # noqa: F401,E402

@@ -30,6 +30,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ctendo_cli.evaluation.stats import wilson
+
 TOLERANCE_PX = 3.0
 OWN_RENDERER_SEEDS = ((300, 301, 302), (400, 401))  # anatomy, synthetic heads: outside training
 GENERATOR_SEED = 990_001  # the training generator's held-out stream
@@ -115,17 +117,6 @@ def run_family(detector: Detectors, frames: list[EvalFrame], *, pixel_known: boo
                      "error_px": err, "confidence": float(det.confidence), "time_s": float(det.time_s),
                      "truth": [float(x) for x in f.tip_uv], "uv": [float(x) for x in det.uv]})
     return rows
-
-
-def wilson(k: int, n: int, z: float = 1.96) -> tuple[float, float]:
-    """95 % Wilson score interval of a proportion k / n."""
-    if n == 0:
-        return (math.nan, math.nan)
-    p = k / n
-    d = 1 + z * z / n
-    c = (p + z * z / (2 * n)) / d
-    h = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / d
-    return (max(c - h, 0.0), min(c + h, 1.0))
 
 
 def figures(rows: list[dict]) -> dict:

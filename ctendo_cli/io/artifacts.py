@@ -53,6 +53,7 @@ class Schema:
 CAVITY = Schema("ctendo.cavity", 1, "npz", ("mask", "sdf_mm", "ijk_to_lps"))
 TRUTH = Schema("ctendo.truth", 1, "npz", ("labels", "ijk_to_lps"))
 SEGMENT_REPORT = Schema("ctendo.segment", 1, "json", ("volumes_ml",))
+LANDMARKS = Schema("ctendo.landmarks", 1, "json", ("landmarks_lps", "confidence", "clearance_mm"))
 PHANTOM_REPORT = Schema("ctendo.phantom", 1, "json", ("seed",))
 PATH = Schema("ctendo.path", 1, "json", ("waypoints_lps", "waypoints_plane", "ct_from_plane",
                                          "landmarks_lps"))
@@ -77,7 +78,7 @@ METRICS = Schema("ctendo.metrics", 1, "json", ("trials", "summary"))
 
 SCHEMAS: dict[str, Schema] = {
     s.name: s
-    for s in (CAVITY, TRUTH, SEGMENT_REPORT, PHANTOM_REPORT, PATH, FRAMES, MARKERS, CALIB_DATA,
+    for s in (CAVITY, TRUTH, SEGMENT_REPORT, LANDMARKS, PHANTOM_REPORT, PATH, FRAMES, MARKERS, CALIB_DATA,
               CALIBRATION, IMAGE_MAP, IMAGE_CORRESPONDENCES, XRAY_FRAMES, TIPS, RUN,
               RUN_SUMMARY, METRICS)
 }

@@ -27,12 +27,14 @@ MARKUPS_SCHEMA_URL = ("https://raw.githubusercontent.com/Slicer/Slicer/main/Modu
                       "Markups/Resources/Schema/markups-schema-v1.0.3.json#")
 
 
-def _control_points(labels: list[str], points_lps: np.ndarray) -> list[dict[str, Any]]:
+def _control_points(labels: list[str], points_lps: np.ndarray,
+                    descriptions: list[str] | None = None) -> list[dict[str, Any]]:
+    descriptions = descriptions or [""] * len(labels)
     return [
         {
             "id": str(i + 1),
             "label": label,
-            "description": "",
+            "description": text,
             "associatedNodeID": "",
             "position": [float(x) for x in p],
             "orientation": [-1.0, -0.0, -0.0, -0.0, -1.0, -0.0, 0.0, 0.0, 1.0],
@@ -41,14 +43,16 @@ def _control_points(labels: list[str], points_lps: np.ndarray) -> list[dict[str,
             "visibility": True,
             "positionStatus": "defined",
         }
-        for i, (label, p) in enumerate(zip(labels, points_lps))
+        for i, (label, p, text) in enumerate(zip(labels, points_lps, descriptions))
     ]
 
 
 def markups_document(markup_type: str, name: str, labels: list[str], points_lps: np.ndarray,
                      *, color: tuple[float, float, float] = (1.0, 0.5, 0.0),
-                     description: str = "") -> dict[str, Any]:
-    """A Slicer Markups JSON document holding one markup of ``markup_type`` (LPS, mm)."""
+                     description: str = "", point_descriptions: list[str] | None = None
+                     ) -> dict[str, Any]:
+    """A Slicer Markups JSON document holding one markup of ``markup_type`` (LPS, mm);
+    ``point_descriptions``: one text per control point (Slicer shows it in the Markups module)."""
     pts = np.asarray(points_lps, dtype=float).reshape(-1, 3)
     if len(labels) != len(pts):
         raise ValueError("one label per point")
@@ -63,7 +67,7 @@ def markups_document(markup_type: str, name: str, labels: list[str], points_lps:
                 "coordinateUnits": "mm",
                 "locked": False,
                 "labelFormat": "%N-%d",
-                "controlPoints": _control_points(labels, pts),
+                "controlPoints": _control_points(labels, pts, point_descriptions),
                 "measurements": [],
                 "display": {"color": list(color), "selectedColor": list(color), "opacity": 1.0,
                             "visibility": True},
@@ -73,11 +77,15 @@ def markups_document(markup_type: str, name: str, labels: list[str], points_lps:
 
 
 def write_fiducials(path: str | Path, labelled_points_lps: dict[str, np.ndarray], *,
-                    name: str = "landmarks") -> Path:
-    """Write named points (each (3,) CT-LPS mm) as one Slicer Fiducial markup, atomically."""
+                    name: str = "landmarks", descriptions: dict[str, str] | None = None,
+                    description: str = "") -> Path:
+    """Write named points (each (3,) CT-LPS mm) as one Slicer Fiducial markup, atomically;
+    ``descriptions``: {label: text} for the control points, ``description`` for the markup."""
     labels = list(labelled_points_lps)
     pts = np.array([labelled_points_lps[k] for k in labels], dtype=float)
-    doc = markups_document("Fiducial", name, labels, pts)
+    texts = [(descriptions or {}).get(k, "") for k in labels]
+    doc = markups_document("Fiducial", name, labels, pts, description=description,
+                           point_descriptions=texts)
     return _write_doc(path, doc)
 
 

@@ -50,6 +50,7 @@ class SegmentConfig(StrictModel):
     margin_mm: float = 8.0
     min_hole_mm3: float = 2.0
     seed_search_mm: float = 3.0
+    min_opening_mm2: float = 4.0
     ostium_split_radius_mm: float = 4.0
     wall_max_points: int = 300_000
     mesh_max_voxels: int = 6_000_000
@@ -298,6 +299,7 @@ def segment_cavity(hu: np.ndarray, ijk_to_lps: np.ndarray, *, nostril_lps: np.nd
         info["seed"] = "largest internal air component"
     cavity = lab == comp
     cavity = _extend_to_skin(cavity, air, pad, outside, sp, cfg, info)
+    info["openings"] = _openings(cavity, outside & ~cavity, lo, ijk_to_lps, sp, cfg.min_opening_mm2)
     info["islands_dropped"] = int(n - 1)
     islands_ml = float((cand & ~cavity).sum()) * vox_ml
     # enclosed tissue specks
@@ -379,6 +381,59 @@ def _extend_to_skin(cavity: np.ndarray, air: np.ndarray, pad: np.ndarray, outsid
     grown[box] = _labels_in(lab, n, ids[ids > 0])
     info["skin_extension_ml"] = float((grown & ~cavity).sum()) * float(np.prod(sp)) / 1000.0
     return grown
+
+
+def _openings(cavity: np.ndarray, outside: np.ndarray, lo: np.ndarray, ijk_to_lps: np.ndarray,
+              sp: np.ndarray, min_area_mm2: float) -> list[dict[str, Any]]:
+    """Where the cavity opens to the air outside the body (the nostrils, at the skin).
+
+    An opening is a connected (26) set of cavity voxels with a face on the outside air. Its
+    faces' oriented areas sum to a vector whose length is the opening's cross-section
+    (projected along its direction, so a staircase of voxel faces is not counted three
+    times over) and whose direction points out of the body. Returns, largest first and
+    those of at least ``min_area_mm2``: ``centre_lps`` (mean of the voxels' centres, CT-LPS
+    mm), ``outward_lps`` (unit vector), ``area_mm2`` and ``n_voxels``. ``lo`` (k, j, i) is
+    the crop's first voxel.
+    """
+    cav = cavity.astype(bool)
+    area_kji = np.zeros((3,) + cav.shape, np.float32)  # oriented face areas, mm^2
+    contact = np.zeros(cav.shape, bool)
+    face_mm2 = (sp[1] * sp[2], sp[0] * sp[2], sp[0] * sp[1])
+    for ax in range(3):
+        for sign in (-1, 1):
+            nb = np.zeros_like(outside)
+            src = [slice(None)] * 3
+            dst = [slice(None)] * 3
+            if sign > 0:  # the neighbour at +1 along ax
+                dst[ax], src[ax] = slice(0, -1), slice(1, None)
+            else:
+                dst[ax], src[ax] = slice(1, None), slice(0, -1)
+            nb[tuple(dst)] = outside[tuple(src)]
+            face = cav & nb
+            area_kji[ax][face] += sign * face_mm2[ax]
+            contact |= face
+    lab, n = ndimage.label(contact, structure=np.ones((3, 3, 3), bool))
+    if n == 0:
+        return []
+    ids = np.arange(1, n + 1)
+    counts = ndimage.sum(contact, lab, ids)
+    centres_kji = np.array(ndimage.center_of_mass(contact, lab, ids), float).reshape(-1, 3)
+    vec_kji = np.stack([ndimage.sum(area_kji[ax], lab, ids) for ax in range(3)], axis=1)
+    areas = np.linalg.norm(vec_kji, axis=1)
+    M = np.asarray(ijk_to_lps, float)
+    out = []
+    for k in np.argsort(areas)[::-1]:
+        if areas[k] < min_area_mm2:
+            break
+        centre = frames.apply(M, (centres_kji[k] + lo)[::-1][None])[0]
+        # face normals counted along the grid's axes (k, j, i), turned into LPS by the
+        # grid's unit axis vectors (the columns of the linear part act on i, j, k)
+        axes = M[:3, :3] / np.linalg.norm(M[:3, :3], axis=0)
+        outward = axes @ vec_kji[k][::-1]
+        out.append({"centre_lps": centre.tolist(),
+                    "outward_lps": (outward / np.linalg.norm(outward)).tolist(),
+                    "area_mm2": float(areas[k]), "n_voxels": int(counts[k])})
+    return out
 
 
 def _block_reduce(a: np.ndarray, f: np.ndarray, op) -> np.ndarray:

@@ -90,7 +90,8 @@ def run_segment(ct_path: str | Path, out_dir: str | Path, *, landmarks_path: str
                                    "voxel centre (scipy EDT difference moved toward zero by h/2)",
                             "crop": "mask/sdf_mm cover the cavity box plus margin_mm; "
                                     "crop_offset_kji locates it in the source CT grid",
-                            "threshold_hu": cfg.threshold_hu, "source": str(ct_path)},
+                            "threshold_hu": cfg.threshold_hu, "source": str(ct_path),
+                            "openings": cav.info.get("openings", [])},
                       manifest=m)
             m.outputs[targets["cavity"].name] = sha256_file(tmp["cavity"])
             plys.result()

@@ -1,0 +1,1 @@
+"""``ctendo landmarks``: nostril, ostium and target proposed from a segmented cavity."""

@@ -12,7 +12,7 @@ STAMP := $(VENV)/.stamp-install
 CTENDO := $(BIN)/ctendo
 SEED ?= 0
 
-.PHONY: help install demo test bench eval-detect eval-landmarks experiment clean
+.PHONY: help install demo test bench eval-detect eval-landmarks sweep experiment clean
 
 help:
 	@echo "make demo        install, run the pipeline on the default phantom into out/demo/"
@@ -22,6 +22,8 @@ help:
 	@echo "                 never calls (DETECT_FAMILIES=all, DETECT_N=300) into out/eval/detect.json"
 	@echo "make eval-landmarks  proposed nostril/ostium/target against the phantoms' truth, seeds"
 	@echo "                 LANDMARK_SEEDS=0-19, into out/eval/landmarks.json"
+	@echo "make sweep       the closed-loop study (seeds 0-19 x calibrated, faults) on Dask into"
+	@echo "                 out/sweep/closed-loop/ (resumable; SWEEP_ARGS=\"--workers 1\")"
 	@echo "make experiment  the paper's protocol (5 trials) into out/experiment/"
 	@echo "make clean       remove out/ (keeps .venv)"
 
@@ -62,6 +64,12 @@ eval-detect: $(STAMP)
 	@mkdir -p out/eval
 	$(BIN)/python benchmarks/eval_detect.py --families $(DETECT_FAMILIES) --n $(DETECT_N) \
 	  --methods learned,classic --json out/eval/detect.json
+
+# The closed-loop study (seeds 0-19 x calibrated, faults) as a sweep on a Dask LocalCluster
+# (ctendo_cli/sweep/; issue #22). Resumes where it stopped; SWEEP_ARGS e.g. --workers 1.
+SWEEP_ARGS ?=
+sweep: $(STAMP)
+	$(CTENDO) sweep configs/sweeps/closed-loop.toml --out-dir out/sweep/closed-loop $(SWEEP_ARGS)
 
 # Landmark proposal on phantom seeds against their truth (ctendo_cli/evaluation/landmarks_eval.py; issue #24).
 LANDMARK_SEEDS ?= 0-19

@@ -59,6 +59,11 @@ def _read_toml(path: Path) -> dict[str, Any]:
         raise CtendoError(f"not valid TOML ({exc})", path) from None
 
 
+def read_toml(path: str | Path) -> dict[str, Any]:
+    """A TOML file's table; :class:`CtendoError` naming it when it is not TOML."""
+    return _read_toml(Path(path))
+
+
 def _deep_merge(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
     out = dict(base)
     for k, v in over.items():

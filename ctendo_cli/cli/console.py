@@ -55,3 +55,31 @@ def status(message: str) -> Iterator[None]:
         return
     with _err.status(message):
         yield
+
+
+class _Bar:
+    """A progress bar advanced by hand (see :func:`progress_bar`)."""
+
+    def __init__(self, total: int, description: str) -> None:
+        self._progress = None
+        if _quiet or not _err.is_terminal:
+            return
+        from rich.progress import Progress
+
+        self._progress = Progress(console=_err, transient=True)
+        self._task = self._progress.add_task(description, total=total)
+        self._progress.start()
+
+    def advance(self, _item=None) -> None:
+        if self._progress is not None:
+            self._progress.advance(self._task)
+
+    def close(self) -> None:
+        if self._progress is not None:
+            self._progress.stop()
+
+
+def progress_bar(total: int, description: str) -> _Bar:
+    """A bar of ``total`` steps on stderr, advanced by ``.advance()`` (none with --quiet or when
+    stderr is no terminal); ``.close()`` it."""
+    return _Bar(total, description)

@@ -23,6 +23,7 @@ from ctendo_cli.cli import calibrate as _calibrate  # noqa: F401,E402
 from ctendo_cli.cli import detect as _detect  # noqa: F401,E402
 from ctendo_cli.cli import control as _control  # noqa: F401,E402
 from ctendo_cli.cli import evaluate as _evaluate  # noqa: F401,E402
+from ctendo_cli.cli import sweep as _sweep  # noqa: F401,E402
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -38,6 +39,18 @@ def main(argv: list[str] | None = None) -> int:
         print(f"ctendo: error: {exc.filename}: {exc.strerror}", file=sys.stderr)
         return 1
     return 0
+
+
+def run_captured(argv: list[str]) -> tuple[int, str]:
+    """:func:`main` in this process with its stdout dropped and its stderr returned:
+    ``(exit code, stderr)``. The stage runner of ``ctendo sweep``'s cases."""
+    import contextlib
+    import io
+
+    err = io.StringIO()
+    with contextlib.redirect_stderr(err), contextlib.redirect_stdout(io.StringIO()):
+        code = main(list(argv))
+    return code, err.getvalue()
 
 
 def run(argv: list[str] | None = None) -> None:

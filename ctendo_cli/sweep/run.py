@@ -1,0 +1,76 @@
+"""``run_sweep``: a sweep file's cases on a scheduler, then its summary.
+
+Schedulers: ``none`` (serial, in this process: for debugging), ``local`` (a Dask
+``LocalCluster`` of ``workers`` processes, one thread each: the stages hold process-wide
+settings, and each uses a core), or the address of a running Dask scheduler
+(``tcp://host:8786``; see the README for SLURM/PBS through dask-jobqueue).
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import time
+from pathlib import Path
+from typing import Callable
+
+from ctendo_cli.errors import CtendoError
+from ctendo_cli.evaluation.control_eval import StageRunner
+from ctendo_cli.sweep.cases import expand, settings_digest
+from ctendo_cli.sweep.execute import run_dask, run_serial
+from ctendo_cli.sweep.spec import SweepSpec
+from ctendo_cli.sweep.summary import summarise, write_summary
+
+
+def local_cluster(workers: int):
+    """A Dask ``LocalCluster`` of ``workers`` single-threaded worker processes (quiet logs)."""
+    from distributed import LocalCluster
+
+    return LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
+                        silence_logs=logging.ERROR, dashboard_address=":0")
+
+
+def run_sweep(spec: SweepSpec, out_dir: str | Path, *, runner: StageRunner, scheduler: str = "local",
+              workers: int | None = None, log: Callable[[str], None] | None = None,
+              on_start: Callable[[int], None] | None = None,
+              on_done: Callable[[dict], None] | None = None) -> dict:
+    """Run every case of ``spec`` into ``out_dir/cases/`` and write the summary; returns it
+    (with ``wall_s`` and ``scheduler``)."""
+    log = log or (lambda m: None)
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    cases = expand(spec)
+    if not cases:
+        raise CtendoError("the sweep has no cases (an empty ct_dir?)")
+    digest = settings_digest(spec)
+    if on_start:
+        on_start(len(cases))
+    t0 = time.perf_counter()
+    if scheduler == "none":
+        records = run_serial(cases, out, spec, digest, runner, on_done)
+        where = "serial"
+    else:
+        from distributed import Client
+
+        n = workers or os.cpu_count() or 1
+        cluster = local_cluster(n) if scheduler == "local" else None
+        try:
+            try:
+                client = Client(cluster if cluster is not None else scheduler, timeout="20s")
+            except (OSError, TimeoutError) as exc:
+                raise CtendoError(f"cannot reach the Dask scheduler at {scheduler}: {exc}") from None
+            with client:
+                if client.dashboard_link:
+                    log(f"Dask dashboard: {client.dashboard_link}")
+                where = (f"LocalCluster of {n} workers" if cluster is not None
+                         else f"Dask scheduler {scheduler}")
+                log(f"{len(cases)} cases on {where}")
+                records = run_dask(cases, out, spec, digest, runner, client=client, on_done=on_done)
+        finally:
+            if cluster is not None:
+                cluster.close()
+    s = summarise(spec, records)
+    s["wall_s"] = time.perf_counter() - t0
+    s["scheduler"] = where
+    write_summary(s, out)
+    return s

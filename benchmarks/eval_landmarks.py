@@ -13,14 +13,7 @@ from pathlib import Path
 
 from ctendo_cli.evaluation.landmarks_eval import evaluate_landmarks
 from ctendo_cli.landmarks.config import load_landmarks_config
-
-
-def _seeds(text: str) -> list[int]:
-    out: list[int] = []
-    for part in text.split(","):
-        a, _, b = part.partition("-")
-        out.extend(range(int(a), int(b or a) + 1))
-    return out
+from ctendo_cli.sweep.spec import parse_seeds
 
 
 def main(argv=None) -> int:
@@ -34,8 +27,8 @@ def main(argv=None) -> int:
     ap.add_argument("--json", default=None)
     a = ap.parse_args(argv)
     cfg = load_landmarks_config({"side": a.side, "target_rule": a.target_rule})
-    res = evaluate_landmarks(_seeds(a.seeds), Path(a.work), config=cfg,
-                             blocked_seeds=_seeds(a.blocked_seeds) if a.blocked_seeds else (),
+    res = evaluate_landmarks(parse_seeds(a.seeds, "--seeds"), Path(a.work), config=cfg,
+                             blocked_seeds=parse_seeds(a.blocked_seeds, "--blocked-seeds") if a.blocked_seeds else (),
                              plan=not a.no_plan, log=print)
     s = res["summary"]
     for key in ("proposed", "nostril_within_3mm", "ostium_within_2mm", "target_in_sinus_3mm", "plan_ok"):

@@ -41,7 +41,12 @@ def set_user_config(path: str | Path | None) -> None:
         p = Path(path)
         if not p.is_file():
             raise CtendoError("config file not found", p)
-        _read_toml(p)  # fail early on a broken file
+        data = _read_toml(p)  # fail early on a broken file or a misspelt section
+        known = sorted(q.stem for q in CONFIG_DIR.glob("*.toml"))
+        unknown = [k for k in data if k not in known]
+        if unknown:
+            raise CtendoError(f"unknown section [{unknown[0]}] (sections: "
+                              f"{', '.join(known)})", p)
         _user_config_path = p
     else:
         _user_config_path = None

@@ -37,13 +37,16 @@ def test_config_precedence_and_unknown_keys(tmp_path, monkeypatch):
     bad.write_text("[plan\n")
     with pytest.raises(CtendoError, match="not valid TOML"):
         config.set_user_config(bad)
+    bad.write_text("[pln]\nstep_mm = 0.25\n")  # a misspelt section is not silently ignored
+    with pytest.raises(CtendoError, match=r"unknown section \[pln\]"):
+        config.set_user_config(bad)
 
 
 def test_help_lists_every_stage():
     r = _run("--help")
     assert r.returncode == 0
-    for stage in ("phantom", "segment-ct", "plan", "register", "calibrate", "detect-tip",
-                  "run-control", "evaluate", "simulate"):
+    for stage in ("phantom", "segment-ct", "landmarks", "plan", "register", "calibrate", "detect-tip",
+                  "run-control", "evaluate", "simulate", "sweep"):
         assert stage in r.stdout
 
 

@@ -112,7 +112,8 @@ def propose_landmarks(sdf_mm: np.ndarray, ijk_to_lps: np.ndarray, openings: list
         raise CtendoError(f"no maxillary sinus found beyond an ostium {where}: {why}")
     # the nostril: nostril_depth_mm inside the opening, along the route
     from_entry = sinus.arc_mm[-1] - sinus.arc_mm          # arc length from the entry
-    i_n = int(np.nonzero(from_entry >= config.nostril_depth_mm - config.entry_mm)[0][-1])
+    deep = np.nonzero(from_entry >= config.nostril_depth_mm - config.entry_mm)[0]
+    i_n = int(deep[-1]) if len(deep) else 0
     nostril = to_lps(M, sinus.route_kji[i_n][None])[0]
     c_nostril = float(field_.distance(nostril)[0])
     if c_nostril < required_clearance_mm:

@@ -84,9 +84,9 @@ def execute_case(case: Case, out_dir: str, spec: SweepSpec, key: str, runner: ce
                "error": f"{case.depends} failed: {dependency.get('error', '')}"}
         write_record(folder, rec)
         return rec
-    if old is not None and old.get("key") != key and case.kind != "run":
-        # made with other inputs or settings: start the case afresh (its runs follow, their
-        # keys hold this one's)
+    if old is not None and old.get("key") != key:
+        # made with other inputs or settings: start the case afresh (a phantom's runs follow:
+        # their keys hold its key)
         shutil.rmtree(folder, ignore_errors=True)
     t0 = time.perf_counter()
     try:

@@ -57,7 +57,7 @@ def run_sweep(spec: SweepSpec, out_dir: str | Path, *, runner: StageRunner, sche
         try:
             try:
                 client = Client(cluster if cluster is not None else scheduler, timeout="20s")
-            except (OSError, TimeoutError) as exc:
+            except (OSError, TimeoutError, ValueError) as exc:
                 raise CtendoError(f"cannot reach the Dask scheduler at {scheduler}: {exc}") from None
             with client:
                 if client.dashboard_link:

@@ -23,3 +23,12 @@ class CtendoError(Exception):
 
     def __str__(self) -> str:
         return f"{self.path}: {self.message}" if self.path is not None else self.message
+
+
+class Interrupted(BaseException):
+    """A stop asked for by a signal (SIGINT, SIGTERM) during a long command.
+
+    A ``BaseException``, so no stage's error handling (nor click's own handling of Ctrl-C,
+    which turns it into a failed command) mistakes it for a failure of the work in hand: it
+    travels up to the command that installed the handler.
+    """

@@ -6,6 +6,7 @@ runner (:func:`ctendo_cli.cli.main.run_captured`).
 
 from __future__ import annotations
 
+import signal
 from pathlib import Path
 from typing import Annotated, Optional
 
@@ -13,6 +14,7 @@ import typer
 
 from ctendo_cli.cli import console
 from ctendo_cli.cli.app import app
+from ctendo_cli.errors import CtendoError, Interrupted
 
 
 @app.command(
@@ -48,9 +50,10 @@ def sweep_cmd(
     if out_dir.exists() and not out_dir.is_dir():
         raise typer.BadParameter("exists and is not a folder", param_hint="--out-dir")
     spec = load_sweep(sweep_file)
-    progress: dict = {}
+    progress: dict = {"total": 0}
 
     def on_start(n: int) -> None:
+        progress["total"] = n
         progress["bar"] = console.progress_bar(n, f"sweep {spec.name}")
 
     def on_done(rec: dict) -> None:
@@ -58,10 +61,22 @@ def sweep_cmd(
         if rec["status"] != "ok":
             console.warn(f"{rec['id']}: {rec.get('error', '')}")
 
+    def on_signal(signum, frame):  # Ctrl-C, or a batch system's SIGTERM
+        raise Interrupted(signal.Signals(signum).name)
+
+    previous = {sig: signal.signal(sig, on_signal) for sig in (signal.SIGINT, signal.SIGTERM)}
     try:
         s = run_sweep(spec, out_dir, runner=run_captured, scheduler=scheduler, workers=workers,
                       log=console.note, on_start=on_start, on_done=on_done)
+    except (Interrupted, KeyboardInterrupt):
+        from ctendo_cli.sweep.cases import RECORD
+
+        kept = sum(1 for _ in (out_dir / "cases").rglob(RECORD)) if (out_dir / "cases").is_dir() else 0
+        raise CtendoError(f"interrupted: {kept} of {progress['total']} cases recorded and kept; "
+                          "run the same command again to resume", out_dir) from None
     finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
         if "bar" in progress:
             progress["bar"].close()
     console.note(f"{s['n_cases']} cases ({s['n_skipped']} already done, {s['n_failed']} failed) in "

@@ -63,19 +63,26 @@ def pipeline_steps(d: Path, seed: int, *, phantom_args: list[str] = ()) -> list[
     ]
 
 
-def run_folder(d: Path, config: str, noise_seed: int) -> Path:
-    return d / f"run-{config}-seed-{noise_seed}"
+def run_name(config: str, detector: str | None = None) -> str:
+    """A run's name: its configuration, and its detector where the study varies it."""
+    return config if detector is None else f"{config}-{detector}"
 
 
-def run_args(d: Path, config: str, noise_seed: int, *, solver: str | None = None,
-             extra: list[str] = ()) -> list[str]:
-    """``ctendo run-control`` arguments of one run case of phantom folder ``d``."""
+def run_folder(d: Path, name: str, noise_seed: int) -> Path:
+    return d / f"run-{name}-seed-{noise_seed}"
+
+
+def run_args(d: Path, name: str, noise_seed: int, flags: list[str], *, detector: str | None = None,
+             solver: str | None = None, extra: list[str] = ()) -> list[str]:
+    """``ctendo run-control`` arguments of run ``name`` (configuration ``flags``, e.g.
+    ``CONFIGS["faults"]``) of phantom folder ``d``."""
     args = ["run-control", "--path", str(d / "plan/path.json"), "--cavity", str(d / "segment/cavity.npz"),
             "--ct", str(d / "phantom/ct"), "--frames", str(d / "register/frames.json"),
             "--calibration", str(d / "calib/calibration.json"), "--image-map",
             str(d / "calib/image_map.json"), "--seed", str(noise_seed),
-            "--out-dir", str(run_folder(d, config, noise_seed)), *CONFIGS[config], *extra]
-    return args + (["--solver", solver] if solver else [])
+            "--out-dir", str(run_folder(d, name, noise_seed)), *flags, *extra]
+    return (args + (["--detector", detector] if detector else [])
+            + (["--solver", solver] if solver else []))
 
 
 def run_stages(steps: list[tuple[Path, list[str]]], runner: StageRunner, *, pre: list[str] = ()) -> None:
@@ -104,9 +111,9 @@ def registration_out_of_plane_mm(run_npz: Path, path_json: Path) -> float:
     return float((true_from_est @ target)[2])
 
 
-def run_row(d: Path, config: str, noise_seed: int) -> dict:
+def run_row(d: Path, name: str, noise_seed: int) -> dict:
     """The figures of one finished run case (from its run.json and run.npz)."""
-    out = run_folder(d, config, noise_seed)
+    out = run_folder(d, name, noise_seed)
     s = json.loads((out / "run.json").read_text())
     return {"success": s["success"], "reached": s["reached"],
             "final_status": s["final_status"], "time_to_target_s": s["time_to_target_s"],

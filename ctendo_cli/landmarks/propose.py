@@ -17,6 +17,7 @@ from typing import Any
 
 import numpy as np
 
+from ctendo_cli import frames
 from ctendo_cli.errors import CtendoError
 from ctendo_cli.landmarks.config import LandmarksConfig
 from ctendo_cli.landmarks.nostril import choose_opening, lateral_sign, nostril_point
@@ -47,8 +48,7 @@ def _score(value: float, limit: float) -> float:
 
 
 def _voxel(ijk_to_lps: np.ndarray, p_lps: np.ndarray, shape: tuple[int, ...]) -> tuple[int, int, int] | None:
-    from ctendo_cli import frames
-
+    """The voxel (k, j, i) nearest ``p_lps`` (3,), or None outside the grid."""
     kji = np.rint(frames.apply(np.linalg.inv(ijk_to_lps), p_lps[None])[0][::-1]).astype(int)
     if np.any(kji < 0) or np.any(kji >= shape):
         return None
@@ -81,7 +81,7 @@ def propose_landmarks(sdf_mm: np.ndarray, ijk_to_lps: np.ndarray, openings: list
     M = np.asarray(ijk_to_lps, float)
     sdf = np.asarray(sdf_mm, np.float32)
     spacing_kji = np.linalg.norm(M[:3, :3], axis=0)[::-1]
-    field_ = SignedDistanceField(sdf, M)
+    sdf_field = SignedDistanceField(sdf, M)
     side = config.side
 
     opening = choose_opening(openings, side, min_area_mm2=config.min_nostril_area_mm2)
@@ -115,7 +115,7 @@ def propose_landmarks(sdf_mm: np.ndarray, ijk_to_lps: np.ndarray, openings: list
     deep = np.nonzero(from_entry >= config.nostril_depth_mm - config.entry_mm)[0]
     i_n = int(deep[-1]) if len(deep) else 0
     nostril = to_lps(M, sinus.route_kji[i_n][None])[0]
-    c_nostril = float(field_.distance(nostril)[0])
+    c_nostril = float(sdf_field.distance(nostril)[0])
     if c_nostril < required_clearance_mm:
         raise CtendoError(f"the {side} nostril, {config.nostril_depth_mm:g} mm inside its opening, "
                           f"has {c_nostril:.1f} mm clearance, below the scope's "
@@ -127,11 +127,11 @@ def propose_landmarks(sdf_mm: np.ndarray, ijk_to_lps: np.ndarray, openings: list
                           f"narrower than the {2 * required_clearance_mm:.1f} mm the scope needs "
                           "(its diameter plus d_o on each side)")
     axis = canal_axis(sinus, M, config.canal_span_mm)
-    target = choose_target(sinus, field_, nostril, axis, rule=config.target_rule,
+    target = choose_target(sinus, sdf_field, nostril, axis, rule=config.target_rule,
                            depth_mm=config.target_depth_mm,
                            min_clearance_mm=config.target_min_clearance_mm,
                            reach_mm=config.target_reach_mm)
-    c_target = float(field_.distance(target)[0])
+    c_target = float(sdf_field.distance(target)[0])
 
     points = {"nostril": nostril, "ostium": sinus.ostium_lps, "target": target}
     clear = {"nostril": c_nostril, "ostium": sinus.ostium_clearance_mm, "target": c_target}

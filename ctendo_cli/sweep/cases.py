@@ -89,8 +89,11 @@ def expand(spec: SweepSpec) -> list[Case]:
     for s in spec.phantom_seeds:
         for n in (spec.noise_seeds if spec.noise_seeds is not None else [s]):
             for c in spec.configs:
-                cases.append(Case(f"phantom-{s}/run-{c}-seed-{n}", "run",
-                                  {"seed": s, "noise_seed": n, "config": c}, depends=f"phantom-{s}"))
+                for det in spec.detectors or [None]:
+                    name = c if det is None else f"{c}-{det}"
+                    cases.append(Case(f"phantom-{s}/run-{name}-seed-{n}", "run",
+                                      {"seed": s, "noise_seed": n, "config": c, "detector": det,
+                                       "flags": spec.config_flags(c)}, depends=f"phantom-{s}"))
     return cases
 
 

@@ -51,11 +51,15 @@ def _run(case: Case, folder: Path, spec: SweepSpec, runner: ce.StageRunner) -> d
     if case.kind == "run":
         d = folder.parent
         p = case.params
+        name = ce.run_name(p["config"], p["detector"])
         extra = ["--max-time", str(spec.max_time_s)] if spec.max_time_s else []
-        args = ce.run_args(d, p["config"], p["noise_seed"], solver=spec.solver, extra=extra)
-        ce.run_stages([(ce.run_folder(d, p["config"], p["noise_seed"]) / "run.json", args)], runner, pre=pre)
-        return {"seed": p["seed"], "noise_seed": p["noise_seed"], "config": p["config"],
-                **ce.run_row(d, p["config"], p["noise_seed"])}
+        args = ce.run_args(d, name, p["noise_seed"], p["flags"], detector=p["detector"],
+                           solver=spec.solver, extra=extra)
+        ce.run_stages([(ce.run_folder(d, name, p["noise_seed"]) / "run.json", args)], runner, pre=pre)
+        row = {"seed": p["seed"], "noise_seed": p["noise_seed"], "config": p["config"]}
+        if p["detector"] is not None:
+            row["detector"] = p["detector"]
+        return {**row, **ce.run_row(d, name, p["noise_seed"])}
     # a scan of a cohort
     ct, lm = case.params["ct"], case.params["landmarks"]
     steps = [(folder / "segment/cavity.npz",
@@ -80,7 +84,8 @@ def execute_case(case: Case, out_dir: str, spec: SweepSpec, key: str, runner: ce
     if old is not None and old.get("key") == key and old.get("status") == "ok":
         return {**old, "skipped": True}
     if dependency is not None and dependency.get("status") != "ok":
-        rec = {"id": case.id, "key": key, "status": "failed", "skipped": False, "wall_s": 0.0,
+        rec = {"id": case.id, "key": key, "params": case.params, "status": "failed",
+               "skipped": False, "wall_s": 0.0,
                "error": f"{case.depends} failed: {dependency.get('error', '')}"}
         write_record(folder, rec)
         return rec
@@ -90,13 +95,14 @@ def execute_case(case: Case, out_dir: str, spec: SweepSpec, key: str, runner: ce
         shutil.rmtree(folder, ignore_errors=True)
     t0 = time.perf_counter()
     try:
-        rec: dict[str, Any] = {"id": case.id, "key": key, "status": "ok",
+        rec: dict[str, Any] = {"id": case.id, "key": key, "params": case.params, "status": "ok",
                                "row": _run(case, folder, spec, runner)}
     except ce.StageFailed as exc:
-        rec = {"id": case.id, "key": key, "status": "failed", "error": str(exc)}
+        rec = {"id": case.id, "key": key, "params": case.params, "status": "failed", "error": str(exc)}
     except Exception as exc:  # a bug in a stage: recorded, the other cases go on
         last = traceback.format_exception_only(type(exc), exc)[-1].strip()
-        rec = {"id": case.id, "key": key, "status": "failed", "error": f"internal error: {last}"}
+        rec = {"id": case.id, "key": key, "params": case.params, "status": "failed",
+               "error": f"internal error: {last}"}
     rec["wall_s"] = time.perf_counter() - t0
     rec["skipped"] = False
     write_record(folder, rec)
@@ -142,8 +148,10 @@ def run_dask(cases: list[Case], out_dir: Path, spec: SweepSpec, digest: str, run
         try:
             done[cid] = fut.result()
         except Exception as exc:  # the task itself was lost (e.g. killed workers past retries)
-            done[cid] = {"id": cid, "key": keys[cid], "status": "failed", "skipped": False,
-                         "wall_s": 0.0, "error": f"task lost: {exc.__class__.__name__}: {exc}"}
+            params = next(c.params for c in cases if c.id == cid)
+            done[cid] = {"id": cid, "key": keys[cid], "params": params, "status": "failed",
+                         "skipped": False, "wall_s": 0.0,
+                         "error": f"task lost: {exc.__class__.__name__}: {exc}"}
         if on_done:
             on_done(done[cid])
     return [done[c.id] for c in cases]

@@ -6,8 +6,12 @@ Closed-loop study (``kind = "closed-loop"``)::
     kind = "closed-loop"
     phantom_seeds = "0-19"          # or a list; each phantom runs the stages run-control needs
     noise_seeds = "same"            # run-control --seed: "same" (each phantom's own seed) or a list / range
-    configs = ["calibrated", "faults"]   # names of evaluation/control_eval.py CONFIGS
+    configs = ["calibrated", "faults"]   # names of evaluation/control_eval.py CONFIGS or of [config_args]
+    detectors = ["classic", "learned"]   # run-control --detector per run (default: its own)
     # solver = "daqp"  max_time_s = 60.0  phantom_args = ["--spacing", "0.8"]  config = "my.toml"
+
+    [config_args]                   # named configurations of your own: extra run-control flags
+    slow-camera = ["--fps", "2"]
 
 Cohort (``kind = "cohort"``): every entry of ``ct_dir`` (a DICOM series folder, a folder
 holding ``ct/``, or a ``.nii``/``.nii.gz`` file) is a scan: segment-ct, landmarks (proposed by
@@ -21,10 +25,11 @@ holding ``ct/``, or a ``.nii``/``.nii.gz`` file) is a scan: segment-ct, landmark
 
 from __future__ import annotations
 
+import re
 from pathlib import Path
 from typing import Literal, Optional, Union
 
-from pydantic import Field, field_validator
+from pydantic import Field, field_validator, model_validator
 
 from ctendo_cli.config import StrictModel, read_toml
 from ctendo_cli.errors import CtendoError
@@ -67,6 +72,8 @@ class SweepSpec(StrictModel):
     phantom_seeds: list[int] = [0]
     noise_seeds: Optional[list[int]] = None  # None: each phantom's own seed
     configs: list[str] = ["calibrated"]
+    config_args: dict[str, list[str]] = {}
+    detectors: list[str] = []
     solver: Optional[str] = None
     max_time_s: Optional[float] = Field(None, gt=0.0)
     phantom_args: list[str] = []
@@ -84,16 +91,34 @@ class SweepSpec(StrictModel):
     def _noise_seeds(cls, v):
         return None if v in (None, "same") else parse_seeds(v, "noise_seeds")
 
-    @field_validator("configs")
+    @field_validator("configs", "detectors")
     @classmethod
-    def _configs(cls, v):
+    def _unique(cls, v):
+        return list(dict.fromkeys(v))
+
+    @model_validator(mode="after")
+    def _configs(self):
         from ctendo_cli.evaluation.control_eval import CONFIGS
 
-        bad = [c for c in v if c not in CONFIGS]
-        if bad or not v:
-            raise ValueError(f"unknown configs {bad} (known: {', '.join(CONFIGS)})" if bad
-                             else "at least one config")
-        return list(dict.fromkeys(v))
+        known = {**CONFIGS, **self.config_args}
+        bad = [c for c in self.configs if c not in known]
+        if bad or not self.configs:
+            raise ValueError(f"unknown configs {bad} (known: {', '.join(known)}; add your own "
+                             "in [config_args])" if bad else "at least one config")
+        for name in self.config_args:
+            if not re.fullmatch(r"[A-Za-z0-9_.]+(-[A-Za-z0-9_.]+)*", name) or "-seed-" in name:
+                raise ValueError(f"config_args: {name!r} is not a usable name (letters, digits, "
+                                 "_ . -)")
+        for d in self.detectors:
+            if not re.fullmatch(r"[A-Za-z0-9_]+", d):
+                raise ValueError(f"detectors: {d!r} is not a detect-tip method name")
+        return self
+
+    def config_flags(self, name: str) -> list[str]:
+        """run-control flags of the named configuration ``name``."""
+        from ctendo_cli.evaluation.control_eval import CONFIGS
+
+        return list(self.config_args.get(name, CONFIGS.get(name, [])))
 
 
 def load_sweep(path: str | Path) -> SweepSpec:

@@ -28,12 +28,13 @@ def summarise(spec: SweepSpec, records: list[dict]) -> dict:
             if r["status"] == "ok":
                 rows.append(r["row"])
             else:
-                seed = int(r["id"].split("/")[0].split("-")[1])
-                _, cfg_seed = r["id"].split("/run-")
-                cfg, _, noise = cfg_seed.rpartition("-seed-")
-                rows.append({"seed": seed, "noise_seed": int(noise), "config": cfg, "error": r["error"]})
+                p = r["params"]
+                rows.append({"seed": p["seed"], "noise_seed": p["noise_seed"], "config": p["config"],
+                             **({"detector": p["detector"]} if p["detector"] else {}),
+                             "error": r["error"]})
         out["rows"] = rows
-        out["by"] = {axis: ce.summarise(rows, axis) for axis in AXES[spec.kind]}
+        axes = AXES[spec.kind] + (("detector",) if spec.detectors else ())
+        out["by"] = {axis: ce.summarise(rows, axis) for axis in axes}
     else:
         rows = [{"scan": r["id"][len("scan-"):], **(r["row"] if r["status"] == "ok" else {"error": r["error"]})}
                 for r in records]
@@ -138,7 +139,8 @@ def write_summary(s: dict, out_dir: Path) -> dict[str, Path]:
 
 def per_case_figures(s: dict) -> dict[str, dict]:
     """``{case: figures}`` of a summary (what two runs of one study must agree on)."""
-    key = (lambda r: f"{r['seed']}/{r['config']}/{r['noise_seed']}") if s["kind"] == "closed-loop" \
+    key = (lambda r: f"{r['seed']}/{r['config']}/{r.get('detector', '')}/{r['noise_seed']}") \
+        if s["kind"] == "closed-loop" \
         else (lambda r: r["scan"])
     return {key(r): {k: v for k, v in r.items()} for r in s["rows"]}
 

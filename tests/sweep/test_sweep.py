@@ -117,3 +117,43 @@ def test_unreachable_scheduler_is_one_line(serial, tmp_path, capsys):
                "--scheduler", "tcp://127.0.0.1:9"])
     assert rc == 1
     assert "cannot reach the Dask scheduler" in capsys.readouterr().err
+
+
+def test_sigterm_stops_with_one_line_and_the_sweep_resumes(serial, tmp_path):
+    import subprocess
+    import sys
+    import time
+
+    d, spec, s = serial
+    out = tmp_path / "term"
+    shutil.copytree(d / "serial", out, symlinks=True)
+    for run in (out / "cases").glob("phantom-*/run-*"):
+        shutil.rmtree(run)
+    p = subprocess.Popen([sys.executable, "-m", "ctendo_cli.cli.main", "sweep", str(d / "tiny.toml"),
+                          "--out-dir", str(out), "--scheduler", "none"],
+                         stderr=subprocess.PIPE, stdout=subprocess.DEVNULL, text=True)
+    t0 = time.time()
+    while not list((out / "cases").glob("phantom-*/run-*/case.json")) and time.time() - t0 < 120:
+        time.sleep(0.2)
+    p.terminate()
+    err = p.communicate(timeout=60)[1]
+    assert p.returncode == 1
+    assert "interrupted:" in err and "run the same command again to resume" in err
+    assert "Traceback" not in err
+    s2 = run_sweep(spec, out, runner=run_captured, scheduler="none")
+    assert s2["n_skipped"] >= 3  # both phantoms and the run finished before the signal
+    assert per_case_figures(s2) == per_case_figures(s)
+
+
+def test_own_named_configs_and_a_detector_axis(tmp_path):
+    p = tmp_path / "s.toml"
+    p.write_text('name = "x"\nkind = "closed-loop"\nphantom_seeds = "0-1"\n'
+                 'configs = ["calibrated", "slow-camera"]\ndetectors = ["classic", "learned"]\n'
+                 '[config_args]\nslow-camera = ["--fps", "2"]\n')
+    from ctendo_cli.sweep.cases import expand
+
+    spec = load_sweep(p)
+    runs = [c for c in expand(spec) if c.kind == "run"]
+    assert len(runs) == 2 * 2 * 2
+    slow = next(c for c in runs if c.id == "phantom-1/run-slow-camera-learned-seed-1")
+    assert slow.params["flags"] == ["--fps", "2"] and slow.params["detector"] == "learned"

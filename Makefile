@@ -12,7 +12,7 @@ STAMP := $(VENV)/.stamp-install
 CTENDO := $(BIN)/ctendo
 SEED ?= 0
 
-.PHONY: help install demo test bench eval-detect eval-landmarks sweep experiment clean
+.PHONY: help install demo test bench eval-detect eval-landmarks sweep sweep-cohort experiment clean
 
 help:
 	@echo "make demo        install, run the pipeline on the default phantom into out/demo/"
@@ -24,6 +24,8 @@ help:
 	@echo "                 LANDMARK_SEEDS=0-19, into out/eval/landmarks.json"
 	@echo "make sweep       the closed-loop study (seeds 0-19 x calibrated, faults) on Dask into"
 	@echo "                 out/sweep/closed-loop/ (resumable; SWEEP_ARGS=\"--workers 1\")"
+	@echo "make sweep-cohort  segment-ct + landmarks + plan over a folder of CTs (phantoms as a"
+	@echo "                 stand-in cohort, one with a blocked ostium) into out/cohort/sweep/"
 	@echo "make experiment  the paper's protocol (5 trials) into out/experiment/"
 	@echo "make clean       remove out/ (keeps .venv)"
 
@@ -70,6 +72,18 @@ eval-detect: $(STAMP)
 SWEEP_ARGS ?=
 sweep: $(STAMP)
 	$(CTENDO) sweep configs/sweeps/closed-loop.toml --out-dir out/sweep/closed-loop $(SWEEP_ARGS)
+
+# A cohort sweep (segment-ct + landmarks + plan per CT) over phantom series standing in for
+# patients' scans: seeds 0-3 (seed 3 without landmarks: proposed) and seed 4 with its ostium
+# blocked (its plan fails and is reported; the others finish).
+COHORT := out/cohort
+$(COHORT)/cts/.stamp: | $(STAMP)
+	@for s in 0 1 2 3; do $(CTENDO) --quiet phantom --seed $$s --out-dir $(COHORT)/cts/phantom-$$s >/dev/null; done
+	rm -f $(COHORT)/cts/phantom-3/landmarks.mrk.json
+	$(CTENDO) --quiet phantom --seed 4 --block-ostium --out-dir $(COHORT)/cts/blocked-4 >/dev/null
+	@touch $@
+sweep-cohort: $(COHORT)/cts/.stamp
+	$(CTENDO) sweep configs/sweeps/cohort-phantoms.toml --out-dir $(COHORT)/sweep $(SWEEP_ARGS)
 
 # Landmark proposal on phantom seeds against their truth (ctendo_cli/evaluation/landmarks_eval.py; issue #24).
 LANDMARK_SEEDS ?= 0-19

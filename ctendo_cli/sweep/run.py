@@ -22,12 +22,25 @@ from ctendo_cli.sweep.spec import SweepSpec
 from ctendo_cli.sweep.summary import summarise, write_summary
 
 
+def worker_environ() -> dict[str, str]:
+    """Environment of the worker processes: one thread per numeric library (a worker is one
+    core's share), and this process's malloc trim threshold, not Dask's fixed 64 KiB one,
+    which turns off glibc's adaptive threshold and makes the stages' many small arrays cost
+    page faults (about 10 % of a closed-loop run's CPU time here)."""
+    env = {k: "1" for k in ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS")}
+    if "MALLOC_TRIM_THRESHOLD_" in os.environ:
+        env["MALLOC_TRIM_THRESHOLD_"] = os.environ["MALLOC_TRIM_THRESHOLD_"]
+    return env
+
+
 def local_cluster(workers: int):
     """A Dask ``LocalCluster`` of ``workers`` single-threaded worker processes (quiet logs)."""
+    import dask
     from distributed import LocalCluster
 
-    return LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
-                        silence_logs=logging.ERROR, dashboard_address=":0")
+    with dask.config.set({"distributed.nanny.pre-spawn-environ": worker_environ()}):
+        return LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
+                            silence_logs=logging.ERROR, dashboard_address=":0")
 
 
 def run_sweep(spec: SweepSpec, out_dir: str | Path, *, runner: StageRunner, scheduler: str = "local",

@@ -3,7 +3,8 @@
 Case ids are folder names under ``DIR/cases/``: ``phantom-<seed>`` (the stages run-control
 needs), ``phantom-<seed>/run-<config>-seed-<noise>`` (one closed-loop run, beside its
 phantom's artifacts), ``scan-<name>`` (one CT of a cohort). A case's *key* is the sha256 of
-its parameters, the sweep's settings that reach its stages, the text of every
+its parameters (for a scan, a fingerprint of its CT and landmarks files), the sweep's
+settings that reach its stages, the text of every
 ``configs/*.toml`` and of the user's config file, and the ctendo version: a case whose
 ``case.json`` holds its key and ``"status": "ok"`` is done and is not run again.
 """
@@ -78,10 +79,25 @@ def scan_inputs(ct_dir: Path) -> list[tuple[str, Path, Path | None]]:
     return out
 
 
+def fingerprint(path: Path | None) -> str | None:
+    """sha256 of the names, sizes and modification times of a file or of a folder's files: a
+    changed input changes its case's key (without reading a whole CT at every start)."""
+    if path is None:
+        return None
+    path = Path(path)
+    files = sorted(p for p in path.rglob("*") if p.is_file()) if path.is_dir() else [path]
+    h = hashlib.sha256()
+    for f in files:
+        st = f.stat()
+        h.update(f"{f.relative_to(path) if path.is_dir() else f.name}\0{st.st_size}\0{st.st_mtime_ns}\n".encode())
+    return h.hexdigest()
+
+
 def expand(spec: SweepSpec) -> list[Case]:
     """Every case of ``spec``, dependencies first."""
     if spec.kind == "cohort":
-        return [Case(f"scan-{name}", "scan", {"ct": str(ct), "landmarks": str(lm) if lm else None})
+        return [Case(f"scan-{name}", "scan", {"ct": str(ct), "landmarks": str(lm) if lm else None,
+                                              "inputs": [fingerprint(ct), fingerprint(lm)]})
                 for name, ct, lm in scan_inputs(Path(spec.ct_dir))]
     cases: list[Case] = []
     for s in spec.phantom_seeds:

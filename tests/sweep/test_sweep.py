@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 import shutil
 
 import pytest
@@ -73,7 +74,7 @@ def test_a_failed_scan_is_reported_and_the_others_finish(serial, tmp_path):
     d, _, _ = serial
     cohort = tmp_path / "cts"
     cohort.mkdir()
-    (cohort / "good").symlink_to(d / "serial" / "cases" / "phantom-0" / "phantom")
+    shutil.copytree(d / "serial" / "cases" / "phantom-0" / "phantom", cohort / "good")
     (cohort / "broken").mkdir()
     (cohort / "broken" / "a.dcm").write_text("not DICOM")
     (tmp_path / "cohort.toml").write_text('name = "c"\nkind = "cohort"\nct_dir = "cts"\n')
@@ -85,6 +86,15 @@ def test_a_failed_scan_is_reported_and_the_others_finish(serial, tmp_path):
     assert "not a DICOM file" in rows["broken"]["error"]
     assert rows["good"]["landmarks"] == "given" and rows["good"]["path_length_mm"] > 20
     assert s["planned"]["k"] == 1 and s["n_failed"] == 1
+    # again: the good scan is done; a changed CT file makes it stale
+    args = ["--quiet", "sweep", str(tmp_path / "cohort.toml"), "--out-dir", str(out), "--scheduler", "none"]
+    assert main(args) == 0
+    assert json.loads((out / "summary.json").read_text())["n_skipped"] == 1
+    one = sorted((cohort / "good" / "ct").iterdir())[0]
+    st = one.stat()
+    os.utime(one, ns=(st.st_atime_ns, st.st_mtime_ns + 10**9))
+    assert main(args) == 0
+    assert json.loads((out / "summary.json").read_text())["n_skipped"] == 0
 
 
 @pytest.mark.parametrize("text, message", [

@@ -1,6 +1,6 @@
 """Acceptance runs of ``ctendo run-control`` on phantom seeds (issue #7), end to end.
 
-A thin call of the sweep engine (``ctendo_cli/sweep/``, the logic in
+A thin call of ``ctendo sweep`` (the engine in ``ctendo_cli/sweep/``, the logic in
 ``ctendo_cli/evaluation/control_eval.py``): for each seed the real pipeline (phantom ->
 segment-ct -> plan -> simulate markers -> register -> simulate calib-data -> calibrate ->
 simulate image-points -> calibrate image-map) into ``--work/cases/phantom-N/``, then one
@@ -22,12 +22,17 @@ Run: ``.venv/bin/python benchmarks/eval_control.py --seeds 0-9 --jobs 2 --work o
 from __future__ import annotations
 
 import argparse
+import json
+import subprocess
+import sys
+import tempfile
 from pathlib import Path
 
-from ctendo_cli.cli.main import run_captured
 from ctendo_cli.evaluation.control_eval import CONFIGS, format_rows
-from ctendo_cli.sweep.run import run_sweep
-from ctendo_cli.sweep.spec import SweepSpec
+
+
+def _toml_list(items: list[str]) -> str:
+    return "[" + ", ".join(json.dumps(x) for x in items) + "]"
 
 
 def main() -> None:
@@ -40,12 +45,24 @@ def main() -> None:
     ap.add_argument("--config", help="TOML config passed to every stage (tables per stage, "
                     "e.g. [control.qp] or [register.simulate])")
     args = ap.parse_args()
-    spec = SweepSpec(name="eval-control", kind="closed-loop", phantom_seeds=args.seeds,
-                     configs=args.configs.split(","), solver=args.solver,
-                     config=str(Path(args.config).resolve()) if args.config else None)
-    s = run_sweep(spec, args.work, runner=run_captured,
-                  scheduler="none" if args.jobs == 1 else "local", workers=args.jobs, log=print)
-    print(format_rows(sorted(s["rows"], key=lambda r: (spec.configs.index(r["config"]), r["seed"]))))
+    configs = args.configs.split(",")
+    lines = ['name = "eval-control"', 'kind = "closed-loop"', f"phantom_seeds = {json.dumps(args.seeds)}",
+             f"configs = {_toml_list(configs)}"]
+    if args.solver:
+        lines.append(f"solver = {json.dumps(args.solver)}")
+    if args.config:
+        lines.append(f"config = {json.dumps(str(Path(args.config).resolve()))}")
+    with tempfile.TemporaryDirectory() as tmp:
+        sweep = Path(tmp) / "eval-control.toml"
+        sweep.write_text("\n".join(lines) + "\n")
+        # the study is `ctendo sweep` itself, run as a user runs it
+        cmd = [sys.executable, "-m", "ctendo_cli.cli.main", "sweep", str(sweep), "--out-dir",
+               str(args.work), *(["--scheduler", "none"] if args.jobs == 1 else ["--workers", str(args.jobs)])]
+        rc = subprocess.run(cmd).returncode
+    if rc != 0:
+        sys.exit(rc)
+    s = json.loads((args.work / "summary.json").read_text())
+    print(format_rows(sorted(s["rows"], key=lambda r: (configs.index(r["config"]), r["seed"]))))
     print(f"\n{'config':<13}{'success':>9}{'wp RMSE':>9}{'final':>7}{'min clr':>9}{'runs clr<d_o':>13}"
           f"{'lim viol':>9}{'t target':>10}   (paper: 81 s, RMSE 1.48 mm)")
     for name, f in s["by"]["config"].items():

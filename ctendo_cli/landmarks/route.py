@@ -40,7 +40,6 @@ class RouteTree:
         ends = [self._local(g) for g in goals_kji if open_[g]]
         self.cumulative, _ = self._mcp.find_costs([self._local(start_kji)], ends or None,
                                                   find_all_ends=True)
-        self.spacing = np.asarray(spacing_kji_mm, float)
 
     def _local(self, kji) -> tuple[int, int, int]:
         return tuple(int(v) for v in np.asarray(kji) - self._lo)  # type: ignore[return-value]

@@ -142,5 +142,5 @@ def per_case_figures(s: dict) -> dict[str, dict]:
     key = (lambda r: f"{r['seed']}/{r['config']}/{r.get('detector', '')}/{r['noise_seed']}") \
         if s["kind"] == "closed-loop" \
         else (lambda r: r["scan"])
-    return {key(r): {k: v for k, v in r.items()} for r in s["rows"]}
+    return {key(r): dict(r) for r in s["rows"]}
 

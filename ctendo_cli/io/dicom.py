@@ -71,7 +71,7 @@ def write_ct_series(folder: str | Path, hu: np.ndarray, ijk_to_lps: np.ndarray, 
                     rescale_slope: float | np.ndarray = 1.0, patient_name: str = "PHANTOM^CTENDO",
                     patient_id: str = "CTENDO-PHANTOM", series_description: str = "ctendo phantom",
                     study_date: str = "20240101", modality: str = "CT",
-                    progress=None) -> list[Path]:
+                    body_part: str = "HEAD", progress=None) -> list[Path]:
     """Write a CT series, one Explicit VR Little Endian file per slice, deterministically.
 
     Parameters
@@ -87,6 +87,10 @@ def write_ct_series(folder: str | Path, hu: np.ndarray, ijk_to_lps: np.ndarray, 
         the same input gives the same bytes (no timestamps, no random UIDs).
     rescale_intercept, rescale_slope
         Scalars or one value per slice; stored = round((hu - intercept) / slope), int16.
+    body_part
+        BodyPartExamined; an unpaired part (the default HEAD), so Laterality (Type 2C) is not
+        required. Every slice passes dicom3tools' ``dciodvfy`` for the CT Image IOD without
+        errors (tests/io/test_dicom_conformance.py).
     progress
         Optional wrapper of the slice iterator (a progress bar).
 
@@ -152,6 +156,9 @@ def write_ct_series(folder: str | Path, hu: np.ndarray, ijk_to_lps: np.ndarray, 
         ds.Manufacturer = "ctendo"
         ds.SeriesDescription = series_description
         ds.PatientPosition = "HFS"
+        ds.BodyPartExamined = body_part
+        ds.PositionReferenceIndicator = ""  # Type 2: no anatomical reference point
+        ds.AcquisitionNumber = 1  # Type 2 (CT Image module)
         ipp = M[:3, 3] + k * nrm
         ds.ImagePositionPatient = [float(f"{v:.6f}") for v in ipp]
         ds.ImageOrientationPatient = iop

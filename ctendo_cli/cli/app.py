@@ -10,10 +10,56 @@ from pathlib import Path
 from typing import Annotated, Optional
 
 import typer
+import typer.core
+import typer.rich_utils
+from rich.columns import Columns
+from rich.table import Table
+from rich.text import Text
 
 from ctendo_cli import __version__
 from ctendo_cli import config as _config
 from ctendo_cli.cli import console
+
+# --- help layout (issue #23: usable in an 80-column terminal) --------------------------------
+# typer renders --help with rich tables whose cells are cut with "…" when they do not fit; its
+# tables (and only its) are swapped here for one whose cells wrap instead: a column of single
+# tokens (option names, short names, the required mark) keeps its width, every other column
+# wraps at spaces and folds a word longer than the column (a long default) onto the next line.
+class _HelpTable(Table):
+    def add_row(self, *renderables, **kwargs) -> None:
+        for renderable in renderables:
+            # an option's help is a Columns of help, [default: ...], [required]; its own grid
+            # would cut those with "…"
+            if isinstance(renderable, Columns):
+                for item in renderable.renderables:
+                    if isinstance(item, Text):
+                        item.overflow = "fold"
+        super().add_row(*renderables, **kwargs)
+
+    def __rich_console__(self, console, options):
+        for column in self.columns:
+            column.overflow = "fold"
+            cells = list(column.cells)
+            if cells and all(isinstance(c, (str, Text)) and len(str(c).split()) <= 1
+                             for c in cells):
+                column.no_wrap = True
+        yield from super().__rich_console__(console, options)
+
+
+typer.rich_utils.Table = _HelpTable
+_display_type_rich = typer.core.TyperOption.display_type_rich
+
+
+def _flag_display_type(self, ctx):
+    """A flag (``--quiet``, ``--help``) takes no value: no ``<bool>`` after its name."""
+    if self.is_flag or self.count:
+        return None
+    return _display_type_rich(self, ctx)
+
+
+typer.core.TyperOption.display_type_rich = _flag_display_type
+# -h is --help on the root and, through the context, on every command and subcommand.
+_CONTEXT = {"help_option_names": ["--help", "-h"]}
 
 app = typer.Typer(
     name="ctendo",
@@ -27,6 +73,7 @@ app = typer.Typer(
     add_completion=False,
     pretty_exceptions_show_locals=False,
     rich_markup_mode="rich",
+    context_settings=_CONTEXT,
 )
 
 simulate_app = typer.Typer(

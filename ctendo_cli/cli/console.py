@@ -19,15 +19,21 @@ def set_quiet(quiet: bool) -> None:
     _quiet = bool(quiet)
 
 
+def _line(text: str, style: str | None = None) -> None:
+    # As given: no wrapping at the terminal's width (soft_wrap), no markup, no :emoji: codes;
+    # a long note stays one line (scripts read stderr line by line).
+    _err.print(text, markup=False, emoji=False, soft_wrap=True, style=style)
+
+
 def note(message: str) -> None:
     """A human-readable line on stderr (suppressed by --quiet)."""
     if not _quiet:
-        _err.print(message, markup=False)
+        _line(message)
 
 
 def warn(message: str) -> None:
     """A warning on stderr, shown even with --quiet."""
-    _err.print(f"warning: {message}", markup=False, style="yellow")
+    _line(f"warning: {message}", style="yellow")
 
 
 def result(text: str) -> None:

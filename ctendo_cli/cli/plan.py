@@ -1,7 +1,8 @@
 """`ctendo plan` (issue #3): RRT path nostril -> ostium -> target on the plane gamma_p.
 
 Glue only: flags -> config -> read cavity + landmarks -> :func:`plan_path` -> write
-path.json, path.mrk.json (Slicer curve) and path.ply (line set) beside ``--out``.
+path.json, path.mrk.json (Slicer curve), path.ply (line set) and path.vtk (the polyline as
+a Slicer model) beside ``--out``.
 """
 
 from __future__ import annotations
@@ -19,10 +20,11 @@ _OUT = "Outputs"
 _PLANNERS = ("rrt", "rrtconnect", "rrtstar", "informedrrtstar", "bitstar")
 
 
-def sibling_outputs(out: Path) -> tuple[Path, Path]:
-    """path.mrk.json and path.ply beside ``out`` (``.../path.json``)."""
+def sibling_outputs(out: Path) -> tuple[Path, Path, Path]:
+    """path.mrk.json, path.ply and path.vtk beside ``out`` (``.../path.json``)."""
     stem = out.name[: -len(".json")]
-    return out.with_name(f"{stem}.mrk.json"), out.with_name(f"{stem}.ply")
+    return (out.with_name(f"{stem}.mrk.json"), out.with_name(f"{stem}.ply"),
+            out.with_name(f"{stem}.vtk"))
 
 
 @app.command(
@@ -34,8 +36,9 @@ def sibling_outputs(out: Path) -> tuple[Path, Path]:
         "keeping clearance >= d_o + scope radius from the cavity wall.\n\n"
         "Landmarks: Slicer Markups JSON (LPS or RAS) or ctendo JSON, labels nostril, ostium, "
         "target (configurable). Writes path.json (waypoints in CT-LPS and plane coordinates, "
-        "the plane frame, clearance and curvature per waypoint), path.mrk.json (Slicer curve) "
-        "and path.ply (line set) beside --out.\n\n"
+        "the plane frame, clearance and curvature per waypoint), path.mrk.json (Slicer curve), "
+        "path.ply (line set) and path.vtk (the same polyline, which Slicer shows as a model) "
+        "beside --out.\n\n"
         "Example: ctendo plan out/demo/segment/cavity.npz --landmarks "
         "out/demo/phantom/landmarks.mrk.json --seed 0 --out out/demo/plan/path.json"
     ),
@@ -46,7 +49,7 @@ def plan_cmd(
     landmarks: Annotated[Path, typer.Option("--landmarks", help="Landmarks file (.mrk.json or "
                                             ".json).", dir_okay=False)],
     out: Annotated[Path, typer.Option("--out", help="path.json to write (path.mrk.json and "
-                                      "path.ply go beside it).", dir_okay=False,
+                                      "path.ply, path.vtk go beside it).", dir_okay=False,
                                       rich_help_panel=_OUT)],
     planner: Annotated[Optional[str], typer.Option(
         "--planner", help=f"OMPL planner: {', '.join(_PLANNERS)} (default from "
@@ -70,7 +73,7 @@ def plan_cmd(
 ) -> None:
     from ctendo_cli.config import load_section
     from ctendo_cli.io.artifacts import CAVITY, Manifest, StagedOutputs, read_npz
-    from ctendo_cli.io.ply import write_line_set
+    from ctendo_cli.io.ply import write_line_set, write_vtk_polyline
     from ctendo_cli.io.slicer import write_curve
     from ctendo_cli.kinematics.endoscope_config import load_endoscope_config
     from ctendo_cli.planning.landmarks import read_landmarks
@@ -103,10 +106,11 @@ def plan_cmd(
     manifest = Manifest.start("plan", inputs=[cavity, landmarks, endoscope_config],
                               config={"plan": cfg, "endoscope": endo, "d_o_mm": d_o_mm,
                                       "scope_radius_mm": radius_mm}, seed=seed)
-    mrk, ply = sibling_outputs(out)
+    mrk, ply, vtk = sibling_outputs(out)
     with StagedOutputs() as staged:
         write_curve(staged.path(mrk), planned.waypoints_lps, name="ctendo path")
         write_line_set(staged.path(ply), planned.waypoints_lps)
+        write_vtk_polyline(staged.path(vtk), planned.waypoints_lps, what="planned path")
         save_path(staged.path(out), planned, manifest=manifest)
     n_flag = int(planned.curvature_exceeded.sum())
     console.note(f"{cfg.planner} seed {seed}: {planned.n} waypoints, {planned.length_mm:.1f} mm, "

@@ -1,4 +1,4 @@
-"""The segment-ct stage: read the CT, segment, write cavity.npz / PLYs / segment.json."""
+"""The segment-ct stage: read the CT, segment, write cavity.npz / PLYs / VTK / segment.json."""
 
 from __future__ import annotations
 
@@ -23,7 +23,7 @@ def run_segment(ct_path: str | Path, out_dir: str | Path, *, landmarks_path: str
                 progress: Callable | None = None, status: Callable | None = None,
                 note: Callable[[str], None] | None = None,
                 warn: Callable[[str], None] | None = None) -> dict[str, Path]:
-    """Read ``ct_path``, segment it and write the four outputs in ``out_dir`` (all or none).
+    """Read ``ct_path``, segment it and write the five outputs in ``out_dir`` (all or none).
 
     Work that does not depend on the previous step runs beside it on a second thread:
     hashing the inputs for the manifest while the CT is read (hashlib and file reads release
@@ -74,13 +74,15 @@ def run_segment(ct_path: str | Path, out_dir: str | Path, *, landmarks_path: str
                      "or a threshold too low?)")
         out = Path(out_dir)
         targets = {"cavity": out / "cavity.npz", "walls": out / "walls.ply",
-                   "mesh": out / "cavity_mesh.ply", "segment_json": out / "segment.json"}
+                   "walls_vtk": out / "walls.vtk", "mesh": out / "cavity_mesh.ply",
+                   "segment_json": out / "segment.json"}
         m = manifest.result()
         ply = writers.result()
         t2 = time.perf_counter()
         with StagedOutputs() as st:
             tmp = {k: st.path(v) for k, v in targets.items()}
-            plys = pool.submit(_write_surfaces, ply, surf, tmp["walls"], tmp["mesh"])
+            plys = pool.submit(_write_surfaces, ply, surf, tmp["walls"], tmp["mesh"],
+                               tmp["walls_vtk"])
             write_npz(tmp["cavity"], CAVITY,
                       {"mask": cav.mask, "sdf_mm": cav.sdf_mm, "ijk_to_lps": cav.ijk_to_lps,
                        "crop_offset_kji": cav.crop_offset_kji,
@@ -95,7 +97,7 @@ def run_segment(ct_path: str | Path, out_dir: str | Path, *, landmarks_path: str
                       manifest=m)
             m.outputs[targets["cavity"].name] = sha256_file(tmp["cavity"])
             plys.result()
-            for key in ("walls", "mesh"):
+            for key in ("walls", "walls_vtk", "mesh"):
                 m.outputs[targets[key].name] = sha256_file(tmp[key])
             t_write = time.perf_counter() - t2
             timing = {"read_s": t_read, **cav.timing_s, "surfaces_s": surf["time_s"],
@@ -125,9 +127,11 @@ def _import_ply_writers():
     return ply
 
 
-def _write_surfaces(ply, surf: dict[str, Any], walls_path: Path, mesh_path: Path) -> None:
-    """walls.ply and cavity_mesh.ply from the surfaces computed beside the SDF."""
+def _write_surfaces(ply, surf: dict[str, Any], walls_path: Path, mesh_path: Path,
+                    walls_vtk_path: Path) -> None:
+    """walls.ply, walls.vtk (the same points as vertices, visible in Slicer) and cavity_mesh.ply."""
     ply.write_point_cloud(walls_path, surf["walls"])
+    ply.write_vtk_points(walls_vtk_path, surf["walls"], what="cavity wall points")
     ply.write_mesh(mesh_path, surf["verts"], surf["faces"])
 
 

@@ -1,0 +1,32 @@
+"""segment-ct writes walls.vtk (the wall points as vertices, visible in Slicer) beside walls.ply."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from ctendo_cli.cli.main import run
+from ctendo_cli.io.artifacts import SEGMENT_REPORT, read_json
+from ctendo_cli.io.ply import (HEADER_COMMENTS, read_header_comments, read_point_cloud,
+                               read_vtk_polydata)
+
+
+def test_walls_vtk_holds_the_wall_points(seg_phantom, tmp_path):
+    src, _ = seg_phantom
+    out = tmp_path / "seg"
+    with pytest.raises(SystemExit) as e:
+        run(["--quiet", "segment-ct", str(src / "ct"), "--landmarks",
+             str(src / "landmarks.mrk.json"), "--out-dir", str(out)])
+    assert e.value.code == 0
+    walls = read_point_cloud(out / "walls.ply")
+    d = read_vtk_polydata(out / "walls.vtk")
+    np.testing.assert_array_equal(d["points"], walls)
+    assert len(d["cells"]["VERTICES"]) == len(walls)
+    assert "SPACE=LPS" in d["title"]
+    for name in ("walls.ply", "cavity_mesh.ply"):
+        assert set(HEADER_COMMENTS) <= set(read_header_comments(out / name))
+    rep = read_json(out / "segment.json", SEGMENT_REPORT)
+    assert rep["n_wall_points"] == len(walls)
+    assert "walls.vtk" in rep["manifest"]["outputs"]
+    assert sorted(x.name for x in out.iterdir()) == [
+        "cavity.npz", "cavity_mesh.ply", "segment.json", "walls.ply", "walls.vtk"]

@@ -26,19 +26,49 @@ from ctendo_cli.cli import evaluate as _evaluate  # noqa: F401,E402
 from ctendo_cli.cli import sweep as _sweep  # noqa: F401,E402
 
 
+def _error(message: str) -> None:
+    print(f"ctendo: error: {' '.join(str(message).split())}", file=sys.stderr)
+
+
 def main(argv: list[str] | None = None) -> int:
-    """Run the CLI and return its exit code; :class:`CtendoError` and missing files become 1."""
+    """Run the CLI and return its exit code: 0 ok; 1 bad data or a failed stage, 2 a usage
+    mistake, each with one line on stderr; 130 interrupted."""
+    import typer
+
+    from ctendo_cli.cli.params import harden
+
+    command = typer.main.get_command(app)
+    harden(command)
     try:
-        app(args=argv, prog_name="ctendo")
+        rv = command.main(args=argv, prog_name="ctendo", standalone_mode=False)
     except SystemExit as exc:
         return exc.code if isinstance(exc.code, int) else (0 if exc.code is None else 1)
+    except typer._click.exceptions.UsageError as exc:
+        hint = f" (see `{exc.ctx.command_path} -h`)" if exc.ctx is not None else ""
+        _error(exc.format_message() + hint)
+        return 2
+    except typer._click.exceptions.ClickException as exc:
+        _error(exc.format_message())
+        return exc.exit_code or 1
+    except typer.Abort:
+        _error("interrupted")
+        return 130
     except CtendoError as exc:
-        print(f"ctendo: error: {exc}", file=sys.stderr)
+        _error(str(exc))
         return 1
-    except (FileNotFoundError, IsADirectoryError, PermissionError) as exc:
-        print(f"ctendo: error: {exc.filename}: {exc.strerror}", file=sys.stderr)
+    except (FileNotFoundError, IsADirectoryError, NotADirectoryError, PermissionError) as exc:
+        _error(f"{exc.filename}: {exc.strerror}")
         return 1
-    return 0
+    except MemoryError:
+        _error("out of memory (a count or size too large for this machine?)")
+        return 1
+    except Exception as exc:  # a bug: one line for the user, the traceback on request
+        if os.environ.get("CTENDO_DEBUG"):
+            raise
+        _error(f"internal error {exc.__class__.__name__}: {exc} (a bug in ctendo; "
+               "CTENDO_DEBUG=1 shows the traceback)")
+        return 1
+    return rv if isinstance(rv, int) and not isinstance(rv, bool) else 0
 
 
 def run_captured(argv: list[str]) -> tuple[int, str]:

@@ -68,11 +68,13 @@ def test_help_wide_terminal(argv, capsys, monkeypatch):
 @pytest.mark.parametrize("argv", [["run-control", "--bogus"], ["nosuch"],
                                   ["simulate", "xray", "--seed", "abc"]])
 def test_usage_error_exit_2(argv, capsys, monkeypatch):
+    """A usage mistake is exit 2 and one line naming it, with where to look."""
     monkeypatch.setenv("COLUMNS", "80")
     assert main(argv) == 2
-    err = capsys.readouterr().err
-    assert "Try 'ctendo" in err and "--help' for help." in err
-    assert all(cell_len(line) <= 80 for line in err.splitlines())
+    lines = capsys.readouterr().err.splitlines()
+    assert len(lines) == 1 and lines[0].startswith("ctendo: error: ")
+    assert argv[-1] in lines[0] or argv[-2] in lines[0]
+    assert "-h`)" in lines[0]
 
 
 def test_help_without_terminal_subprocess():

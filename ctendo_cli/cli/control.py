@@ -225,8 +225,16 @@ def run_session(inputs, cfg, *, plant: str = "sim", feedback: str = "image", see
         if feedback == "image":
             raise typer.BadParameter("--plant tcp runs with --feedback kinematic (no C-arm "
                                      "link is implemented)", param_hint="--feedback")
+        from ctendo_cli.control.tcp_plant import LinkError
+        from ctendo_cli.errors import CtendoError
+
         the_plant, imager = TcpPlant(cfg.tcp.host, cfg.tcp.port, n_joints=model.n,
-                                     timeout_s=cfg.tcp.timeout_s), None
+                                     timeout_s=cfg.tcp.timeout_s, q_min=model.q_min,
+                                     q_max=model.q_max), None
+        try:
+            the_plant.connect()
+        except LinkError as exc:
+            raise CtendoError(f"robot link: {exc}") from None
         faults = lambda: {}  # noqa: E731
         renders = lambda: []  # noqa: E731
     result = run_loop(the_plant, imager, prep.controller, prep.supervisor, prep.tracker,
@@ -238,6 +246,9 @@ def run_session(inputs, cfg, *, plant: str = "sim", feedback: str = "image", see
         qd_max=model.qd_max, d_o_mm=inputs.d_o_mm, faults_injected=faults(), plant=plant,
         render_times_s=renders())
     summary["registration_predicted_tre_mm"] = inputs.registration_tre_mm
+    if plant == "tcp":
+        summary["link"] = {"address": the_plant.address, "failure": the_plant.failed or None,
+                           "stop_sent": the_plant.stop_sent}
     return arrays, meta, summary
 
 
@@ -250,8 +261,16 @@ def _write(out_dir: Path, arrays: dict, meta: dict, summary: dict, cfg, seed: in
     summary = {**summary, "config": cfg.model_dump()}
     with StagedOutputs() as out:
         write_npz(out.path(out_dir / "run.npz"), RUN, arrays, meta=meta, manifest=manifest)
-        write_json(out.path(out_dir / "run.json"), RUN_SUMMARY, summary, manifest=manifest)
+        write_json(out.path(out_dir / "run.json"), RUN_SUMMARY, summary, manifest=manifest,
+                   nan_as_null=True)
     s = summary
+    link = s.get("link") or {}
+    if link.get("failure"):
+        from ctendo_cli.errors import CtendoError
+
+        raise CtendoError(f"robot link stopped the run after {s['ticks']} ticks: {link['failure']}"
+                          f" ({'STOP sent' if link['stop_sent'] else 'link gone, STOP not sent'}); "
+                          "the ticks so far are in run.json / run.npz", out_dir / "run.json")
     ttt = s["time_to_target_s"]
     console.note(
         f"{'reached' if s['reached'] else 'did not reach'} the target "

@@ -258,17 +258,17 @@ def simulate_xray_cmd(
     import numpy as np
 
     from ctendo_cli import frames
-    from ctendo_cli.io.artifacts import XRAY_FRAMES, Manifest, StagedOutputs, read_json, PATH, write_npz
+    from ctendo_cli.io.artifacts import XRAY_FRAMES, Manifest, StagedOutputs, write_npz
     from ctendo_cli.io.dicom import read_ct
     from ctendo_cli.phantom import xray
     from ctendo_cli.phantom.setup import default_setup
 
-    doc = read_json(path, PATH)
-    from ctendo_cli.io.artifacts import finite_array
+    from ctendo_cli.planning.path_io import load_path
 
-    ct_from_plane = finite_array(path, "ct_from_plane", doc["ct_from_plane"], shape=(4, 4))
-    wp = finite_array(path, "waypoints_plane", doc["waypoints_plane"], shape=(None, 2))
-    r_mm = float(radius_mm if radius_mm is not None else doc.get("scope_radius_mm", 1.5))
+    planned = load_path(path)
+    ct_from_plane = np.asarray(planned.ct_from_plane, dtype=float)
+    wp = np.asarray(planned.waypoints_plane, dtype=float)
+    r_mm = float(radius_mm if radius_mm is not None else planned.scope_radius_mm)
     cfg = xray.load_xray_config()
     setup = default_setup()
     vol = read_ct(ct)
@@ -341,12 +341,12 @@ def simulate_image_points_cmd(
     require_suffix(out, (".json",), "--out")
     import numpy as np
 
-    from ctendo_cli.io.artifacts import IMAGE_CORRESPONDENCES, PATH, Manifest, finite_array, read_json, write_json
+    from ctendo_cli.io.artifacts import IMAGE_CORRESPONDENCES, Manifest, write_json
     from ctendo_cli.phantom.image_points import simulate_image_points
     from ctendo_cli.phantom.setup import default_setup
+    from ctendo_cli.planning.path_io import load_path
 
-    doc = read_json(path, PATH)
-    wp = finite_array(path, "waypoints_plane", doc["waypoints_plane"], shape=(None, 2))
+    wp = np.asarray(load_path(path).waypoints_plane, dtype=float)
     res = simulate_image_points(default_setup(), np.random.default_rng(seed), region_plane_mm=wp,
                                 pitch_mm=pitch_mm, noise_px=noise_px, n_outliers=n_outliers)
     manifest = Manifest.start("simulate image-points", inputs=[path], seed=seed,

@@ -66,7 +66,8 @@ def evaluate_cmd(
     require_suffix(path, (".json",), "--path")
     from ctendo_cli.evaluation import evaluate as stage
     from ctendo_cli.evaluation import inputs, metrics
-    from ctendo_cli.io.artifacts import CALIBRATION, CAVITY, Manifest, read_json, read_npz
+    from ctendo_cli.io.artifacts import CALIBRATION, Manifest, read_json
+    from ctendo_cli.segmentation.cavity_io import read_cavity
 
     cfg = stage.load_evaluate_config({
         "n_waypoints": n_waypoints, "mm_per_px": mm_per_px,
@@ -108,7 +109,7 @@ def evaluate_cmd(
         background = stage.volume_background(read_ct(ct), planned, kind="ct")
         background_label = f"the CT resampled on the plane ({ct})"
     elif cavity is not None:
-        background = stage.volume_background(read_npz(cavity, CAVITY), planned, kind="mask")
+        background = stage.volume_background(read_cavity(cavity), planned, kind="mask")
         background_label = f"the segmented cavity (white) on the plane ({cavity})"
 
     doc = stage.metrics_document(

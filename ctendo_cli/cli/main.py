@@ -11,7 +11,7 @@ import os
 import sys
 
 from ctendo_cli.cli.app import app
-from ctendo_cli.errors import CtendoError
+from ctendo_cli.errors import CtendoError, Interrupted
 
 # Registration order = order in --help.
 from ctendo_cli.cli import phantom as _phantom  # noqa: F401,E402
@@ -39,8 +39,12 @@ def main(argv: list[str] | None = None) -> int:
 
     command = typer.main.get_command(app)
     harden(command)
+    restore = _stop_on_sigterm()
     try:
         rv = command.main(args=argv, prog_name="ctendo", standalone_mode=False)
+    except (Interrupted, KeyboardInterrupt):
+        _error("interrupted; outputs of the unfinished stage were not written")
+        return 130
     except SystemExit as exc:
         return exc.code if isinstance(exc.code, int) else (0 if exc.code is None else 1)
     except typer._click.exceptions.UsageError as exc:
@@ -68,7 +72,26 @@ def main(argv: list[str] | None = None) -> int:
         _error(f"internal error {exc.__class__.__name__}: {exc} (a bug in ctendo; "
                "CTENDO_DEBUG=1 shows the traceback)")
         return 1
+    finally:
+        restore()
     return rv if isinstance(rv, int) and not isinstance(rv, bool) else 0
+
+
+def _stop_on_sigterm():
+    """SIGTERM raises :class:`Interrupted` (as Ctrl-C raises KeyboardInterrupt), so a stage's
+    staged outputs are removed on the way out; returns the function that restores the old
+    handler. Only in the main thread (signal handlers cannot be set elsewhere)."""
+    import signal
+    import threading
+
+    if threading.current_thread() is not threading.main_thread():
+        return lambda: None
+
+    def stop(signum, frame):
+        raise Interrupted(f"signal {signum}")
+
+    old = signal.signal(signal.SIGTERM, stop)
+    return lambda: signal.signal(signal.SIGTERM, old)
 
 
 def run_captured(argv: list[str]) -> tuple[int, str]:

@@ -72,7 +72,8 @@ def plan_cmd(
         dir_okay=False)] = None,
 ) -> None:
     from ctendo_cli.config import load_section
-    from ctendo_cli.io.artifacts import CAVITY, Manifest, StagedOutputs, read_npz
+    from ctendo_cli.io.artifacts import Manifest, StagedOutputs
+    from ctendo_cli.segmentation.cavity_io import read_cavity
     from ctendo_cli.io.ply import write_line_set, write_vtk_polyline
     from ctendo_cli.io.slicer import write_curve
     from ctendo_cli.kinematics.endoscope_config import load_endoscope_config
@@ -98,7 +99,7 @@ def plan_cmd(
     kappa_max = (cfg.max_curvature_per_mm if cfg.max_curvature_per_mm is not None
                  else endo.max_curvature_per_mm)
 
-    sdf = SignedDistanceField.from_cavity(read_npz(cavity, CAVITY))
+    sdf = SignedDistanceField.from_cavity(read_cavity(cavity))
     lm = select_landmarks(read_landmarks(landmarks), cfg, landmarks)
     planned = plan_path(sdf, lm, config=cfg, d_o_mm=d_o_mm, scope_radius_mm=radius_mm,
                         max_curvature_per_mm=kappa_max, seed=seed, source=landmarks)

@@ -53,7 +53,7 @@ def load_inputs(*, path: Path, cavity: Path, frames_json: Path, calibration: Pat
                 image_map: Path | None, uncalibrated: bool = False,
                 default_d_o_mm: float = 0.5) -> ControlInputs:
     """Read and check the inputs (see the module docstring)."""
-    from ctendo_cli.io.artifacts import CAVITY, read_npz
+    from ctendo_cli.segmentation.cavity_io import read_cavity
     from ctendo_cli.kinematics.system import Compensation, load_compensation
     from ctendo_cli.planning.path_io import load_path
     from ctendo_cli.registration.frame_graph import FrameGraph
@@ -69,10 +69,7 @@ def load_inputs(*, path: Path, cavity: Path, frames_json: Path, calibration: Pat
     if not frames.is_rigid(ct_from_phantom, tol=1e-5):
         raise CtendoError("ct_from_plane is not a rigid transform", path)
     d_o = float(planned.d_o_mm) if np.isfinite(planned.d_o_mm) else default_d_o_mm
-    cav = read_npz(cavity, CAVITY)
-    sdf_mm = np.asarray(cav["sdf_mm"])
-    if sdf_mm.ndim != 3 or min(sdf_mm.shape) < 2 or not np.all(np.isfinite(sdf_mm)):
-        raise CtendoError("sdf_mm must be a finite 3-D array", cavity)
+    cav = read_cavity(cavity)
     try:
         sdf = SignedDistanceField.from_cavity(cav)
     except (ValueError, np.linalg.LinAlgError) as exc:

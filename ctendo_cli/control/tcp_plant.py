@@ -109,8 +109,21 @@ class _LineSocket:
 
 
 # ----------------------------------------------------------------------------- client
+class LinkError(Exception):
+    """The robot could not be reached or did not greet as the protocol says (before any motion)."""
+
+
 class TcpPlant:
     """Client end of the link (implements :class:`~ctendo_cli.control.protocols.Plant`).
+
+    States: *closed* -> :meth:`connect` (TCP connect within ``connect_timeout_s`` and the
+    HELLO/WELCOME handshake; :class:`LinkError` with the cause otherwise) -> *connected* ->
+    :meth:`start` (START, the first STATE) -> *running* (:meth:`step` per tick) -> *stopped*.
+    Every stop in *running* - the link closed, no reply within ``timeout_s`` (silence past
+    the watchdog), a bad checksum or malformed reply, a non-finite joint state or one outside
+    ``[q_min - tol, q_max + tol]``, the robot's ERR/WATCHDOG/FAULT - sends STOP where the link
+    still allows, closes the link, and returns a not-ok state whose message is the reason
+    (kept in :attr:`failed`); the loop ends the run there with that reason.
 
     Parameters
     ----------
@@ -119,18 +132,51 @@ class TcpPlant:
     n_joints
     timeout_s
         Reply deadline per message; a late or invalid reply stops the robot.
+    q_min, q_max : (n,) rad, optional
+        Joint limits; a reported state beyond them by more than ``limit_tol`` stops the run.
     """
 
     def __init__(self, host: str = "127.0.0.1", port: int = 30110, *, n_joints: int = 11,
-                 timeout_s: float = 0.2, connect_timeout_s: float = 2.0):
+                 timeout_s: float = 0.2, connect_timeout_s: float = 2.0,
+                 q_min=None, q_max=None, limit_tol: float = 0.05):
         self.host, self.port = host, int(port)
         self.n = int(n_joints)
         self.timeout_s = float(timeout_s)
         self.connect_timeout_s = float(connect_timeout_s)
+        self.q_min = None if q_min is None else np.asarray(q_min, dtype=float)
+        self.q_max = None if q_max is None else np.asarray(q_max, dtype=float)
+        self.limit_tol = float(limit_tol)
         self._sock: _LineSocket | None = None
         self._seq = 0
         self._last = JointState(0.0, np.zeros(self.n))
         self.failed: str = ""
+        self.stop_sent = False
+
+    @property
+    def address(self) -> str:
+        return f"tcp://{self.host}:{self.port}"
+
+    def connect(self) -> None:
+        """Open the link and shake hands; :class:`LinkError` naming the cause otherwise."""
+        if self._sock is not None:
+            return
+        try:
+            sock = socket.create_connection((self.host, self.port), timeout=self.connect_timeout_s)
+        except socket.timeout:
+            raise LinkError(f"no connection to {self.address} within {self.connect_timeout_s:g} s "
+                            "(connect timeout)") from None
+        except OSError as exc:
+            raise LinkError(f"cannot connect to {self.address}: {exc.strerror or exc}") from None
+        sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+        self._sock = _LineSocket(sock)
+        try:
+            tok = self._request(f"HELLO {VERSION} {self.n}")
+            if tok[:3] != ["WELCOME", VERSION, str(self.n)]:
+                raise ProtocolError(f"unexpected greeting {' '.join(tok)!r}")
+        except (OSError, ProtocolError, TimeoutError, ConnectionError) as exc:
+            self._close()
+            raise LinkError(f"{self.address} did not answer HELLO as {VERSION} "
+                            f"({type(exc).__name__}: {exc})") from None
 
     def _fail(self, why: str) -> JointState:
         self.failed = why
@@ -157,22 +203,24 @@ class TcpPlant:
         if flag not in ("OK", "WATCHDOG", "FAULT"):
             raise ProtocolError(f"unknown flag {flag!r}")
         q = _floats(tokens[4:])
+        if self.q_min is not None and self.q_max is not None and (
+                np.any(q < self.q_min - self.limit_tol) or np.any(q > self.q_max + self.limit_tol)):
+            j = int(np.argmax((q < self.q_min - self.limit_tol) | (q > self.q_max + self.limit_tol)))
+            raise ProtocolError(f"joint {j + 1} state {q[j]:.4f} rad is outside its limits")
         st = JointState(t, q, flag == "OK", "" if flag == "OK" else f"robot reports {flag}")
         self._last = st
         return st
 
     def start(self, q0: np.ndarray) -> JointState:
+        self._last = JointState(0.0, np.asarray(q0, dtype=float).copy())
         try:
-            sock = socket.create_connection((self.host, self.port), timeout=self.connect_timeout_s)
-            sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
-            self._sock = _LineSocket(sock)
-            tok = self._request(f"HELLO {VERSION} {self.n}")
-            if tok[:3] != ["WELCOME", VERSION, str(self.n)]:
-                raise ProtocolError(f"unexpected greeting {' '.join(tok)!r}")
+            self.connect()
+        except LinkError as exc:
+            return self._fail(str(exc))
+        try:
             self._seq += 1
             return self._state(self._request(f"START {self._seq} {_fmt(q0)}"), self._seq)
         except (OSError, ProtocolError, TimeoutError, ConnectionError) as exc:
-            self._last = JointState(0.0, np.asarray(q0, dtype=float).copy())
             return self._fail(f"{type(exc).__name__}: {exc}")
 
     def step(self, q_dot: np.ndarray, dt_s: float) -> JointState:
@@ -185,15 +233,21 @@ class TcpPlant:
             return self._fail(f"{type(exc).__name__}: {exc}")
 
     def stop(self) -> None:
+        """Send STOP (where the link still takes it) and close the link."""
         if self._sock is None:
             return
         try:
             self._seq += 1
             self._sock.send(encode(f"STOP {self._seq}"))
+            self.stop_sent = True
             self._sock.readline(self.timeout_s)
         except (OSError, ProtocolError, ConnectionError):
             pass
         finally:
+            self._close()
+
+    def _close(self) -> None:
+        if self._sock is not None:
             try:
                 self._sock.sock.close()
             except OSError:

@@ -66,15 +66,16 @@ def _in_sinus(truth, landmarks: dict[str, np.ndarray], point_lps: np.ndarray,
 def evaluate_case(case: Path, *, config, required_clearance_mm: float, plan: bool = True,
                   seed: int = 0) -> dict:
     """One phantom's row: errors, target checks, plan outcome, time of the proposal."""
-    from ctendo_cli.io.artifacts import CAVITY, TRUTH, read_npz
+    from ctendo_cli.io.artifacts import TRUTH, read_npz
     from ctendo_cli.kinematics.endoscope_config import load_endoscope_config
     from ctendo_cli.landmarks.propose import propose_landmarks
     from ctendo_cli.landmarks.stage import read_openings
     from ctendo_cli.planning.landmarks import read_landmarks
     from ctendo_cli.segmentation.airway import load_segment_config
+    from ctendo_cli.segmentation.cavity_io import read_cavity
 
     cav_path = case / "segment" / "cavity.npz"
-    cav = read_npz(cav_path, CAVITY)
+    cav = read_cavity(cav_path)
     truth_lm = read_landmarks(case / "phantom" / "landmarks.mrk.json")
     t0 = time.perf_counter()
     try:

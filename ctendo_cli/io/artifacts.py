@@ -197,23 +197,31 @@ def _read_umask() -> int:
 _OUTPUT_MODE = 0o666 & ~_read_umask()
 
 
+def _check_target(path: Path) -> None:
+    """An output name taken by something that is not a file is an error naming the output."""
+    if path.exists() and not path.is_file():
+        raise CtendoError("this output name is taken by a folder (or another non-file); "
+                          "move it or choose another output", path)
+
+
+# The one staging context of this thread, so a single-file write inside a stage's
+# StagedOutputs joins it instead of landing in place on its own.
+_ACTIVE: list["StagedOutputs"] = []
+
+
 @contextlib.contextmanager
 def atomic_path(path: str | Path) -> Iterator[Path]:
-    """Yield a temporary path beside ``path``; rename it over ``path`` only if the block succeeds."""
+    """Yield a temporary path beside ``path``; rename it over ``path`` only if the block
+    succeeds. Inside a :class:`StagedOutputs` block the file is staged with that block's
+    outputs instead (moved into place with them, or not at all)."""
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp" + "".join(path.suffixes),
-                               dir=path.parent)
-    os.close(fd)
-    tmp_path = Path(tmp)
-    try:
-        yield tmp_path
-        os.chmod(tmp_path, _OUTPUT_MODE)
-        os.replace(tmp_path, path)
-    except BaseException:
-        with contextlib.suppress(FileNotFoundError):
-            tmp_path.unlink()
-        raise
+    if _ACTIVE:
+        staged = _ACTIVE[-1]
+        yield path if staged.owns(path) else staged.path(path)
+        return
+    _check_target(path)
+    with StagedOutputs() as staged:
+        yield staged.path(path)
 
 
 class StagedOutputs:
@@ -223,44 +231,77 @@ class StagedOutputs:
     ...     write_npz(out.path(dir / "cavity.npz"), CAVITY, arrays, manifest=m)
     ...     mesh_writer(out.path(dir / "cavity_mesh.ply"))
 
-    ``path(target)`` returns a temporary path to write to; on a clean exit every temporary
-    file is renamed to its target, on an exception every one is removed and no target is
-    touched.
+    ``path(target)`` returns where to write ``target`` now: a file in a staging folder
+    (``.ctendo-staging-*``) beside the target. When the block ends without an error every
+    staged file is moved over its target (so outputs that existed before are replaced only
+    then); on an error, Ctrl-C or SIGTERM (:class:`~ctendo_cli.errors.Interrupted`) the
+    staging folders, and any output folder this block created, are removed and no target is
+    touched. An output name taken by a folder is an error naming that output. Single-file
+    writers (:func:`atomic_path`, :func:`write_json`, :func:`write_npz`) called inside the block
+    join it.
     """
 
     def __init__(self) -> None:
         self._pending: list[tuple[Path, Path]] = []
+        self._staging: dict[Path, Path] = {}  # target folder -> its staging folder
+        self._created: list[Path] = []        # output folders made here (removed on failure)
 
     def path(self, target: str | Path) -> Path:
         target = Path(target)
-        target.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".tmp" + target.suffix,
-                                   dir=target.parent)
-        os.close(fd)
-        os.unlink(tmp)  # writers such as open3d or np.savez create the file themselves
-        self._pending.append((Path(tmp), target))
-        return Path(tmp)
+        _check_target(target)
+        if any(t == target for _, t in self._pending):
+            raise ValueError(f"{target} is staged twice")
+        parent = target.parent
+        if parent not in self._staging:
+            missing = []
+            p = parent
+            while not p.exists():
+                missing.append(p)
+                p = p.parent
+            if p.exists() and not p.is_dir():
+                raise CtendoError("the output folder's name is taken by a file", p)
+            parent.mkdir(parents=True, exist_ok=True)
+            self._created += missing
+            self._staging[parent] = Path(tempfile.mkdtemp(prefix=".ctendo-staging-", dir=parent))
+        tmp = self._staging[parent] / target.name
+        self._pending.append((tmp, target))
+        return tmp
+
+    def owns(self, path: Path) -> bool:
+        """Whether ``path`` is one of this block's staged files (already a place to write)."""
+        return Path(path).parent in self._staging.values()
 
     def __enter__(self) -> "StagedOutputs":
+        _ACTIVE.append(self)
         return self
 
     def __exit__(self, exc_type, exc, tb) -> None:
-        if exc_type is None:
-            missing = [t for tmp, t in self._pending if not tmp.exists()]
-            if missing:
-                self._cleanup()
-                raise CtendoError("stage wrote no file for this output", missing[0])
-            for tmp, target in self._pending:
-                if tmp.is_file():
-                    os.chmod(tmp, _OUTPUT_MODE)
-                os.replace(tmp, target)
-        else:
+        _ACTIVE.remove(self)
+        try:
+            if exc_type is None:
+                missing = [t for tmp, t in self._pending if not tmp.exists()]
+                if missing:
+                    raise CtendoError("stage wrote no file for this output", missing[0])
+                for _, target in self._pending:
+                    _check_target(target)
+                for tmp, target in self._pending:
+                    if tmp.is_file():
+                        os.chmod(tmp, _OUTPUT_MODE)
+                    os.replace(tmp, target)
+                self._created.clear()
+        finally:
             self._cleanup()
 
     def _cleanup(self) -> None:
-        for tmp, _ in self._pending:
-            with contextlib.suppress(FileNotFoundError):
-                tmp.unlink()
+        import shutil
+
+        for d in self._staging.values():
+            shutil.rmtree(d, ignore_errors=True)
+        self._staging.clear()
+        for d in self._created:  # deepest first, only if nothing else landed there
+            with contextlib.suppress(OSError):
+                d.rmdir()
+        self._created.clear()
 
 
 def write_npz(path: str | Path, schema: Schema, arrays: dict[str, np.ndarray], *,
@@ -324,23 +365,38 @@ def read_npz(path: str | Path, schema: Schema) -> NpzArtifact:
         raise CtendoError(f"not a readable NPZ file ({exc.__class__.__name__})", path) from None
     if "__meta__" not in arrays:
         raise CtendoError(f"not a ctendo artifact (no schema); expected {schema.id}", path)
-    header = json.loads(str(arrays.pop("__meta__")))
+    try:
+        header = json.loads(str(arrays.pop("__meta__")))
+    except (json.JSONDecodeError, ValueError):
+        header = None
+    if not isinstance(header, dict) or not isinstance(header.get("meta", {}), dict) \
+            or not isinstance(header.get("manifest", {}), dict):
+        raise CtendoError("__meta__ is not the JSON object ctendo writes (a corrupt file?)", path)
     _check_schema(path, header.get("schema"), schema)
     missing = [k for k in schema.required if k not in arrays]
     if missing:
         raise CtendoError(f"{schema.id} file lacks arrays {missing}", path)
+    for k, v in arrays.items():
+        # Text, complex, structured or object arrays are never what a ctendo stage wrote.
+        if v.dtype.kind not in "biuf":
+            raise CtendoError(f"{k}: dtype {v.dtype} is not a real number type", path)
     return NpzArtifact(arrays, header.get("meta", {}), header.get("manifest", {}), header["schema"])
 
 
 def write_json(path: str | Path, schema: Schema, payload: dict[str, Any], *,
-               manifest: Manifest | None = None) -> Path:
-    """Write a JSON artifact atomically: ``{"schema": ..., **payload, "manifest": ...}``."""
+               manifest: Manifest | None = None, nan_as_null: bool = False) -> Path:
+    """Write a JSON artifact atomically: ``{"schema": ..., **payload, "manifest": ...}``.
+
+    A NaN or Inf is an error (JSON has none), or with ``nan_as_null`` (records of runs that
+    stopped early, whose figures may be undefined) written as ``null``."""
     if schema.kind != "json":
         raise ValueError(f"{schema.id} is not a JSON schema")
     missing = [k for k in schema.required if k not in payload]
     if missing:
         raise ValueError(f"{schema.id}: missing keys {missing}")
     doc = {"schema": schema.id, **_jsonable(payload)}
+    if nan_as_null:
+        doc = _nan_to_none(doc)
     if manifest is not None:
         doc["manifest"] = manifest.to_dict()
     text = json.dumps(doc, indent=2, allow_nan=False) + "\n"
@@ -390,6 +446,9 @@ def finite_array(path: str | Path, name: str, value: Any, *, shape: tuple | None
     ``shape`` entries of ``None`` match any size: ``(None, 3)`` for an (N, 3) point list.
     Raises :class:`CtendoError` naming the file and the field.
     """
+    if not _all_numbers(value):
+        raise CtendoError(f"{name}: not a numeric array (text, null or booleans where numbers belong)",
+                          path)
     try:
         arr = np.asarray(value, dtype=float)
     except (TypeError, ValueError):
@@ -402,3 +461,45 @@ def finite_array(path: str | Path, name: str, value: Any, *, shape: tuple | None
     if not np.all(np.isfinite(arr)):
         raise CtendoError(f"{name}: contains NaN or Inf", path)
     return arr
+
+
+def _all_numbers(value: Any) -> bool:
+    """Whether ``value`` is a real number or a (nested) list / real array of them: JSON text,
+    null or booleans, and complex or text arrays, are not (numbers stored as text are an
+    error, not converted)."""
+    if isinstance(value, np.ndarray):
+        return value.dtype.kind in "iuf"
+    if isinstance(value, (bool, np.bool_)):
+        return False
+    if isinstance(value, (int, float, np.integer, np.floating)):
+        return True
+    if isinstance(value, (list, tuple)):
+        return all(_all_numbers(v) for v in value)
+    return False
+
+
+def affine_array(path: str | Path, name: str, value: Any, *, rigid: bool = False,
+                 tol: float = 1e-5) -> np.ndarray:
+    """A 4 x 4 homogeneous transform from a file: finite, bottom row ``[0, 0, 0, 1]``,
+    invertible (well conditioned), and a rotation plus translation where ``rigid``."""
+    m = finite_array(path, name, value, shape=(4, 4))
+    if not np.allclose(m[3], [0.0, 0.0, 0.0, 1.0], atol=1e-9):
+        raise CtendoError(f"{name}: the bottom row is not 0 0 0 1 (not an affine transform)", path)
+    lin = m[:3, :3]
+    s = np.linalg.svd(lin, compute_uv=False)
+    if not s[-1] > 1e-9 * max(s[0], 1e-300):
+        raise CtendoError(f"{name}: singular (not invertible)", path)
+    if rigid:
+        if not (np.allclose(lin.T @ lin, np.eye(3), atol=tol) and np.linalg.det(lin) > 0):
+            raise CtendoError(f"{name}: not a rigid transform (rotation + translation)", path)
+    return m
+
+
+def _nan_to_none(obj: Any) -> Any:
+    if isinstance(obj, float) and not np.isfinite(obj):
+        return None
+    if isinstance(obj, dict):
+        return {k: _nan_to_none(v) for k, v in obj.items()}
+    if isinstance(obj, list):
+        return [_nan_to_none(v) for v in obj]
+    return obj

@@ -16,6 +16,8 @@ with nibabel and converted from RAS to LPS.
 
 from __future__ import annotations
 
+import math
+
 import hashlib
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -253,6 +255,7 @@ def _read_nifti(path: Path) -> CtVolume:
     # nibabel: data[i, j, k], affine maps (i, j, k, 1) to RAS mm; LPS = diag(-1, -1, 1) RAS
     ijk_to_lps = np.diag([-1.0, -1.0, 1.0, 1.0]) @ affine_ras
     hu = np.ascontiguousarray(np.transpose(data, (2, 1, 0)))
+    check_hu(hu, path)
     return CtVolume(hu, ijk_to_lps, {"source": "nifti", "path": str(path),
                                      "shape_kji": list(hu.shape)})
 
@@ -392,13 +395,15 @@ def _assemble(folder: Path, uid: str, slices: list[_Slice], dropped: dict) -> Ct
             "Resample the series to an orthogonal grid first (e.g. Slicer's 'Resample "
             "Scalar Volume' or dcm2niix, then pass the .nii)", folder)
     dr, dc = (float(v) for v in slices[0].ds.PixelSpacing)
+    if not (math.isfinite(dr) and math.isfinite(dc) and dr > 0 and dc > 0):
+        raise CtendoError(f"{slices[0].path.name}: PixelSpacing {dr} {dc} is not two positive mm", folder)
     rows, cols = sizes.pop()
     hu = np.empty((len(slices), rows, cols), dtype=np.float32)
     rescale = set()
     for k, s in enumerate(slices):
         hu[k] = _pixels(folder, s)
-        rescale.add((float(getattr(s.ds, "RescaleSlope", 1) or 1),
-                     float(getattr(s.ds, "RescaleIntercept", 0) or 0)))
+        rescale.add(_rescale(folder, s))
+    check_hu(hu, folder)
     M = np.eye(4)
     M[:3, 0], M[:3, 1], M[:3, 2] = dc * X, dr * Y, dk * n
     M[:3, 3] = slices[0].ipp
@@ -434,11 +439,42 @@ def _pixels(folder: Path, s: _Slice) -> np.ndarray:
         raise CtendoError(f"cannot decode pixel data of {s.path.name} ({exc})", folder) from None
     if arr.shape != (rows, cols):
         raise CtendoError(f"{s.path.name}: pixel data shape {arr.shape} != {rows}x{cols}", folder)
-    slope = float(getattr(ds, "RescaleSlope", 1) or 1)
-    intercept = float(getattr(ds, "RescaleIntercept", 0) or 0)
+    slope, intercept = _rescale(folder, s)
     out = arr.astype(np.float32)
     if slope != 1.0:
         out *= np.float32(slope)
     if intercept != 0.0:
         out += np.float32(intercept)
     return out
+
+
+# A CT volume's values after rescale: Hounsfield units; beyond this either way the rescale or
+# the pixel data is wrong (CT numbers span -1024 to about 3071, extended-range scanners to
+# about 30000 for metal).
+MAX_ABS_HU = 100_000.0
+
+
+def _rescale(folder: Path, s: _Slice) -> tuple[float, float]:
+    """``(RescaleSlope, RescaleIntercept)`` of a slice (1, 0 when absent), finite and slope != 0."""
+    ds = s.ds
+    try:
+        slope = float(getattr(ds, "RescaleSlope", 1) or 1)
+        intercept = float(getattr(ds, "RescaleIntercept", 0) or 0)
+    except (TypeError, ValueError):
+        raise CtendoError(f"{s.path.name}: RescaleSlope / RescaleIntercept are not numbers", folder) from None
+    if not (math.isfinite(slope) and math.isfinite(intercept)) or slope == 0.0:
+        raise CtendoError(f"{s.path.name}: RescaleSlope {slope} / RescaleIntercept {intercept} "
+                          "must be finite, the slope non-zero", folder)
+    return slope, intercept
+
+
+def check_hu(hu: np.ndarray, path: Path) -> None:
+    """Exit-1 error naming ``path`` unless the volume's values are finite, plausible HU."""
+    finite = np.isfinite(hu)
+    if not finite.all():
+        n = int(hu.size - np.count_nonzero(finite))
+        raise CtendoError(f"{n} voxels are NaN or Inf (pixel data or rescale broken)", path)
+    lo, hi = float(hu.min()), float(hu.max())
+    if max(-lo, hi) > MAX_ABS_HU:
+        raise CtendoError(f"values {lo:.4g} .. {hi:.4g} are not Hounsfield units (check "
+                          "RescaleSlope / RescaleIntercept)", path)

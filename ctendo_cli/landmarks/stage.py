@@ -8,7 +8,8 @@ from typing import Any
 import numpy as np
 
 from ctendo_cli.errors import CtendoError
-from ctendo_cli.io.artifacts import CAVITY, LANDMARKS, Manifest, StagedOutputs, read_npz, write_json
+from ctendo_cli.io.artifacts import LANDMARKS, Manifest, StagedOutputs, write_json
+from ctendo_cli.segmentation.cavity_io import read_cavity
 from ctendo_cli.landmarks.config import LandmarksConfig
 from ctendo_cli.landmarks.propose import LABELS, LandmarkProposal, propose_landmarks
 
@@ -38,7 +39,7 @@ def run_landmarks(cavity_path: str | Path, out_mrk: str | Path, *, config: Landm
     neither). ``reference``: landmarks to compare with (their distances go in the report).
     Returns the proposal and those distances (mm)."""
     cavity_path, out_mrk = Path(cavity_path), Path(out_mrk)
-    cav = read_npz(cavity_path, CAVITY)
+    cav = read_cavity(cavity_path)
     openings = read_openings(cav, cavity_path)
     prop = propose_landmarks(cav["sdf_mm"], cav["ijk_to_lps"], openings, config=config,
                              required_clearance_mm=required_clearance_mm)

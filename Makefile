@@ -12,7 +12,7 @@ STAMP := $(VENV)/.stamp-install
 CTENDO := $(BIN)/ctendo
 SEED ?= 0
 
-.PHONY: help install demo test bench eval-detect eval-landmarks sweep sweep-cohort experiment clean
+.PHONY: help install demo test bench badinput eval-detect eval-landmarks sweep sweep-cohort experiment clean
 
 help:
 	@echo "make demo        install, run the pipeline on the default phantom into out/demo/"
@@ -26,16 +26,22 @@ help:
 	@echo "                 out/sweep/closed-loop/ (resumable; SWEEP_ARGS=\"--workers 1\")"
 	@echo "make sweep-cohort  segment-ct + landmarks + plan over a folder of CTs (phantoms as a"
 	@echo "                 stand-in cohort, one with a blocked ostium) into out/cohort/sweep/"
+	@echo "make badinput    every command against the bad-input corpus (about 400 cases, one"
+	@echo "                 process each; BADINPUT_ARGS=\"--only plan/\") into out/badinput/"
 	@echo "make experiment  the paper's protocol (5 trials) into out/experiment/"
 	@echo "make clean       remove out/ (keeps .venv)"
 
 # ---------------------------------------------------------------- installation (stamped)
-# System libraries: open3d needs libusb-1.0 at import time.
+# System packages: open3d needs libusb-1.0 at import time; dicom3tools ships dciodvfy, the
+# DICOM validator the tests run on the phantom's series. Each is checked on its own.
 $(VENV)/.stamp-system:
-	@if ! ldconfig -p 2>/dev/null | grep -q 'libusb-1.0.so.0'; then \
-	  echo "installing system library libusb-1.0-0"; \
+	@PKGS=""; \
+	ldconfig -p 2>/dev/null | grep -q 'libusb-1.0.so.0' || PKGS="$$PKGS libusb-1.0-0"; \
+	command -v dciodvfy >/dev/null 2>&1 || PKGS="$$PKGS dicom3tools"; \
+	if [ -n "$$PKGS" ]; then \
+	  echo "installing system packages:$$PKGS"; \
 	  SUDO=""; [ "$$(id -u)" = 0 ] || SUDO=sudo; \
-	  $$SUDO apt-get update -qq && DEBIAN_FRONTEND=noninteractive $$SUDO apt-get install -y -qq libusb-1.0-0 dicom3tools >/dev/null; \
+	  $$SUDO apt-get update -qq && DEBIAN_FRONTEND=noninteractive $$SUDO apt-get install -y -qq $$PKGS >/dev/null; \
 	fi
 	@mkdir -p $(VENV) && touch $@
 
@@ -55,6 +61,11 @@ install: $(STAMP)
 # ---------------------------------------------------------------- tests and benchmarks
 test: $(STAMP)
 	$(BIN)/python -m pytest tests
+
+# The bad-input corpus (ctendo_cli/evaluation/badinput_cases.py; issue #23): exit 1 or 2, one
+# line naming the file or flag, nothing written, under 10 s and 1 GiB per case.
+badinput: $(STAMP)
+	$(BIN)/python benchmarks/badinput.py --work out/badinput $(BADINPUT_ARGS)
 
 bench: $(STAMP)
 	@for b in benchmarks/bench_*.py; do echo "== $$b"; $(BIN)/python $$b; done

@@ -17,6 +17,7 @@ import typer
 from typer.core import TyperGroup
 
 from ctendo_cli.cli import console
+from ctendo_cli.cli import limits
 from ctendo_cli.cli.app import app, simulate_app
 from ctendo_cli.cli.common import require_file, require_suffix
 
@@ -163,10 +164,10 @@ def simulate_calib_data_cmd(
         "--hysteresis-deg", min=0.0, help="Backlash dead band per joint, deg (default 0.5).")
     ] = None,
     n_cycles: Annotated[Optional[int], typer.Option(
-        "--n-cycles", min=1, help="Sweeps of each joint to its limits and back (default 5).")
+        "--n-cycles", min=1, max=limits.MAX_CALIB_CYCLES, help="Sweeps of each joint to its limits and back (default 5).")
     ] = None,
     n_combined: Annotated[Optional[int], typer.Option(
-        "--n-combined", min=0, help="Extra poses moving all joints (default 40).")] = None,
+        "--n-combined", min=0, max=limits.MAX_CALIB_COMBINED, help="Extra poses moving all joints (default 40).")] = None,
     robot_urdf: RobotUrdf = None,
     endoscope_config: EndoConfig = None,
 ) -> None:

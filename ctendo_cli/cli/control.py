@@ -14,6 +14,7 @@ from typing import Annotated, Optional
 import typer
 
 from ctendo_cli.cli import console
+from ctendo_cli.cli import limits
 from ctendo_cli.cli.app import app
 from ctendo_cli.cli.common import require_file
 
@@ -95,7 +96,7 @@ def run_control_cmd(
     uncalibrated: Annotated[bool, typer.Option(
         "--uncalibrated", help="Ignore --calibration: the controller's model has no compensation.")
     ] = False,
-    max_time: Annotated[Optional[float], typer.Option("--max-time", min=0.01,
+    max_time: Annotated[Optional[float], typer.Option("--max-time", min=0.01, max=limits.MAX_RUN_TIME_S,
                                                       help="Time limit of the run, s.")] = None,
     dt_ms: Annotated[Optional[float], typer.Option("--dt-ms", min=0.5, max=100.0,
                                                    help="Control tick, ms.")] = None,

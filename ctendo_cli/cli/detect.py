@@ -11,6 +11,7 @@ from typing import Annotated, Optional
 import typer
 
 from ctendo_cli.cli import console
+from ctendo_cli.cli import limits
 from ctendo_cli.cli.app import app, simulate_app
 from ctendo_cli.cli.common import require_suffix
 from ctendo_cli.errors import CtendoError
@@ -119,7 +120,7 @@ def detect_tip_cmd(
 # ----------------------------------------------------------------------------- train-tip
 # Options both training commands take.
 _WeightsOut = Annotated[Path, typer.Option("--out", help="Weights file (.pt).", rich_help_panel="Outputs")]
-_NFrames = Annotated[int, typer.Option("--n-frames", min=8, help="Simulated training frames.")]
+_NFrames = Annotated[int, typer.Option("--n-frames", min=8, max=limits.MAX_TRAIN_FRAMES, help="Simulated training frames.")]
 _Epochs = Annotated[int, typer.Option("--epochs", min=1)]
 _FrameSeed = Annotated[int, typer.Option("--seed", help="Frame seed (keep disjoint from evaluation).")]
 _PhantomSeeds = Annotated[str, typer.Option("--phantom-seeds", help="Anatomy generator seeds, comma-separated.")]
@@ -242,7 +243,7 @@ def simulate_xray_cmd(
     ct: Annotated[Path, typer.Option("--ct", help="CT: DICOM folder or NIfTI.")],
     path: Annotated[Path, typer.Option("--path", help="path.json (gives ct_from_plane).")],
     out_dir: Annotated[Path, typer.Option("--out-dir", rich_help_panel="Outputs")],
-    n_frames: Annotated[int, typer.Option("--n-frames", min=1)] = 8,
+    n_frames: Annotated[int, typer.Option("--n-frames", min=1, max=limits.MAX_XRAY_FRAMES)] = 8,
     seed: Annotated[int, typer.Option("--seed")] = 0,
     batch: Annotated[bool, typer.Option("--batch", help="Random shapes over several phantoms.")] = False,
     phantom_seeds: Annotated[Optional[str], typer.Option(
@@ -278,6 +279,10 @@ def simulate_xray_cmd(
             from ctendo_cli.vision.training import simulator_pool
 
             pool += simulator_pool(_int_list(phantom_seeds, "--phantom-seeds"), setup=setup, config=cfg)
+    w_px, h_px = pool[0][1].size_wh
+    # per frame: the float32 image, the uint8 mask, and the copies np.stack makes of both
+    limits.require_memory("--n-frames", 2.0 * n_frames * w_px * h_px * 5,
+                          f"{n_frames} frames of {w_px}x{h_px} px")
     rng = np.random.default_rng(seed)
     seg = np.linalg.norm(np.diff(wp, axis=0), axis=1)
     length = float(seg.sum())
@@ -335,7 +340,7 @@ def simulate_image_points_cmd(
     out: Annotated[Path, typer.Option("--out", rich_help_panel="Outputs")],
     seed: Annotated[int, typer.Option("--seed")] = 0,
     noise_px: Annotated[float, typer.Option("--noise-px", min=0.0)] = 0.2,
-    n_outliers: Annotated[int, typer.Option("--n-outliers", min=0)] = 3,
+    n_outliers: Annotated[int, typer.Option("--n-outliers", min=0, max=limits.MAX_OUTLIERS)] = 3,
     pitch_mm: Annotated[float, typer.Option("--pitch-mm", min=1.0)] = 10.0,
 ) -> None:
     require_suffix(out, (".json",), "--out")

@@ -8,6 +8,7 @@ from typing import Annotated, Optional
 import typer
 
 from ctendo_cli.cli import console
+from ctendo_cli.cli import limits
 from ctendo_cli.cli.app import app
 from ctendo_cli.cli.common import require_file, require_suffix
 
@@ -51,7 +52,7 @@ def evaluate_cmd(
         "--cavity", help="cavity.npz: draw the cavity mask behind the traces (if no --ct).",
         dir_okay=False)] = None,
     n_waypoints: Annotated[Optional[int], typer.Option(
-        "--n-waypoints", min=2, help="Selected waypoints along the path [default: 7].")] = None,
+        "--n-waypoints", min=2, max=limits.MAX_EVAL_WAYPOINTS, help="Selected waypoints along the path [default: 7].")] = None,
     mm_per_px: Annotated[Optional[float], typer.Option(
         "--mm-per-px", min=1e-6, help="Image scale on the plane, overrides --image-map.")] = None,
     clearance_threshold: Annotated[Optional[float], typer.Option(

@@ -39,6 +39,7 @@ def main(argv: list[str] | None = None) -> int:
 
     command = typer.main.get_command(app)
     harden(command)
+    _quiet_libraries()
     restore = _stop_on_sigterm()
     try:
         rv = command.main(args=argv, prog_name="ctendo", standalone_mode=False)
@@ -75,6 +76,21 @@ def main(argv: list[str] | None = None) -> int:
     finally:
         restore()
     return rv if isinstance(rv, int) and not isinstance(rv, bool) else 0
+
+
+def _quiet_libraries() -> None:
+    """Libraries' Python warnings (pydicom on odd attribute values, numpy on NaN arithmetic)
+    and log lines stay off the user's stderr: ctendo's readers report what matters in their
+    own line. ``CTENDO_DEBUG=1`` keeps them."""
+    import logging
+    import warnings
+
+    if os.environ.get("CTENDO_DEBUG"):
+        return
+    warnings.simplefilter("ignore")
+    for name in ("pydicom", "nibabel", "matplotlib", "PIL", "distributed", "open3d"):
+        logging.getLogger(name).setLevel(logging.ERROR)
+    os.environ.setdefault("OPENCV_LOG_LEVEL", "ERROR")
 
 
 def _stop_on_sigterm():

@@ -8,6 +8,7 @@ from typing import Annotated, Optional
 import typer
 
 from ctendo_cli.cli import console
+from ctendo_cli.cli import limits
 from ctendo_cli.cli.app import app
 
 
@@ -45,6 +46,13 @@ def phantom_cmd(
 
     if size is not None and any(v is None for v in size):
         size = None
+    if size is not None:
+        if any(not 8 <= v <= limits.MAX_VOXELS_PER_AXIS for v in size):
+            raise typer.BadParameter(f"each of NI NJ NK must be 8..{limits.MAX_VOXELS_PER_AXIS} voxels",
+                                     param_hint="--size")
+        # labels, HU, the distance fields of the anatomy and the slices being written
+        limits.require_memory("--size", 40.0 * size[0] * size[1] * size[2],
+                              f"a {size[0]}x{size[1]}x{size[2]} voxel phantom")
     overrides = {"spacing_mm": spacing, "size": size, "polyps": polyps,
                  "ostium_diameter_mm": None if ostium_diameter is None
                  else (ostium_diameter, ostium_diameter),

@@ -13,6 +13,7 @@ from typing import Annotated, Optional
 import typer
 
 from ctendo_cli.cli import console
+from ctendo_cli.cli import limits
 from ctendo_cli.cli.app import app
 from ctendo_cli.cli.common import require_file, require_suffix
 
@@ -55,7 +56,7 @@ def plan_cmd(
         "--planner", help=f"OMPL planner: {', '.join(_PLANNERS)} (default from "
         "configs/plan.toml).")] = None,
     time_budget: Annotated[Optional[float], typer.Option(
-        "--time-budget", min=0.001, help="Planning time for both segments, s.")] = None,
+        "--time-budget", min=0.001, max=limits.MAX_PLAN_TIME_S, help="Planning time for both segments, s.")] = None,
     seed: Annotated[int, typer.Option("--seed", help="Planner seed (same seed, same path).")] = 0,
     step_mm: Annotated[Optional[float], typer.Option(
         "--step", min=0.05, help="Waypoint spacing along the path, mm.")] = None,

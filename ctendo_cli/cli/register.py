@@ -12,6 +12,7 @@ from typing import Annotated, Optional
 import typer
 
 from ctendo_cli.cli import console
+from ctendo_cli.cli import limits
 from ctendo_cli.cli.app import app, simulate_app
 from ctendo_cli.cli.common import require_file, require_suffix
 
@@ -162,7 +163,7 @@ def simulate_markers_cmd(
         "--fle-static-mm", min=0.0,
         help="Static error per marker over the capture, RMS 3-D, mm (default 0.1).")] = None,
     n_frames: Annotated[Optional[int], typer.Option(
-        "--frames", min=1, help="Repeated measurements per marker, averaged (default 30).")] = None,
+        "--frames", min=1, max=limits.MAX_MARKER_FRAMES, help="Repeated measurements per marker, averaged (default 30).")] = None,
     outlier: Annotated[Optional[list[str]], typer.Option(
         "--outlier", help="Displace a marker: BODY:ID:MM, e.g. endo:E2:5 (repeatable).")
     ] = None,

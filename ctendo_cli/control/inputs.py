@@ -75,6 +75,8 @@ def load_inputs(*, path: Path, cavity: Path, frames_json: Path, calibration: Pat
     except (ValueError, np.linalg.LinAlgError) as exc:
         raise CtendoError(f"bad cavity grid: {exc}", cavity) from None
     graph = FrameGraph.from_json(frames_json)
+    _check_path_in_cavity(path, planned, sdf)
+    _check_same_plan(path, frames_json, graph, ct_from_phantom)
     try:
         bfp = np.asarray(graph.get("base", "phantom"), dtype=float)
     except (KeyError, ValueError, CtendoError) as exc:
@@ -127,3 +129,45 @@ def margin_shortfall(registration_tre_mm: float | None, qp) -> str | None:
             f"{two_sigma:.2f} mm) exceeds the dampers' extra margin ({kept:.2f} mm): the true "
             f"clearance may drop below d_o; capture more marker frames, or raise "
             f"[control.qp] slack_margin_mm (used only where the plan has room)")
+
+
+# Pre-flight tolerances: the planner keeps every point of the path at least the required
+# clearance (d_o + scope radius) from the wall on the same SDF, so a shortfall beyond the
+# interpolation error of the SDF means the path and the cavity do not belong together.
+PREFLIGHT_CLEARANCE_TOL_MM = 0.5
+PREFLIGHT_STEP_MM = 0.5
+SAME_PLAN_TOL_MM = 1.0
+
+
+def _check_path_in_cavity(path: Path, planned, sdf) -> None:
+    """Exit-1 error naming the first waypoint whose stretch of the path (sampled every
+    :data:`PREFLIGHT_STEP_MM`) leaves the cavity or its required clearance."""
+    lps = np.asarray(planned.waypoints_lps, dtype=float)
+    need = float(planned.required_clearance_mm)
+    for i in range(len(lps)):
+        a, b = lps[i], lps[min(i + 1, len(lps) - 1)]
+        n = max(int(np.ceil(np.linalg.norm(b - a) / PREFLIGHT_STEP_MM)), 1)
+        pts = a + np.linspace(0.0, 1.0, n + 1)[:, None] * (b - a)
+        d = np.asarray(sdf.distance(pts), dtype=float)
+        if np.any(d < need - PREFLIGHT_CLEARANCE_TOL_MM):
+            worst = float(d.min())
+            where = "outside the cavity" if worst < 0 else f"{worst:.2f} mm from the wall"
+            raise CtendoError(f"waypoint {i} of {len(lps)}: the path runs {where}, below the "
+                              f"required clearance {need:.2f} mm (d_o + scope radius); this "
+                              "path does not fit this cavity (plan again on it)", path)
+
+
+def _check_same_plan(path: Path, frames_json: Path, graph, ct_from_phantom: np.ndarray) -> None:
+    """frames.json's phantom -> CT pose (from the path ``register`` was given) must be this
+    path's ``ct_from_plane``: the registration and the plan belong to one set-up."""
+    try:
+        registered = np.asarray(graph.get("ct", "phantom"), dtype=float)
+    except (KeyError, ValueError, CtendoError):
+        return  # a graph without the CT link (registered without --path): nothing to compare
+    probe = np.array([[0.0, 0.0, 0.0], [50.0, 0.0, 0.0], [0.0, 50.0, 0.0]])
+    gap = float(np.max(np.linalg.norm(frames.apply(registered, probe)
+                                      - frames.apply(ct_from_phantom, probe), axis=1)))
+    if gap > SAME_PLAN_TOL_MM:
+        raise CtendoError(f"registered with another plan: its phantom -> CT pose differs from "
+                          f"{path.name}'s ct_from_plane by {gap:.1f} mm (register again with "
+                          "--path of this plan)", frames_json)

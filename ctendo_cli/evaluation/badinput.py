@@ -99,7 +99,8 @@ def build_base(base: Path, *, log=print) -> Path:
          "--feedback", "kinematic", "--max-time", "3", "--out-dir", f"{work}/run"],
     ]
     for argv in steps:
-        log("base: ctendo " + " ".join(argv[:2]))
+        if log:
+            log("base: ctendo " + " ".join(argv[:2]))
         r = subprocess.run(_ctendo() + ["--quiet", *argv], capture_output=True, text=True)
         if r.returncode != 0:
             raise RuntimeError(f"building the bad-input base failed at {argv[:2]}: {r.stderr.strip()}")

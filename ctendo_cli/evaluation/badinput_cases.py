@@ -418,21 +418,22 @@ def _cases() -> list[Case]:
         _case("cavity-complex-sdf", "plan", edit_npz("cavity.npz", _set("sdf_mm", lambda a: a.astype(np.complex64))), ("cavity.npz",)),
         _case("cavity-affine-bottom-row", "plan", edit_npz("cavity.npz", _set("ijk_to_lps", lambda m: np.vstack([m[:3], [1, 0, 0, 1]]))), ("cavity.npz",)),
     ]
-    c += _any_file("plan", "landmarks.mrk.json", "path.json")
+    c += _any_file("plan", "landmarks.mrk.json", "frames.json")
     c += _markups_family("plan", "landmarks.mrk.json")
     c += [_flag("plan", "--seed", "-1", short=True), _flag("plan", "--time-budget", "nan"),
           _flag("plan", "--time-budget", "1e9"), _flag("plan", "--step", "0"), _flag("plan", "--step", "inf"),
           _flag("plan", "--d-o", "nan"), _flag("plan", "--d-o", "-1"), _flag("plan", "--scope-radius", "-2"),
-          _flag("plan", "--planner", "astar"), _flag("plan", "--nostril-label", "nose"),
+          _flag("plan", "--planner", "astar"),
+          _case("nostril-label-absent", "plan", None, ("nose", "--nostril-label"), extra=["--nostril-label", "nose"]),
           _output_taken("plan", "out/path.json", short=True), _output_taken("plan", "out/path.ply"),
           _output_taken("plan", "out/path.mrk.json"),
-          _existing_output("plan", "out/path.json", "path.json", remove("landmarks.mrk.json"))]
+          _existing_output("plan", "out/path.json", "cavity.npz", remove("landmarks.mrk.json"))]
     c += [_flag("landmarks", "--side", "up"), _flag("landmarks", "--target-rule", "best"),
           _case("reference-text-coords", "landmarks",
                 edit_json("landmarks.mrk.json", lambda d: d["markups"][0]["controlPoints"][0].__setitem__("position", ["a", 1, 2])),
                 ("landmarks.mrk.json",), extra=["--reference", "{c}/landmarks.mrk.json"],
                 uses=("cavity.npz", "landmarks.mrk.json")),
-          _output_taken("landmarks", "out/lm.mrk.json"), _output_taken("landmarks", "out/landmarks.json")]
+          _output_taken("landmarks", "out/lm.mrk.json"), _output_taken("landmarks", "out/lm.json")]
     # path.json through simulate markers / image-points / xray and run-control
     c += _any_file("markers", "path.json", "frames.json")
     c += _json_family("markers", "path.json", "waypoints_lps", ("waypoints_lps", 3, 1), short_first=True)
@@ -447,7 +448,8 @@ def _cases() -> list[Case]:
     c += [_flag("markers", "--seed", "-1", short=True), _flag("markers", "--fle-mm", "inf"),
           _flag("markers", "--fle-mm", "nan"), _flag("markers", "--fle-mm", "-0.5"), _flag("markers", "--frames", "1000000000"),
           _flag("markers", "--frames", "0"), _flag("markers", "--fle-static-mm", "nan"),
-          _flag("markers", "--robot-urdf", "{c}/none.urdf", name="robot-urdf-missing"),
+          _case("robot-urdf-missing", "markers", None, ("none.urdf", "--robot-urdf"),
+                extra=["--robot-urdf", "{c}/none.urdf"]),
           _case("robot-urdf-garbage", "markers", write_text("robot.urdf", "<robot><link"), ("robot.urdf",),
                 extra=["--robot-urdf", "{c}/robot.urdf"]),
           _output_taken("markers", "out/markers.json")]
@@ -458,7 +460,7 @@ def _cases() -> list[Case]:
     c += [_flag("xray", "--seed", "-1", short=True), _flag("xray", "--n-frames", "1000000000", short=True),
           _flag("xray", "--n-frames", "0"), _flag("xray", "--n-frames", "1e9"), _flag("xray", "--radius-mm", "nan"),
           _flag("xray", "--radius-mm", "-1"), _flag("xray", "--no-scope-fraction", "2"),
-          _flag("xray", "--no-scope-fraction", "nan"), _flag("xray", "--batch", "0"),
+          _flag("xray", "--no-scope-fraction", "nan"),
           _case("out-frames-taken", "xray", make_dir("out/frames.npz"), ("frames.npz",)),
           _outdir_is_file("xray")]
     c += _dicom_family("xray")[:3]

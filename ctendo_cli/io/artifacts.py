@@ -248,7 +248,8 @@ class StagedOutputs:
 
     def path(self, target: str | Path) -> Path:
         target = Path(target)
-        _check_target(target)
+        if not target.name.endswith(".folder"):
+            _check_target(target)
         if any(t == target for _, t in self._pending):
             raise ValueError(f"{target} is staged twice")
         parent = target.parent
@@ -267,6 +268,17 @@ class StagedOutputs:
         self._pending.append((tmp, target))
         return tmp
 
+    def folder(self, target: str | Path) -> Path:
+        """A staged folder for ``target`` (a folder output such as a DICOM series): made empty
+        now, it replaces ``target`` (and whatever that held) at the end of the block."""
+        target = Path(target)
+        if target.exists() and not target.is_dir():
+            raise CtendoError("this output folder's name is taken by a file", target)
+        tmp = self.path(target.with_name(target.name + ".folder"))
+        self._pending[-1] = (tmp, target)
+        tmp.mkdir()
+        return tmp
+
     def owns(self, path: Path) -> bool:
         """Whether ``path`` is one of this block's staged files (already a place to write)."""
         return Path(path).parent in self._staging.values()
@@ -282,11 +294,14 @@ class StagedOutputs:
                 missing = [t for tmp, t in self._pending if not tmp.exists()]
                 if missing:
                     raise CtendoError("stage wrote no file for this output", missing[0])
-                for _, target in self._pending:
-                    _check_target(target)
                 for tmp, target in self._pending:
-                    if tmp.is_file():
-                        os.chmod(tmp, _OUTPUT_MODE)
+                    if not tmp.is_dir():
+                        _check_target(target)
+                for tmp, target in self._pending:
+                    if tmp.is_dir():
+                        _replace_folder(tmp, target)
+                        continue
+                    os.chmod(tmp, _OUTPUT_MODE)
                     os.replace(tmp, target)
                 self._created.clear()
         finally:
@@ -302,6 +317,20 @@ class StagedOutputs:
             with contextlib.suppress(OSError):
                 d.rmdir()
         self._created.clear()
+
+
+def _replace_folder(src: Path, dst: Path) -> None:
+    """Put folder ``src`` at ``dst``, removing what ``dst`` held (swapped aside first, so a
+    failure between the two renames leaves the old folder recoverable beside it)."""
+    import shutil
+
+    old = None
+    if dst.exists():
+        old = dst.with_name(f".{dst.name}.old.{os.getpid()}")
+        os.replace(dst, old)
+    os.replace(src, dst)
+    if old is not None:
+        shutil.rmtree(old, ignore_errors=True)
 
 
 def write_npz(path: str | Path, schema: Schema, arrays: dict[str, np.ndarray], *,

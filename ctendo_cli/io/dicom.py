@@ -353,8 +353,12 @@ def _assemble(folder: Path, uid: str, slices: list[_Slice], dropped: dict) -> Ct
                               f"{slices[0].path.name}): not one volume", folder)
     sizes = {(int(s.ds.Rows), int(s.ds.Columns)) for s in slices}
     if len(sizes) > 1:
-        raise CtendoError(f"mixed image sizes {sorted(sizes)} (rows x columns) in one series",
-                          folder)
+        counts = {z: sum((int(s.ds.Rows), int(s.ds.Columns)) == z for s in slices) for z in sizes}
+        common = max(counts, key=counts.get)
+        odd = next(s for s in slices if (int(s.ds.Rows), int(s.ds.Columns)) != common)
+        raise CtendoError(f"mixed image sizes {sorted(sizes)} (rows x columns) in one series: "
+                          f"{odd.path.name} is {int(odd.ds.Rows)}x{int(odd.ds.Columns)}, most are "
+                          f"{common[0]}x{common[1]}", folder)
     spacings = {tuple(float(v) for v in s.ds.PixelSpacing) for s in slices}
     if len(spacings) > 1:
         raise CtendoError(f"mixed PixelSpacing {sorted(spacings)} in one series", folder)

@@ -21,7 +21,7 @@ import numpy as np
 
 from ctendo_cli import frames
 from ctendo_cli.errors import CtendoError
-from ctendo_cli.io.artifacts import atomic_path, load_json_file
+from ctendo_cli.io.artifacts import atomic_path, finite_array, load_json_file
 
 MARKUPS_SCHEMA_URL = ("https://raw.githubusercontent.com/Slicer/Slicer/main/Modules/Loadable/"
                       "Markups/Resources/Schema/markups-schema-v1.0.3.json#")
@@ -117,6 +117,8 @@ def read_markups(path: str | Path) -> list[dict[str, Any]]:
         raise CtendoError("not a Slicer Markups JSON file (no 'markups' list)", path)
     out = []
     for m in doc["markups"]:
+        if not isinstance(m, dict):
+            raise CtendoError("a markup is not a JSON object", path)
         system = str(m.get("coordinateSystem", "LPS")).upper()
         if system not in ("LPS", "RAS"):
             raise CtendoError(f"unknown coordinateSystem {system!r} (expected LPS or RAS)", path)
@@ -124,14 +126,14 @@ def read_markups(path: str | Path) -> list[dict[str, Any]]:
         if units != "mm":
             raise CtendoError(f"coordinateUnits {units!r} not supported (expected mm)", path)
         labels, pts = [], []
-        for i, cp in enumerate(m.get("controlPoints", [])):
+        cps = m.get("controlPoints", [])
+        if not isinstance(cps, list) or not all(isinstance(cp, dict) for cp in cps):
+            raise CtendoError("controlPoints is not a list of points", path)
+        for i, cp in enumerate(cps):
             pos = cp.get("position")
-            if pos is None or len(pos) != 3:
-                raise CtendoError(f"control point {i} has no 3-D position", path)
-            p = np.asarray(pos, dtype=float)
-            if not np.all(np.isfinite(p)):
-                raise CtendoError(f"control point {cp.get('label', i)!r} has a NaN/Inf position",
-                                  path)
+            if not isinstance(pos, list) or len(pos) != 3:
+                raise CtendoError(f"control point {cp.get('label', i)!r} has no 3-D position", path)
+            p = finite_array(path, f"control point {cp.get('label', i)!r} position", pos, shape=(3,))
             labels.append(str(cp.get("label", f"{i}")))
             pts.append(p)
         arr = np.array(pts, dtype=float).reshape(-1, 3)

@@ -196,10 +196,21 @@ def load_arm(robot_urdf: str | Path | None = None, *, robot_config: str | Path |
         path = Path(robot_urdf)
         if not path.is_file():
             raise CtendoError("robot URDF not found", path)
+        from ctendo_cli.io.quiet import native_stderr
+
         try:
-            model = pin.buildModelFromXML(path.read_text())
-        except Exception as exc:  # pinocchio raises ValueError/RuntimeError on bad XML
-            raise CtendoError(f"not a loadable URDF ({exc})", path) from None
+            text = path.read_text()
+        except UnicodeDecodeError:
+            raise CtendoError("not a URDF (not text)", path) from None
+        with native_stderr() as urdfdom:  # its parser prints its own lines on fd 2
+            try:
+                model = pin.buildModelFromXML(text)
+                err = None
+            except Exception as exc:  # pinocchio raises ValueError/RuntimeError on bad XML
+                err = str(exc)
+        if err is not None:
+            detail = urdfdom.summary() or err
+            raise CtendoError(f"not a loadable URDF ({detail})", path)
         return _arm_from_model(model, str(path), flange_frame)
     cfg = load_robot_config(robot_config)
     model = pin.buildModelFromXML(urdf_from_config(cfg))

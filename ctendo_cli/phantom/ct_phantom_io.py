@@ -2,13 +2,8 @@
 
 from __future__ import annotations
 
-import contextlib
-import os
-import shutil
-import tempfile
-from pathlib import Path
-
 import hashlib
+from pathlib import Path
 
 from ctendo_cli.io.artifacts import (PHANTOM_REPORT, TRUTH, Manifest, StagedOutputs, sha256_file,
                                      write_json, write_npz)
@@ -26,46 +21,29 @@ def save_phantom(out_dir: str | Path, ph: Phantom, *, seed: int, config: Phantom
     file was written, so a failure leaves the previous outputs untouched.
     """
     out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
     a = ph.anatomy
     targets = {"ct": out / "ct", "landmarks": out / "landmarks.mrk.json",
                "truth": out / "truth.npz", "phantom_json": out / "phantom.json"}
-    tmp_ct = Path(tempfile.mkdtemp(prefix=".ct.", dir=out))
-    try:
-        write_ct_series(tmp_ct, ph.hu, a.ijk_to_lps, uid_seed=f"ctendo-phantom-{seed}-"
+    m = Manifest.start("phantom", config=config, seed=seed, deterministic=True)
+    with StagedOutputs() as st:
+        p_lm = st.path(targets["landmarks"])
+        p_truth = st.path(targets["truth"])
+        p_json = st.path(targets["phantom_json"])
+        ct_dir = st.folder(targets["ct"])
+        write_ct_series(ct_dir, ph.hu, a.ijk_to_lps, uid_seed=f"ctendo-phantom-{seed}-"
                         f"{config.model_dump_json()}",
                         rescale_intercept=config.ct.rescale_intercept,
                         series_description=f"ctendo phantom seed {seed}", progress=progress)
-        m = Manifest.start("phantom", config=config, seed=seed, deterministic=True)
-        with StagedOutputs() as st:
-            p_lm = st.path(targets["landmarks"])
-            write_fiducials(p_lm, a.landmarks_lps, name="landmarks")
-            # outputs under their final names; the DICOM folder by content. truth.npz is
-            # recorded by the hash of its label array (zip members carry a timestamp)
-            m.outputs["ct"] = sha256_file(tmp_ct)
-            m.outputs[targets["landmarks"].name] = sha256_file(p_lm)
-            m.outputs["truth.npz:labels"] = hashlib.sha256(a.labels.tobytes()).hexdigest()
-            p_truth = st.path(targets["truth"])
-            write_npz(p_truth, TRUTH, {"labels": a.labels, "ijk_to_lps": a.ijk_to_lps},
-                      meta={"frame": "ct-lps", "units": "mm",
-                            "labels": {str(k): v for k, v in LABEL_NAMES.items()},
-                            "landmarks_lps": a.landmarks_lps, "seed": seed}, manifest=m)
-            p_json = st.path(targets["phantom_json"])
-            write_json(p_json, PHANTOM_REPORT, ph.report(seed), manifest=m)
-            _swap_dir(tmp_ct, targets["ct"])
-    finally:
-        if tmp_ct.exists():
-            shutil.rmtree(tmp_ct, ignore_errors=True)
+        write_fiducials(p_lm, a.landmarks_lps, name="landmarks")
+        # outputs under their final names; the DICOM folder by content. truth.npz is
+        # recorded by the hash of its label array (zip members carry a timestamp)
+        m.outputs["ct"] = sha256_file(ct_dir)
+        m.outputs[targets["landmarks"].name] = sha256_file(p_lm)
+        m.outputs["truth.npz:labels"] = hashlib.sha256(a.labels.tobytes()).hexdigest()
+        write_npz(p_truth, TRUTH, {"labels": a.labels, "ijk_to_lps": a.ijk_to_lps},
+                  meta={"frame": "ct-lps", "units": "mm",
+                        "labels": {str(k): v for k, v in LABEL_NAMES.items()},
+                        "landmarks_lps": a.landmarks_lps, "seed": seed}, manifest=m)
+        write_json(p_json, PHANTOM_REPORT, ph.report(seed), manifest=m)
     return targets
 
-
-def _swap_dir(src: Path, dst: Path) -> None:
-    """Replace folder ``dst`` by ``src`` (old contents removed)."""
-    old = None
-    if dst.exists():
-        old = dst.with_name(f".{dst.name}.old.{os.getpid()}")
-        os.replace(dst, old)
-    os.replace(src, dst)
-    if old is not None:
-        with contextlib.suppress(OSError):
-            shutil.rmtree(old)

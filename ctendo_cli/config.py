@@ -62,6 +62,8 @@ def _read_toml(path: Path) -> dict[str, Any]:
             return tomllib.load(fh)
     except tomllib.TOMLDecodeError as exc:
         raise CtendoError(f"not valid TOML ({exc})", path) from None
+    except UnicodeDecodeError:
+        raise CtendoError("not valid TOML (not UTF-8 text)", path) from None
 
 
 def read_toml(path: str | Path) -> dict[str, Any]:
@@ -108,11 +110,31 @@ def load_section(name: str, model: type[M], overrides: dict[str, Any] | None = N
                 raise CtendoError(f"[{name}] must be a table", _user_config_path)
             data = _deep_merge(data, user)
             source = _user_config_path
+    given = _flat_keys({k: v for k, v in (overrides or {}).items() if v is not None})
     if overrides:
         data = _deep_merge(data, {k: v for k, v in overrides.items() if v is not None})
     try:
         return model.model_validate(data)
     except ValidationError as exc:
         first = exc.errors()[0]
-        where = ".".join(str(x) for x in first["loc"])
+        loc = tuple(str(x) for x in first["loc"])
+        where = ".".join(loc)
+        if any(loc[:len(k)] == k for k in given):
+            # the value came from a command-line flag, not from a file: say so
+            flag = "--" + loc[-1].replace("_", "-")
+            raise OptionValueError(f"{flag} (config [{name}] {where}): {first['msg']}") from None
         raise CtendoError(f"config [{name}] {where}: {first['msg']}", source) from None
+
+
+class OptionValueError(CtendoError):
+    """A flag's value that its config section refuses (a usage error: exit 2)."""
+
+
+def _flat_keys(d: dict, prefix: tuple = ()) -> list[tuple[str, ...]]:
+    out = []
+    for k, v in d.items():
+        if isinstance(v, dict):
+            out += _flat_keys(v, prefix + (str(k),))
+        else:
+            out.append(prefix + (str(k),))
+    return out

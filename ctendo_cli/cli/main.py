@@ -11,6 +11,7 @@ import os
 import sys
 
 from ctendo_cli.cli.app import app
+from ctendo_cli.config import OptionValueError
 from ctendo_cli.errors import CtendoError, Interrupted
 
 # Registration order = order in --help.
@@ -58,6 +59,9 @@ def main(argv: list[str] | None = None) -> int:
     except typer.Abort:
         _error("interrupted")
         return 130
+    except OptionValueError as exc:
+        _error(str(exc))
+        return 2
     except CtendoError as exc:
         _error(str(exc))
         return 1

@@ -302,7 +302,15 @@ def _nifti_family() -> list[Case]:
 
             vol = read_ct(d / "ct")
             arr, aff = fn(np.asarray(vol.hu, np.float32), _ras_affine(vol))
-            nib.save(nib.Nifti1Image(arr, aff), str(d / "ct.nii.gz"))
+            nib.save(nib.Nifti1Image(arr, aff if aff is not None else np.eye(4)), str(d / "ct.nii.gz"))
+            if aff is None:  # nibabel writes no singular affine itself: patch the header bytes
+                import gzip
+                import struct
+
+                raw = bytearray(gzip.decompress((d / "ct.nii.gz").read_bytes()))
+                raw[80:84] = struct.pack("<f", 0.0)      # pixdim[1]: zero voxel size along i
+                raw[252:256] = struct.pack("<hh", 0, 0)  # qform_code, sform_code: none
+                (d / "ct.nii.gz").write_bytes(gzip.compress(bytes(raw)))
         return prep
 
     def nan_block(a, aff):
@@ -311,9 +319,7 @@ def _nifti_family() -> list[Case]:
         return a, aff
 
     def singular(a, aff):
-        aff = aff.copy()
-        aff[:3, 1] = 0
-        return a, aff
+        return a, None  # no sform/qform and a zero voxel size: see nii()
 
     def four_d(a, aff):
         return np.stack([a, a], -1), aff
@@ -321,7 +327,7 @@ def _nifti_family() -> list[Case]:
     argv = ["segment-ct", "{c}/ct.nii.gz", "--out-dir", "{c}/out"]
     return [
         Case("segment-ct/nifti-nan-block", argv, ("ct",), nii(nan_block), ("ct.nii.gz",), True),
-        Case("segment-ct/nifti-singular-affine", argv, ("ct",), nii(singular), ("ct.nii.gz",)),
+        Case("segment-ct/nifti-no-orientation", argv, ("ct",), nii(singular), ("ct.nii.gz",)),
         Case("segment-ct/nifti-4d", argv, ("ct",), nii(four_d), ("ct.nii.gz",)),
         Case("segment-ct/nifti-garbage", argv, (), write_text("ct.nii.gz", GARBAGE), ("ct.nii.gz",)),
     ]
@@ -546,7 +552,7 @@ def _cases() -> list[Case]:
           _case("ct-nan-rescale", "run-control-image", _dicom_family("xray")[0].prepare, ("RescaleSlope", "slice_0005"))]
     # evaluate
     c += _any_file("evaluate", "run.npz", "cavity.npz", short=True)
-    c += _npz_family("evaluate", "run.npz", {"q": 2, "tip_true_base": 2, "t_s": 1})
+    c += _npz_family("evaluate", "run.npz", {"q": 2, "base_from_phantom_true": 2, "t_s": 1})
     c += [_case("run-7-joints", "evaluate", edit_npz("run.npz", _run_joints(7)), ("run.npz",), short=True),
           _case("run-empty", "evaluate", edit_npz("run.npz", lambda z: [z.__setitem__(k, v[:0]) for k, v in list(z.items())
                                                                        if k != "__meta__" and v.ndim and len(v) == len(z["t_s"])]),
@@ -562,7 +568,7 @@ def _cases() -> list[Case]:
     c += _dicom_family("segment-ct")
     c += _nifti_family()
     c += [_flag("segment-ct", "--threshold-hu", "nan", short=True), _flag("segment-ct", "--threshold-hu", "inf"),
-          _flag("segment-ct", "--series", "no-such-series"),
+          _case("series-absent", "segment-ct", None, ("--series", "no-such-series"), extra=["--series", "no-such-series"]),
           _case("landmarks-text-coords", "segment-ct",
                 edit_json("landmarks.mrk.json", lambda d: d["markups"][0]["controlPoints"][0].__setitem__("position", ["a", 1, 2])),
                 ("landmarks.mrk.json",), extra=["--landmarks", "{c}/landmarks.mrk.json"],
@@ -579,6 +585,15 @@ def _cases() -> list[Case]:
           _flag("phantom", "--ostium-diameter", "inf"), _flag("phantom", "--polyps", "-1"),
           Case("phantom/size-negative", ["phantom", "--out-dir", "{c}/out", "--size", "-5", "10", "10"], (), None, ("--size",)),
           _output_taken("phantom", "out/truth.npz"), _outdir_is_file("phantom")]
+    # a good output already in place stays byte-identical when the run fails
+    c += [_existing_output("register", "out/frames.json", "path.json", write_text("markers.json", "{")),
+          _existing_output("run-control", "out/run.json", "frames.json", _path_through_wall),
+          _existing_output("evaluate", "out/metrics.json", "path.json", edit_npz("run.npz", _run_joints(7))),
+          _existing_output("detect-tip", "out/tips.json", "xray.npz", edit_npz("xray.npz", _set("images", _with_nan))),
+          _existing_output("landmarks", "out/lm.mrk.json", "cavity.npz", edit_npz("cavity.npz", _set("sdf_mm", _with_nan))),
+          _existing_output("calibrate", "out/calibration.json", "calib-data.npz",
+                           edit_npz("calib-data.npz", _set("q_cmd", _with_nan))),
+          _existing_output("image-map", "out/image_map.json", "image-points.json", write_text("image-points.json", "[]"))]
     # --config
     c += [_config_case("binary", GARBAGE, ("user.toml",), short=True),
           _config_case("unknown-section", "[pln]\nstep_mm = 2.0\n", ("pln", "user.toml"), short=True),

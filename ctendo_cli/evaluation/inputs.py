@@ -14,6 +14,7 @@ import numpy as np
 
 from ctendo_cli import frames
 from ctendo_cli.errors import CtendoError
+from ctendo_cli.kinematics.system import N_JOINTS
 from ctendo_cli.io.artifacts import RUN, RUN_SUMMARY, finite_array, read_json, read_npz, sha256_file
 from ctendo_cli.planning.path_io import load_path as load_planned
 
@@ -192,7 +193,7 @@ def load_run(path: str | Path, *, summary_path: str | Path | None = None) -> Run
 
     run = Run(
         name=_trial_name(path), source=path, t_s=t,
-        q=arr("q", (n, None)), q_dot=arr("q_dot", (n, None)),
+        q=arr("q", (n, N_JOINTS)), q_dot=arr("q_dot", (n, N_JOINTS)),
         tip_true_base=arr("tip_true_base", (n, 3), finite=False),
         tip_measured_base=arr("tip_measured_base", (n, 3), finite=False),
         target_base=arr("target_base", (n, 3), finite=False),

@@ -443,6 +443,8 @@ def load_json_file(path: str | Path) -> Any:
         return json.loads(path.read_text())
     except (UnicodeDecodeError, json.JSONDecodeError) as exc:
         raise CtendoError(f"not valid JSON ({exc})", path) from None
+    except RecursionError:
+        raise CtendoError("not valid JSON (nested too deeply)", path) from None
 
 
 def read_json(path: str | Path, schema: Schema) -> dict[str, Any]:

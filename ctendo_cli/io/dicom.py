@@ -249,6 +249,11 @@ def _read_nifti(path: Path) -> CtVolume:
         data = data[..., 0]
     if data.ndim != 3:
         raise CtendoError(f"expected a 3-D volume, got shape {data.shape}", path)
+    hdr = img.header
+    if "qform_code" in hdr and int(hdr["qform_code"]) == 0 and int(hdr["sform_code"]) == 0:
+        # nibabel then guesses an affine (and sets zero voxel sizes to 1): positions unknown
+        raise CtendoError("no qform or sform (both codes 0): the voxels' patient coordinates are "
+                          "undefined", path)
     affine_ras = np.asarray(img.affine, dtype=float)
     if not np.all(np.isfinite(affine_ras)) or abs(np.linalg.det(affine_ras[:3, :3])) < 1e-12:
         raise CtendoError("NIfTI affine is singular or not finite", path)

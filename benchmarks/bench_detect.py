@@ -41,7 +41,8 @@ def main() -> None:
     from ctendo_cli import frames
     from ctendo_cli.phantom import xray
     from ctendo_cli.phantom.setup import default_setup
-    from ctendo_cli.vision import detect
+    from ctendo_cli.vision import detector
+    from ctendo_cli.vision.config import load_detect_config
     from ctendo_cli.vision.training import anatomy_simulator
 
     setup = default_setup()
@@ -64,19 +65,19 @@ def main() -> None:
     # fallback (no tip to be sure of).
     empty = [sim.render(None, 1.5, rng, scope=False).image for _ in range(max(a.n // 4, 5))]
     for method, target in targets.items():
-        det = detect.TipDetector(method)
+        det = detector.TipDetector(method)
         _time_method(det, method, target, imgs)
         if method == "classic":
             _print_second_looks(det, imgs)
         _time_method(det, f"{method}, frames without a scope", None, empty)
     # The learned method's tip refiner: its share, side by side with the method without it.
-    _time_method(detect.TipDetector("learned", config=detect.load_detect_config({"learned_refiner": False})),
+    _time_method(detector.TipDetector("learned", config=load_detect_config({"learned_refiner": False})),
                  "learned without the refiner", None, imgs)
-    _print_refiner(detect.TipDetector("learned"), imgs)
+    _print_refiner(detector.TipDetector("learned"), imgs)
     if a.stages:
-        _print_stages(detect, imgs)
+        _print_stages(detector, imgs)
     if a.against:
-        _print_against(detect, a.against, imgs)
+        _print_against(detector, a.against, imgs)
 
 
 def _time_method(det, label: str, target: float | None, imgs: list) -> None:
@@ -188,8 +189,9 @@ def _print_stages(detect, imgs: list) -> None:
 
 
 def _load_detect_from(root: str):
-    """The ``ctendo_cli.vision.detect`` module of the checkout at ``root``, imported beside this
-    checkout's (whose modules are put back in ``sys.modules`` afterwards)."""
+    """The ``ctendo_cli.vision.detector`` module (``ctendo_cli.vision.detect`` before the split)
+    of the checkout at ``root``, imported beside this checkout's (whose modules are put back in
+    ``sys.modules`` afterwards)."""
     import importlib
     import sys
 
@@ -198,7 +200,10 @@ def _load_detect_from(root: str):
         del sys.modules[k]
     sys.path.insert(0, root)
     try:
-        other = importlib.import_module("ctendo_cli.vision.detect")
+        try:
+            other = importlib.import_module("ctendo_cli.vision.detector")
+        except ModuleNotFoundError:
+            other = importlib.import_module("ctendo_cli.vision.detect")
     finally:
         sys.path.remove(root)
         for k in [k for k in sys.modules if k == "ctendo_cli" or k.startswith("ctendo_cli.")]:

@@ -56,19 +56,22 @@ def detect_tip_cmd(
 ) -> None:
     require_suffix(out, (".json",), "--out")
     from ctendo_cli.io.artifacts import TIPS, Manifest, StagedOutputs, write_json
-    from ctendo_cli.vision import detect as vd
+    from ctendo_cli.vision.config import load_detect_config
+    from ctendo_cli.vision.detector import TipDetector
     from ctendo_cli.vision.frames_io import load_frames
+    from ctendo_cli.vision.overlay import overlay
+    from ctendo_cli.vision.tracking import TipTracker
 
     if segmenter:
         method = "plugin"
     overrides = {"method": method, "invert": invert, "plugin": segmenter}
     if segmenter_weights is not None:
         overrides["plugin_weights" if (method or "") == "plugin" else "learned_weights"] = str(segmenter_weights)
-    cfg = vd.load_detect_config(overrides)
+    cfg = load_detect_config(overrides)
     frames_list = load_frames(frames_in)
-    detector = vd.TipDetector(cfg.method, config=cfg)
+    detector = TipDetector(cfg.method, config=cfg)
     manifest = Manifest.start("detect-tip", inputs=[frames_in], config=cfg)
-    tracker = vd.TipTracker.from_config(cfg) if track else None
+    tracker = TipTracker.from_config(cfg) if track else None
     rows, overlay_imgs = [], []
     prior = None
     for k, (source, img) in enumerate(console.track(frames_list, "detecting tips")):
@@ -92,8 +95,8 @@ def detect_tip_cmd(
                 prior = tr.uv
         rows.append(row)
         if overlays is not None:
-            overlay_imgs.append(vd.overlay(img, det, config=cfg,
-                                           tracked=(row["u"], row["v"]) if tracker else None))
+            overlay_imgs.append(overlay(img, det, config=cfg,
+                                        tracked=(row["u"], row["v"]) if tracker else None))
     times = [r["time_s"] for r in rows]
     n_found = sum(r["found"] for r in rows)
     summary = {"n_frames": len(rows), "n_found": n_found,
@@ -177,16 +180,17 @@ def train_tip_cmd(
                                           help="Also learn a tip heat map (second output).")] = False,
 ) -> None:
     require_suffix(out, (".pt",), "--out")
-    from ctendo_cli.vision import training, unet
+    from ctendo_cli.vision import training, unet_train
 
     pool, ps, ss = _training_pool(phantom_seeds, synthetic_seeds)
     X, Y, T = training.make_training_set(pool, n_frames, seed, with_tips=True)
     console.note(f"simulated {len(X)} frames over {len(pool)} phantoms")
-    model, rep = unet.train_unet(X, Y, T if heatmap else None, epochs=epochs, seed=seed, threads=threads,
-                                 max_steps=max_steps, crop_px=crop_px, log=console.note)
+    model, rep = unet_train.train_unet(X, Y, T if heatmap else None, epochs=epochs, seed=seed,
+                                       threads=threads, max_steps=max_steps, crop_px=crop_px,
+                                       log=console.note)
     meta = _training_meta(rep, n_frames=n_frames, epochs=epochs, seed=seed, phantom_seeds=ps,
                           synthetic_seeds=ss, crop_px=crop_px, heatmap=heatmap)
-    unet.save_weights(model, out, input_px=128, meta=meta)
+    unet_train.save_weights(model, out, input_px=128, meta=meta)
     _trained(rep, out)
 
 
@@ -212,22 +216,24 @@ def train_tip_refiner_cmd(
     import numpy as np
     import torch
 
-    from ctendo_cli.vision import detect, tip_refiner
+    from ctendo_cli.vision import tip_refiner_train
+    from ctendo_cli.vision.config import load_detect_config
+    from ctendo_cli.vision.detector import TipDetector
 
     pool, ps, ss = _training_pool(phantom_seeds, synthetic_seeds)
     dets = ()
     if mine:
         torch.set_num_threads(1)
-        cfg = detect.load_detect_config({"learned_refiner": False})
-        dets = (detect.TipDetector("learned", config=cfg), detect.TipDetector("classic", config=cfg))
-    X, T = tip_refiner.refiner_training_set(pool, n_frames, seed, detectors=dets)
+        cfg = load_detect_config({"learned_refiner": False})
+        dets = (TipDetector("learned", config=cfg), TipDetector("classic", config=cfg))
+    X, T = tip_refiner_train.refiner_training_set(pool, n_frames, seed, detectors=dets)
     console.note(f"{len(X)} patches from {n_frames} frames over {len(pool)} phantoms "
                  f"({int(np.isfinite(T[:, 0]).sum())} with the tip)")
-    model, rep = tip_refiner.train_refiner(X, T, epochs=epochs, seed=seed, threads=threads,
-                                           max_steps=max_steps, log=console.note)
+    model, rep = tip_refiner_train.train_refiner(X, T, epochs=epochs, seed=seed, threads=threads,
+                                                 max_steps=max_steps, log=console.note)
     meta = _training_meta(rep, n_frames=n_frames, epochs=epochs, seed=seed, phantom_seeds=ps,
                           synthetic_seeds=ss, mine=mine, n_patches=len(X))
-    tip_refiner.save_refiner(model, out, meta=meta)
+    tip_refiner_train.save_refiner(model, out, meta=meta)
     _trained(rep, out)
 
 

@@ -33,7 +33,7 @@ class TipPerception:
     def __init__(self, image_map, *, method: str = "classic", detect=None, roi_px: int = 128,
                  roi_trigger_px: float = 12.0):
         if detect is None:
-            from ctendo_cli.vision.detect import detect_tip as detect
+            from ctendo_cli.vision.detector import detect_tip as detect
         self.image_map = image_map
         self.method = method
         self._detect = detect

@@ -92,7 +92,8 @@ class Detectors:
     ``detect.toml: pixel_mm`` where ``pixel_mm`` is None."""
 
     def __init__(self, method: str, config=None) -> None:
-        from ctendo_cli.vision.detect import TipDetector, load_detect_config
+        from ctendo_cli.vision.config import load_detect_config
+        from ctendo_cli.vision.detector import TipDetector
 
         self.method = method
         self._make = lambda px: TipDetector(method, config=config if px is None else

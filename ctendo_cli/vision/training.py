@@ -97,7 +97,7 @@ def make_training_set(pool, n: int, seed: int, *, input_px: int = 128, no_scope_
     with ``with_tips`` also (N, 2) tip positions in input pixels (NaN without a scope)."""
     import cv2
 
-    from ctendo_cli.vision.detect import normalise_image
+    from ctendo_cli.vision.preprocess import normalise_image
 
     xs, ys, ts = [], [], []
     for f in simulated_frames(pool, n, seed, no_scope_fraction=no_scope_fraction, occlusion=occlusion):

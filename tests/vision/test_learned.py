@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from ctendo_cli.errors import CtendoError
-from ctendo_cli.vision import training, unet
+from ctendo_cli.vision import learned, training, unet, unet_train
 
 
 def test_training_loop_reduces_the_loss(sim, tmp_path):
@@ -16,11 +16,11 @@ def test_training_loop_reduces_the_loss(sim, tmp_path):
     # Tips in input pixels: the tip pixel lies on the downsampled mask.
     v, u = np.round(T[0][::-1]).astype(int)
     assert Y[0, v - 1:v + 2, u - 1:u + 2].any()
-    model, rep = unet.train_unet(X, Y, T, epochs=4, batch=8, seed=0, threads=1, crop_px=32,
-                                 channels=(4, 8, 8, 8))
+    model, rep = unet_train.train_unet(X, Y, T, epochs=4, batch=8, seed=0, threads=1, crop_px=32,
+                                       channels=(4, 8, 8, 8))
     assert len(rep.losses) == 4 and rep.losses[-1] < rep.losses[0]
-    p = unet.save_weights(model, tmp_path / "w.pt", input_px=128)
-    seg = unet.LearnedSegmenter.load(p)
+    p = unet_train.save_weights(model, tmp_path / "w.pt", input_px=128)
+    seg = learned.LearnedSegmenter.load(p)
     import cv2
 
     frame = cv2.resize(np.asarray(X[0]), (512, 512), interpolation=cv2.INTER_LINEAR)
@@ -32,7 +32,7 @@ def test_training_loop_reduces_the_loss(sim, tmp_path):
 def test_shipped_weights_are_small_and_load():
     assert unet.DEFAULT_WEIGHTS.is_file()
     assert unet.DEFAULT_WEIGHTS.stat().st_size <= 5 * 1024 * 1024
-    seg = unet.LearnedSegmenter.load()
+    seg = learned.LearnedSegmenter.load()
     assert seg.input_px == 128
     assert seg.model.out_channels in (1, 2)  # scope mask (+ tip heat map)
 
@@ -41,7 +41,7 @@ def test_bad_weights_file(tmp_path):
     bad = tmp_path / "bad.pt"
     bad.write_bytes(b"garbage")
     with pytest.raises(CtendoError, match="cannot load"):
-        unet.LearnedSegmenter.load(bad)
+        learned.LearnedSegmenter.load(bad)
 
 
 def test_folded_batch_norm_gives_the_same_outputs():

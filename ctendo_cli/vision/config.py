@@ -1,0 +1,55 @@
+"""Tip detection settings: :class:`DetectConfig` (``configs/detect.toml``) and its loader."""
+
+from __future__ import annotations
+
+from ctendo_cli.config import StrictModel, load_section
+
+
+class DetectConfig(StrictModel):
+    """Tip detection settings (``configs/detect.toml``)."""
+
+    method: str = "learned"
+    scope_radius_mm: float = 1.5
+    pixel_mm: float = 0.42
+    invert: bool = False
+    classic_scale: int = 2
+    ridge_sigma_px: float = 1.0
+    ridge_high: float = 6.0
+    ridge_low: float = 3.0
+    min_length_px: float = 40.0
+    min_whole_path_mm: float = 34.0
+    straight_shaft_px: float = 100.0
+    alternate_paths: int = 5
+    entry_candidates: int = 3
+    straight_tol_px: float = 3.5
+    bending_length_mm: float = 28.0
+    shaft_tol_px: float = 6.0
+    max_backtrack_mm: float = 8.0
+    width_tolerance: tuple[float, float] = (0.8, 2.0)
+    min_contrast_snr: float = 1.2
+    min_end_ratio: float = 0.3
+    min_confidence: float = 0.3
+    min_side_balance: float = 0.6
+    min_path_width_ratio: float = 0.9
+    second_look_below: float = 0.7
+    second_look_sigmas_px: tuple[float, ...] = (1.4,)
+    second_look_min_clip: float = 0.1
+    learned_weights: str = ""
+    learned_threshold: float = 0.2
+    learned_refiner: bool = True
+    learned_refiner_weights: str = ""
+    learned_fallback: bool = True
+    refiner_min_peak: float = 0.5
+    refiner_sure_peak: float = 0.95
+    plugin: str = ""
+    plugin_weights: str = ""
+    track_accel_px_s2: float = 400.0
+    track_meas_px: float = 0.7
+    track_gate_chi2: float = 13.8
+    track_reacquire: int = 3
+    track_max_coast_s: float = 2.0
+
+
+def load_detect_config(overrides: dict | None = None) -> DetectConfig:
+    """``configs/detect.toml``, the user's ``[detect]`` table, then ``overrides``."""
+    return load_section("detect", DetectConfig, overrides)

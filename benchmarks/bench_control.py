@@ -30,7 +30,8 @@ import numpy as np
 def _setup(solver: str):
     from ctendo_cli import frames
     from ctendo_cli.control.config import load_control_config
-    from ctendo_cli.control.controller import Entry, QpController, SdfInBase
+    from ctendo_cli.control.controller import Entry, QpController
+    from ctendo_cli.segmentation.sdf import SdfInBase
     from ctendo_cli.control.corridor import corridor_path, corridor_sdf, default_ct_from_phantom
     from ctendo_cli.control.tracking import start_pose
     from ctendo_cli.kinematics.system import Compensation, load_system, solve_ik

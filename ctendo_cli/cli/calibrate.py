@@ -96,6 +96,9 @@ def kinematics_cmd(
     payload, table = run_kinematic_calibration(
         data, art.arrays, art.meta, config=cfg, robot_urdf=robot_urdf,
         endoscope_config=endoscope_config)
+    from ctendo_cli.kinematics.arm import robot_model_id
+
+    payload["robot_model"] = robot_model_id(robot_urdf)
     for line in table:
         console.note(line)
     write_json(out, CALIBRATION, payload, manifest=manifest)

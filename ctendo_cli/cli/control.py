@@ -105,6 +105,13 @@ def run_control_cmd(
     latency_ms: Annotated[Optional[float], typer.Option("--latency-ms", min=0.0,
                                                         help="Imaging latency, ms.")] = None,
     detector: Annotated[str, typer.Option("--detector", help="detect-tip method.")] = "classic",
+    robot_urdf: Annotated[Optional[Path], typer.Option(
+        "--robot-urdf", help="The arm's URDF (default: the built-in Rizon 4): the model the "
+        "controller (and the simulated bench) uses; must be the one register and calibrate "
+        "used.", dir_okay=False)] = None,
+    allow_model_mismatch: Annotated[bool, typer.Option(
+        "--allow-model-mismatch", help="Run even when frames.json or calibration.json were made "
+        "with another robot model (a warning instead of exit 1).")] = False,
     dropout_rate: Annotated[Optional[float], typer.Option(
         "--dropout-rate", min=0.0, max=1.0, help="Fraction of frames with the tip covered.",
         rich_help_panel=_FAULTS)] = None,
@@ -165,6 +172,16 @@ def run_control_cmd(
     }))
     inputs = load_inputs(path=path, cavity=cavity, frames_json=frames, calibration=calibration,
                          image_map=image_map, uncalibrated=uncalibrated)
+    from ctendo_cli.io.artifacts import load_json_file
+    from ctendo_cli.kinematics.arm import check_robot_model, robot_model_id
+
+    used_model = robot_model_id(robot_urdf)
+    for f, what in ((frames, "the registration"), (calibration, "the calibration")):
+        if f is not None and not (what == "the calibration" and uncalibrated):
+            note = check_robot_model(used_model, load_json_file(f).get("robot_model"), f, what=what,
+                                     allow_mismatch=allow_model_mismatch)
+            if note:
+                console.warn(note)
     if uncalibrated and calibration is not None:
         console.note("--uncalibrated: ignoring the compensation terms in --calibration")
     from ctendo_cli.control.inputs import margin_shortfall
@@ -178,79 +195,13 @@ def run_control_cmd(
 
         with console.status("reading the CT"):
             ct_volume = read_ct(ct)
+    from ctendo_cli.runs.closed_loop import run_session
+
     arrays, meta, summary = run_session(
         inputs, cfg, plant=plant, feedback=feedback, seed=seed, ct=ct_volume,
-        detect_method=detector,
+        detect_method=detector, robot_urdf=robot_urdf,
         progress=lambda r: console.track(r, "run-control", total=len(r)))
     _write(out_dir, arrays, meta, summary, cfg, seed, inputs.sources + ([ct] if ct else []))
-
-
-def run_session(inputs, cfg, *, plant: str = "sim", feedback: str = "image", seed: int = 0,
-                ct=None, xray=None, detect_method: str = "classic", detect=None, progress=None,
-                setup=None) -> tuple[dict, dict, dict]:
-    """Wire one run: controller pieces, plant (sim or tcp) and imager, loop, summary.
-
-    Returns the run.npz arrays, their meta and the run.json payload (without the config).
-    """
-    import numpy as np
-
-    from ctendo_cli.control.loop import run_loop
-    from ctendo_cli.control.session import prepare_run, summarise_run
-    from ctendo_cli.kinematics.system import Compensation, load_system
-    from ctendo_cli.phantom.setup import default_setup
-    from ctendo_cli.phantom.sim_plant import build_sim_bench
-
-    setup = setup if setup is not None else default_setup()
-    model = load_system(compensation=inputs.compensation)
-    prep = prepare_run(waypoints_plane=inputs.waypoints_plane,
-                       ct_from_phantom=inputs.ct_from_phantom, sdf=inputs.sdf,
-                       base_from_phantom_est=inputs.base_from_phantom_est, model=model,
-                       d_o_mm=inputs.d_o_mm, config=cfg, feedback=feedback,
-                       image_map=inputs.image_map, calibrated=inputs.calibrated,
-                       q_init=setup.q_measure, detect=detect, detect_method=detect_method)
-    start_dir_phantom = (np.linalg.inv(inputs.base_from_phantom_est)[:3, :3]
-                         @ prep.info["start_direction_base"])
-    true_system = load_system(compensation=Compensation.paper())
-    if plant == "sim":
-        the_plant, imager = build_sim_bench(
-            setup=setup, waypoints_plane=inputs.waypoints_plane,
-            ct_from_phantom=inputs.ct_from_phantom, sdf=inputs.sdf, config=cfg,
-            feedback=feedback, seed=seed, start_direction_phantom=start_dir_phantom,
-            s_from_tip_mm=prep.s_from_tip_mm, ct=ct, xray=xray, true_system=true_system)
-        faults = lambda: {**(imager.faults if imager is not None else {}),  # noqa: E731
-                          **({"stuck_joint": 1} if cfg.sim.stuck_joint is not None else {})}
-        renders = lambda: imager.render_times_s if imager is not None else []  # noqa: E731
-    else:
-        from ctendo_cli.control.tcp_plant import TcpPlant
-
-        if feedback == "image":
-            raise typer.BadParameter("--plant tcp runs with --feedback kinematic (no C-arm "
-                                     "link is implemented)", param_hint="--feedback")
-        from ctendo_cli.control.tcp_plant import LinkError
-        from ctendo_cli.errors import CtendoError
-
-        the_plant, imager = TcpPlant(cfg.tcp.host, cfg.tcp.port, n_joints=model.n,
-                                     timeout_s=cfg.tcp.timeout_s, q_min=model.q_min,
-                                     q_max=model.q_max), None
-        try:
-            the_plant.connect()
-        except LinkError as exc:
-            raise CtendoError(f"robot link: {exc}") from None
-        faults = lambda: {}  # noqa: E731
-        renders = lambda: []  # noqa: E731
-    result = run_loop(the_plant, imager, prep.controller, prep.supervisor, prep.tracker,
-                      prep.perception, q0=prep.q0, dt_s=cfg.qp.dt_s, max_time_s=cfg.max_time_s,
-                      realtime=(plant == "tcp"), progress=progress)
-    arrays, meta, summary = summarise_run(
-        prep, result, base_from_phantom_true=setup.base_from_phantom,
-        waypoints_plane=inputs.waypoints_plane, q_min=model.q_min, q_max=model.q_max,
-        qd_max=model.qd_max, d_o_mm=inputs.d_o_mm, faults_injected=faults(), plant=plant,
-        render_times_s=renders())
-    summary["registration_predicted_tre_mm"] = inputs.registration_tre_mm
-    if plant == "tcp":
-        summary["link"] = {"address": the_plant.address, "failure": the_plant.failed or None,
-                           "stop_sent": the_plant.stop_sent}
-    return arrays, meta, summary
 
 
 def _write(out_dir: Path, arrays: dict, meta: dict, summary: dict, cfg, seed: int,

@@ -51,6 +51,9 @@ def evaluate_cmd(
     cavity: Annotated[Optional[Path], typer.Option(
         "--cavity", help="cavity.npz: draw the cavity mask behind the traces (if no --ct).",
         dir_okay=False)] = None,
+    robot_urdf: Annotated[Optional[Path], typer.Option(
+        "--robot-urdf", help="The arm's URDF the runs used (default: the built-in Rizon 4): its "
+        "joint limits score the runs.", dir_okay=False)] = None,
     n_waypoints: Annotated[Optional[int], typer.Option(
         "--n-waypoints", min=2, max=limits.MAX_EVAL_WAYPOINTS, help="Selected waypoints along the path [default: 7].")] = None,
     mm_per_px: Annotated[Optional[float], typer.Option(
@@ -86,11 +89,11 @@ def evaluate_cmd(
     scale, scale_source = stage.resolve_mm_per_px(cfg, planned, image_map=imap,
                                                   image_map_source=image_map)
     threshold, threshold_source = stage.resolve_clearance_threshold(cfg, planned)
-    limits = stage.joint_limits()
+    joint_lims = stage.joint_limits(robot_urdf)
     ev = metrics.evaluate_trials(
         loaded, planned, n_waypoints=cfg.n_waypoints, mm_per_px=scale,
         clearance_threshold_mm=threshold, path_tolerance_mm=cfg.path_tolerance_mm,
-        min_motion_mm=cfg.min_motion_mm, limit_tolerance=cfg.limit_tolerance, **limits)
+        min_motion_mm=cfg.min_motion_mm, limit_tolerance=cfg.limit_tolerance, **joint_lims)
 
     kin = kin_traj = None
     if calibration is not None:

@@ -38,13 +38,18 @@ def main(argv: list[str] | None = None) -> int:
 
     from ctendo_cli.cli.params import harden
 
+    global _depth
     command = typer.main.get_command(app)
     harden(command)
     _quiet_libraries()
-    restore = _stop_on_sigterm()
+    outer = _depth == 0  # a stage run inside another command (a sweep's case) leaves signals to it
+    restore = _stop_on_sigterm() if outer else (lambda: None)
+    _depth += 1
     try:
         rv = command.main(args=argv, prog_name="ctendo", standalone_mode=False)
     except (Interrupted, KeyboardInterrupt):
+        if not outer:
+            raise
         _error("interrupted; outputs of the unfinished stage were not written")
         return 130
     except SystemExit as exc:
@@ -78,8 +83,12 @@ def main(argv: list[str] | None = None) -> int:
                "CTENDO_DEBUG=1 shows the traceback)")
         return 1
     finally:
+        _depth -= 1
         restore()
     return rv if isinstance(rv, int) and not isinstance(rv, bool) else 0
+
+
+_depth = 0  # main() calls in progress in this process (run_captured nests them)
 
 
 def _quiet_libraries() -> None:
@@ -145,4 +154,8 @@ def console() -> None:
 
 
 if __name__ == "__main__":
-    console()
+    # `python -m ctendo_cli.cli.main`: run the imported module's entry, not this copy's, so
+    # the process has one set of this module's state (``_depth``) whoever imports it
+    from ctendo_cli.cli.main import console as _console
+
+    _console()

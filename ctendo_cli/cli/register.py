@@ -15,6 +15,7 @@ from ctendo_cli.cli import console
 from ctendo_cli.cli import limits
 from ctendo_cli.cli.app import app, simulate_app
 from ctendo_cli.cli.common import require_file, require_suffix
+from ctendo_cli.errors import CtendoError
 
 _OUT = "Outputs"
 
@@ -98,8 +99,20 @@ def register_cmd(
     reg = register_bench(ms, base_from_endo, config=cfg, targets_phantom=targets,
                          path_phantom=path_pts, ct_from_phantom=ct_from_phantom,
                          base_from_flange=base_from_flange)
+    c = reg.cross_check or {}
+    if c.get("expected_rms_at_markers_mm") and \
+            c["rms_at_markers_mm"] > cfg.cross_check_fail_factor * c["expected_rms_at_markers_mm"]:
+        raise CtendoError(f"cross-check failed: base_from_camera through the endoscope's kinematics "
+                          f"and from the {c['frame']} target differ by {c['rms_at_markers_mm']:.2f} mm "
+                          f"at its markers, {c['rms_at_markers_mm'] / c['expected_rms_at_markers_mm']:.0f}"
+                          f" x the expected (limit [register] cross_check_fail_factor = "
+                          f"{cfg.cross_check_fail_factor:g}): check --robot-urdf, q_measured and the "
+                          "target's model; nothing written", markers)
     payload = reg.payload()
     payload["base_from_endo_source"] = source
+    from ctendo_cli.kinematics.arm import robot_model_id
+
+    payload["robot_model"] = robot_model_id(robot_urdf)
     manifest = Manifest.start("register", inputs=[markers, path, robot_urdf, endoscope_config],
                               config=cfg)
     frames_json = out_dir / "frames.json"

@@ -62,51 +62,8 @@ import numpy as np
 from ctendo_cli import frames
 from ctendo_cli.control.config import QpConfig
 from ctendo_cli.control.qp_backends import INF, QpBackend, make_backend
-
-
-class KinematicModel(Protocol):
-    """What the controller needs of the robot model (``kinematics.system.ScopeSystem``)."""
-
-    n: int
-    q_min: np.ndarray
-    q_max: np.ndarray
-    qd_max: np.ndarray
-    scope_radius_mm: float
-
-    def tip_position_jacobian(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]: ...
-
-    def body_points_jacobians(self, q: np.ndarray, s_from_tip_mm: np.ndarray
-                              ) -> tuple[np.ndarray, np.ndarray]: ...
-
-
-class ClearanceField(Protocol):
-    """Signed distance (mm, + in the cavity) and its gradient at points in the base frame."""
-
-    def distance_and_gradient(self, points_base: np.ndarray) -> tuple[np.ndarray, np.ndarray]: ...
-
-
-class SdfInBase:
-    """A CT-LPS :class:`~ctendo_cli.segmentation.sdf.SignedDistanceField` queried in the base frame.
-
-    Parameters
-    ----------
-    sdf
-        Field in CT-LPS mm.
-    ct_from_base : (4, 4)
-        The controller's estimate (``ct_from_phantom @ inv(base_from_phantom_est)``).
-    """
-
-    def __init__(self, sdf, ct_from_base: np.ndarray):
-        self.sdf = sdf
-        self.ct_from_base = np.asarray(ct_from_base, dtype=float)
-        self._R_base_from_ct = self.ct_from_base[:3, :3].T
-
-    def distance_and_gradient(self, points_base: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        d, g_ct = self.sdf.distance_and_gradient(frames.apply(self.ct_from_base, points_base))
-        return d, g_ct @ self._R_base_from_ct.T
-
-    def distance(self, points_base: np.ndarray) -> np.ndarray:
-        return self.sdf.distance(frames.apply(self.ct_from_base, points_base))
+from ctendo_cli.devices import ClearanceField, KinematicModel
+from ctendo_cli.segmentation.sdf import SdfInBase
 
 
 @dataclass(frozen=True)

@@ -25,7 +25,7 @@ import numpy as np
 
 from ctendo_cli.control.controller import QpController
 from ctendo_cli.control.perception import TipPerception
-from ctendo_cli.control.protocols import Imager, Plant
+from ctendo_cli.devices import Imager, Plant
 from ctendo_cli.control.status import Status
 from ctendo_cli.control.supervisor import Supervisor
 from ctendo_cli.control.tracking import WaypointTracker

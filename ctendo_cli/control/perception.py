@@ -1,6 +1,6 @@
 """Perception step of the loop: find the tip in a frame and map it to the plane gamma_p.
 
-``detect_tip`` (``ctendo_cli.vision.detect``) on the image, then the calibrated image map K
+``detect_tip`` (``ctendo_cli.vision.detector``) on the image, then the calibrated image map K
 (``ctendo_cli.calibration.image_map``) from pixels to the plane (phantom frame, mm). The
 supervisor turns plane coordinates into the base frame and gates them.
 """
@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ctendo_cli.control.protocols import ImageFrame
+from ctendo_cli.devices import ImageFrame
 from ctendo_cli.control.supervisor import Measurement, image_digest
 
 
@@ -23,7 +23,7 @@ class TipPerception:
     method
         Detector method passed to ``detect_tip``.
     detect
-        The detector (default ``ctendo_cli.vision.detect.detect_tip``); injectable for tests.
+        The detector (default ``ctendo_cli.vision.detector.detect_tip``); injectable for tests.
     roi_px, roi_trigger_px
         When the whole-frame detection is missing or farther than ``roi_trigger_px`` from
         the predicted tip, detect again in a ``roi_px`` square around the prediction (0: off)

@@ -86,7 +86,7 @@ def prepare_run(*, waypoints_plane: np.ndarray, ct_from_phantom: np.ndarray, sdf
     q_init : (11,)
         Seed of the start IK (the bench's measuring pose).
     detect
-        Tip detector override (tests); default ``vision.detect.detect_tip``.
+        Tip detector override (tests); default ``vision.detector.detect_tip``.
 
     Raises
     ------

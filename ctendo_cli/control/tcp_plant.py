@@ -1,7 +1,7 @@
 """The TCP plant: the loop against real arm/endoscope controllers over the ``ctendo-robot/1`` line protocol.
 
 The protocol is specified in ``tcp_protocol.md`` beside this file. :class:`TcpPlant` is the
-client (a :class:`~ctendo_cli.control.protocols.Plant`); :class:`LoopbackRobotServer` is a
+client (a :class:`~ctendo_cli.devices.Plant`); :class:`LoopbackRobotServer` is a
 server that plays the robot on the loopback interface, for tests and for running the loop
 against the simulated plant through the real link (``backend=`` any ``Plant``).
 """
@@ -15,7 +15,7 @@ import zlib
 
 import numpy as np
 
-from ctendo_cli.control.protocols import JointState
+from ctendo_cli.devices import JointState
 
 VERSION = "ctendo-robot/1"
 MAX_LINE = 1024
@@ -114,7 +114,7 @@ class LinkError(Exception):
 
 
 class TcpPlant:
-    """Client end of the link (implements :class:`~ctendo_cli.control.protocols.Plant`).
+    """Client end of the link (implements :class:`~ctendo_cli.devices.Plant`).
 
     States: *closed* -> :meth:`connect` (TCP connect within ``connect_timeout_s`` and the
     HELLO/WELCOME handshake; :class:`LinkError` with the cause otherwise) -> *connected* ->
@@ -268,7 +268,7 @@ class LoopbackRobotServer:
     watchdog_s
         Stop the robot when no valid command arrives for this long after ``START``.
     backend
-        Optional :class:`~ctendo_cli.control.protocols.Plant` that executes the commands
+        Optional :class:`~ctendo_cli.devices.Plant` that executes the commands
         (e.g. the simulated plant); default: ideal integration ``q += qd dt``.
     """
 

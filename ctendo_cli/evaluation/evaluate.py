@@ -231,11 +231,12 @@ def volume_background(volume: Any, path: PathForEvaluation, *, kind: str) -> Bac
     return make
 
 
-def joint_limits() -> dict[str, np.ndarray]:
-    """Joint limits q_min, q_max (rad) and speed limits qd_max (rad/s) of the default system."""
+def joint_limits(robot_urdf=None) -> dict[str, np.ndarray]:
+    """Joint limits q_min, q_max (rad) and speed limits qd_max (rad/s) of the system with the
+    arm of ``robot_urdf`` (default: the built-in Rizon 4)."""
     from ctendo_cli.kinematics.system import load_system
 
-    system = load_system()
+    system = load_system(robot_urdf=robot_urdf)
     return {"q_min": np.asarray(system.q_min, float), "q_max": np.asarray(system.q_max, float),
             "qd_max": np.asarray(system.qd_max, float)}
 

@@ -123,6 +123,10 @@ class Arm:
         Joint position limits (rad) and velocity limits (rad/s) from the URDF.
     source
         Where the model came from (config file or URDF path), for manifests.
+    urdf_sha256
+        sha256 of the URDF text the model was built from: with the robot's name, the model's
+        identity (:attr:`model_id`), recorded by register and calibrate and checked by
+        run-control.
     """
 
     model: object
@@ -132,6 +136,12 @@ class Arm:
     q_max: np.ndarray
     qd_max: np.ndarray
     source: str
+    urdf_sha256: str = ""
+
+    @property
+    def model_id(self) -> dict[str, str]:
+        """``{"name": the URDF's robot name, "urdf_sha256": ..., "source": ...}``."""
+        return {"name": str(self.model.name), "urdf_sha256": self.urdf_sha256, "source": self.source}
 
     def __post_init__(self) -> None:
         frame = self.model.frames[self.flange_frame_id]
@@ -153,7 +163,7 @@ class Arm:
         return T
 
 
-def _arm_from_model(model, source: str, flange_frame: str | None) -> Arm:
+def _arm_from_model(model, source: str, flange_frame: str | None, urdf_text: str) -> Arm:
     import pinocchio as pin
 
     if model.nq != 7 or model.nv != 7 or model.njoints != 8:
@@ -174,7 +184,10 @@ def _arm_from_model(model, source: str, flange_frame: str | None) -> Arm:
     if not np.all(np.isfinite(qd) & (qd > 0)):
         raise CtendoError("every joint needs a positive velocity limit", source)
     _ = pin  # imported for the model's type; keeps the heavy import local
-    return Arm(model, model.createData(), int(fid), lo, hi, qd, source)
+    import hashlib
+
+    return Arm(model, model.createData(), int(fid), lo, hi, qd, source,
+               hashlib.sha256(urdf_text.encode()).hexdigest())
 
 
 def load_arm(robot_urdf: str | Path | None = None, *, robot_config: str | Path | None = None,
@@ -211,7 +224,34 @@ def load_arm(robot_urdf: str | Path | None = None, *, robot_config: str | Path |
         if err is not None:
             detail = urdfdom.summary() or err
             raise CtendoError(f"not a loadable URDF ({detail})", path)
-        return _arm_from_model(model, str(path), flange_frame)
+        return _arm_from_model(model, str(path), flange_frame, text)
     cfg = load_robot_config(robot_config)
-    model = pin.buildModelFromXML(urdf_from_config(cfg))
-    return _arm_from_model(model, str(robot_config or "configs/rizon4.toml"), flange_frame)
+    text = urdf_from_config(cfg)
+    model = pin.buildModelFromXML(text)
+    return _arm_from_model(model, str(robot_config or "configs/rizon4.toml"), flange_frame, text)
+
+
+def robot_model_id(robot_urdf: str | Path | None = None) -> dict[str, str]:
+    """The identity of the arm model ``--robot-urdf`` selects (default: the built-in Rizon 4):
+    ``{"name", "urdf_sha256", "source"}``."""
+    return load_arm(robot_urdf).model_id
+
+
+def check_robot_model(used: dict, recorded, path: str | Path, *, what: str,
+                      allow_mismatch: bool = False) -> str | None:
+    """Compare the model a command runs with (``used``, :func:`robot_model_id`) with the one an
+    input file records (its ``robot_model``; None for files from before it was recorded).
+
+    Returns None when they agree or the file records none (files from before the model was
+    recorded are not checked), a warning text when they differ and ``allow_mismatch``;
+    raises :class:`CtendoError` naming ``path`` otherwise."""
+    if not isinstance(recorded, dict) or "urdf_sha256" not in recorded:
+        return None
+    if recorded.get("urdf_sha256") == used["urdf_sha256"]:
+        return None
+    text = (f"{what} was made with robot model {recorded.get('name', '?')!r} "
+            f"({recorded.get('source', '?')}, URDF sha256 {str(recorded['urdf_sha256'])[:12]}), "
+            f"this run uses {used['name']!r} ({used['source']}, {used['urdf_sha256'][:12]})")
+    if allow_mismatch:
+        return text + " (--allow-model-mismatch)"
+    raise CtendoError(text + "; pass the same --robot-urdf, or --allow-model-mismatch", path)

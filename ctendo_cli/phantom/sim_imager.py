@@ -24,11 +24,11 @@ import heapq
 
 import numpy as np
 
-from ctendo_cli.control.protocols import ImageFrame
+from ctendo_cli.devices import ImageFrame
 
 
 class SimImager:
-    """Implements :class:`~ctendo_cli.control.protocols.Imager` over a simulated plant.
+    """Implements :class:`~ctendo_cli.devices.Imager` over a simulated plant.
 
     Parameters
     ----------

@@ -24,13 +24,13 @@ from __future__ import annotations
 
 import numpy as np
 
-from ctendo_cli.control.protocols import JointState
+from ctendo_cli.devices import JointState
 
 _BEND_JOINTS = (7, 8)  # flexible section yaw and pitch in q (arm 0..6, endoscope 7..10)
 
 
 class SimPlant:
-    """Simulated arm + endoscope (implements :class:`~ctendo_cli.control.protocols.Plant`).
+    """Simulated arm + endoscope (implements :class:`~ctendo_cli.devices.Plant`).
 
     Parameters
     ----------
@@ -164,7 +164,7 @@ def build_sim_bench(*, setup, waypoints_plane: np.ndarray, ct_from_phantom: np.n
     imager : SimImager or None
     """
     from ctendo_cli import frames
-    from ctendo_cli.control.controller import SdfInBase
+    from ctendo_cli.segmentation.sdf import SdfInBase
     from ctendo_cli.kinematics.system import Compensation, load_system
 
     sim = config.sim

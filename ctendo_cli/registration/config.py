@@ -49,6 +49,7 @@ class RegisterConfig(StrictModel):
     outlier_fle_factor: float = Field(5.0, gt=0.0)
     outlier_fle_mm: float = Field(0.25, gt=0.0)
     max_rejections_per_body: int = Field(2, ge=0)
+    cross_check_fail_factor: float = Field(10.0, gt=1.0)
     simulate: MarkerSimConfig = MarkerSimConfig()
 
 

@@ -93,3 +93,27 @@ class SignedDistanceField:
         d = np.where(inside, d, self.outside_mm)
         grad_lps[~inside] = 0.0
         return d, grad_lps
+
+
+class SdfInBase:
+    """A CT-LPS :class:`~ctendo_cli.segmentation.sdf.SignedDistanceField` queried in the base frame.
+
+    Parameters
+    ----------
+    sdf
+        Field in CT-LPS mm.
+    ct_from_base : (4, 4)
+        The controller's estimate (``ct_from_phantom @ inv(base_from_phantom_est)``).
+    """
+
+    def __init__(self, sdf, ct_from_base: np.ndarray):
+        self.sdf = sdf
+        self.ct_from_base = np.asarray(ct_from_base, dtype=float)
+        self._R_base_from_ct = self.ct_from_base[:3, :3].T
+
+    def distance_and_gradient(self, points_base: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        d, g_ct = self.sdf.distance_and_gradient(frames.apply(self.ct_from_base, points_base))
+        return d, g_ct @ self._R_base_from_ct.T
+
+    def distance(self, points_base: np.ndarray) -> np.ndarray:
+        return self.sdf.distance(frames.apply(self.ct_from_base, points_base))

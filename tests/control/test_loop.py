@@ -7,7 +7,7 @@ import json
 import numpy as np
 import pytest
 
-from ctendo_cli.cli.control import run_session
+from ctendo_cli.runs.closed_loop import run_session
 from ctendo_cli.control.config import load_control_config
 from ctendo_cli.control.inputs import load_inputs
 from ctendo_cli.control.status import Status
@@ -124,7 +124,7 @@ def test_loop_over_tcp_against_the_simulated_plant(case):
 
 def test_watchdog_stop_ends_the_loop(case):
     from ctendo_cli.control.loop import run_loop
-    from ctendo_cli.control.protocols import JointState
+    from ctendo_cli.devices import JointState
 
     cfg, model, prep = _kinematic_run(case)
 

@@ -20,7 +20,7 @@ GOOD_TICKS = 40
 
 class FaultyServer(LoopbackRobotServer):
     """The loopback robot, which after ``GOOD_TICKS`` commands goes ``silent``, ``close``s the
-    link, sends a ``checksum``-corrupt state or one with ``nan`` joints."""
+    link, sends a ``checksum``-corrupt state, one with ``nan`` joints or one out of ``range``."""
 
     def __init__(self, mode: str, **kw):
         m = load_system()
@@ -41,9 +41,9 @@ class FaultyServer(LoopbackRobotServer):
         if self.mode == "checksum":
             line = encode(f"STATE {seq} {self.t_s!r} OK {_fmt(self.q)}")
             return s.send(line.replace(b"OK", b"OJ"))
-        if self.mode == "nan":
+        if self.mode in ("nan", "range"):
             q = self.q.copy()
-            q[3] = np.nan
+            q[3] = np.nan if self.mode == "nan" else 10.0
             body = f"STATE {seq} {self.t_s!r} OK " + " ".join(repr(float(x)) for x in q)
             return s.send(encode(body))
         raise AssertionError(self.mode)
@@ -61,7 +61,8 @@ def _run(case, port, out, capsys):
 
 
 @pytest.mark.parametrize("mode, cause", [("silent", "no reply"), ("close", "closed"),
-                                         ("checksum", "checksum"), ("nan", "non-finite")])
+                                         ("checksum", "checksum"), ("nan", "non-finite"),
+                                         ("range", "outside its limits")])
 def test_link_failure_mid_run(mode, cause, case, tmp_path, capsys):
     with FaultyServer(mode, watchdog_s=5.0) as srv:
         code, err = _run(case, srv.address[1], tmp_path / "run", capsys)

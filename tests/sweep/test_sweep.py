@@ -147,7 +147,7 @@ def test_sigterm_stops_with_one_line_and_the_sweep_resumes(serial, tmp_path):
         time.sleep(0.2)
     p.terminate()
     err = p.communicate(timeout=60)[1]
-    assert p.returncode == 1
+    assert p.returncode == 1, err
     assert "interrupted:" in err and "run the same command again to resume" in err
     assert "Traceback" not in err
     s2 = run_sweep(spec, out, runner=run_captured, scheduler="none")

@@ -1,9 +1,11 @@
-"""What the closed loop needs of a robot and of an imaging system.
+"""The device protocols, on the ground floor: what the closed loop needs of a robot, of an
+imaging system, of the robot's kinematic model and of the clearance field.
 
-The loop (:mod:`ctendo_cli.control.loop`) talks to these protocols only, so a simulated
-bench (``ctendo_cli.phantom.sim_plant`` / ``sim_imager``), the TCP link to real
-controllers (:mod:`ctendo_cli.control.tcp_plant`) or a real C-arm grabber plug in without
-touching it.
+The loop (:mod:`ctendo_cli.control.loop`) and the controller
+(:mod:`ctendo_cli.control.controller`) talk to these protocols only, so a simulated bench
+(``ctendo_cli.phantom.sim_plant`` / ``sim_imager``), the TCP link to real controllers
+(:mod:`ctendo_cli.control.tcp_plant`) or a real C-arm grabber plug in without touching them,
+and the simulators need nothing from ``control/``.
 """
 
 from __future__ import annotations
@@ -85,4 +87,38 @@ class Imager(Protocol):
 
     def poll(self, t_s: float) -> list[ImageFrame]:
         """Frames that have arrived by time ``t_s`` and were not returned before (oldest first)."""
+        ...
+
+
+class KinematicModel(Protocol):
+    """What the controller needs of the robot model (``kinematics.system.ScopeSystem``)."""
+
+    n: int
+    q_min: np.ndarray
+    q_max: np.ndarray
+    qd_max: np.ndarray
+    scope_radius_mm: float
+
+    def tip_position_jacobian(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]: ...
+
+    def body_points(self, q: np.ndarray, s_from_tip_mm: np.ndarray) -> np.ndarray:
+        """(M, 3) mm in the base frame: the scope's centreline at arc lengths ``s_from_tip_mm``
+        (M,) back from the tip."""
+        ...
+
+    def body_points_jacobians(self, q: np.ndarray, s_from_tip_mm: np.ndarray
+                              ) -> tuple[np.ndarray, np.ndarray]:
+        """``(points (M, 3) mm, position Jacobians (M, 3, n) mm/rad)`` in the base frame."""
+        ...
+
+
+class ClearanceField(Protocol):
+    """Signed distance (mm, + in the cavity) and its gradient at points in the base frame."""
+
+    def distance_and_gradient(self, points_base: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``(distance (N,) mm, gradient (N, 3))`` at points (N, 3) mm, base frame."""
+        ...
+
+    def distance(self, points_base: np.ndarray) -> np.ndarray:
+        """Distance (N,) mm at points (N, 3) mm, base frame."""
         ...

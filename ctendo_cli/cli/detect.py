@@ -64,6 +64,10 @@ def detect_tip_cmd(
 
     if segmenter:
         method = "plugin"
+    from ctendo_cli.vision.detector import SEGMENTERS
+
+    if method is not None and method not in SEGMENTERS:
+        raise typer.BadParameter(f"{method!r} is not one of {', '.join(SEGMENTERS)}", param_hint="--method")
     overrides = {"method": method, "invert": invert, "plugin": segmenter}
     if segmenter_weights is not None:
         overrides["plugin_weights" if (method or "") == "plugin" else "learned_weights"] = str(segmenter_weights)

@@ -50,8 +50,8 @@ def _read_npz(path: Path) -> list[tuple[str, np.ndarray]]:
 
     art = read_npz(path, XRAY_FRAMES)
     imgs = art["images"]
-    if imgs.ndim != 3:
-        raise CtendoError(f"images: expected (N, H, W), got shape {imgs.shape}", path)
+    if imgs.ndim != 3 or len(imgs) == 0:
+        raise CtendoError(f"images: expected (N, H, W) with N >= 1, got shape {imgs.shape}", path)
     return [(f"{path.name}[{k}]", _check(imgs[k], path, f"frame {k}")) for k in range(len(imgs))]
 
 

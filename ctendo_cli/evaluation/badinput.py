@@ -11,7 +11,7 @@ outputs of the pipeline on a small phantom, :func:`build_base`) of which one is 
 case's ``prepare``. The runner snapshots the case folder before the command and compares after,
 so "nothing written" covers every output, temp file and staging folder at once. Each command
 runs in its own process (``ctendo`` as a user runs it); its time and peak memory come from
-``os.wait4``.
+``os.wait4`` on that process.
 """
 
 from __future__ import annotations
@@ -153,22 +153,25 @@ def run_case(case: Case, base: Path, folder: Path, *, timeout_s: float = 60.0) -
     before = _snapshot(d)
     argv = [a.replace("{c}", str(d)) for a in case.argv]
     env = {**os.environ, "COLUMNS": "80"}
-    t0 = time.perf_counter()
-    proc = subprocess.Popen(_ctendo() + argv, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
-                            cwd=d, env=env)
-    try:
-        _, err = proc.communicate(timeout=timeout_s)
-        timed_out = False
-    except subprocess.TimeoutExpired:
-        proc.kill()
-        _, err = proc.communicate()
-        timed_out = True
-    seconds = time.perf_counter() - t0
-    # ru_maxrss of the finished child (kB on Linux); wait4 already ran inside communicate, so
-    # read the children's figure, which is the largest child so far: each case runs alone.
-    import resource
+    import tempfile
+    import threading
 
-    rss_mb = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024.0
+    with tempfile.TemporaryFile() as err_file:
+        t0 = time.perf_counter()
+        proc = subprocess.Popen(_ctendo() + argv, stdout=subprocess.DEVNULL, stderr=err_file,
+                                cwd=d, env=env)
+        timer = threading.Timer(timeout_s, proc.kill)
+        timer.start()
+        # wait4: this child's own peak memory (RUSAGE_CHILDREN would be the largest of all
+        # the children this process ever had)
+        _, status, usage = os.wait4(proc.pid, 0)
+        timer.cancel()
+        seconds = time.perf_counter() - t0
+        proc.returncode = os.waitstatus_to_exitcode(status)
+        timed_out = seconds >= timeout_s
+        rss_mb = usage.ru_maxrss / 1024.0  # kB on Linux
+        err_file.seek(0)
+        err = err_file.read()
     text = err.decode("utf-8", "replace")
     out = Outcome(case.name, proc.returncode, text, seconds, rss_mb)
     lines = [ln for ln in text.splitlines() if ln.strip()]
@@ -194,21 +197,10 @@ def run_case(case: Case, base: Path, folder: Path, *, timeout_s: float = 60.0) -
 
 
 def run_corpus(cases: list[Case], base: Path, folder: Path, *, log=print) -> list[Outcome]:
-    """Every case, one process at a time (so each peak-memory figure is its own)."""
+    """Every case in turn (one ``ctendo`` process each, its peak memory its own)."""
     outs = []
     for c in cases:
-        # RUSAGE_CHILDREN is a running maximum: measure each case in a fresh runner process.
-        r = subprocess.run([sys.executable, "-c",
-                            "import sys, json; from ctendo_cli.evaluation import badinput as b;"
-                            "from ctendo_cli.evaluation.badinput_cases import CASES;"
-                            "c = {x.name: x for x in CASES}[sys.argv[1]];"
-                            "o = b.run_case(c, b.Path(sys.argv[2]), b.Path(sys.argv[3]));"
-                            "print(json.dumps(o.__dict__))", c.name, str(base), str(folder)],
-                           capture_output=True, text=True)
-        if r.returncode != 0:
-            o = Outcome(c.name, -1, r.stderr, 0.0, 0.0, ["runner failed: " + r.stderr.strip()[-200:]])
-        else:
-            o = Outcome(**json.loads(r.stdout.strip().splitlines()[-1]))
+        o = run_case(c, base, folder)
         outs.append(o)
         if log:
             first = o.stderr.strip().splitlines()[:1]

@@ -232,10 +232,14 @@ def _singular(m):
 def _dicom_family(cmd: str) -> list[Case]:
     def dcm(fn):
         def prep(d: Path) -> None:
+            import warnings
+
             import pydicom
 
             files = sorted((d / "ct").glob("*.dcm"))
-            fn(d, files, pydicom)
+            with warnings.catch_warnings():  # pydicom warns about the values the cases write
+                warnings.simplefilter("ignore")
+                fn(d, files, pydicom)
         return prep
 
     def nan_slope(d, files, pydicom):

@@ -51,7 +51,8 @@ def run_sweep(spec: SweepSpec, out_dir: str | Path, *, runner: StageRunner, sche
     (with ``wall_s`` and ``scheduler``)."""
     log = log or (lambda m: None)
     out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
+    if out.exists() and not out.is_dir():
+        raise CtendoError("the sweep's output folder name is taken by a file", out)
     cases = expand(spec)
     if not cases:
         raise CtendoError("the sweep has no cases (an empty ct_dir?)")
@@ -60,6 +61,7 @@ def run_sweep(spec: SweepSpec, out_dir: str | Path, *, runner: StageRunner, sche
         on_start(len(cases))
     t0 = time.perf_counter()
     if scheduler == "none":
+        out.mkdir(parents=True, exist_ok=True)
         records = run_serial(cases, out, spec, digest, runner, on_done)
         where = "serial"
     else:
@@ -73,6 +75,7 @@ def run_sweep(spec: SweepSpec, out_dir: str | Path, *, runner: StageRunner, sche
             except (OSError, TimeoutError, ValueError) as exc:
                 raise CtendoError(f"cannot reach the Dask scheduler at {scheduler}: {exc}") from None
             with client:
+                out.mkdir(parents=True, exist_ok=True)  # only once the scheduler answers
                 if client.dashboard_link:
                     log(f"Dask dashboard: {client.dashboard_link}")
                 where = (f"LocalCluster of {n} workers" if cluster is not None

@@ -136,6 +136,9 @@ def run_control_cmd(
                                                 rich_help_panel=_HW)] = None,
 ) -> None:
     from ctendo_cli.control.config import load_control_config
+    from ctendo_cli.io.artifacts import require_outputs_free
+
+    require_outputs_free(out_dir / "run.npz", out_dir / "run.json", folders=(out_dir,))
     from ctendo_cli.control.inputs import load_inputs
     from ctendo_cli.errors import CtendoError
 

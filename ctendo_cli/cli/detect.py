@@ -55,6 +55,9 @@ def detect_tip_cmd(
         "--invert/--no-invert", help="The scope is bright in these images.")] = None,
 ) -> None:
     require_suffix(out, (".json",), "--out")
+    from ctendo_cli.io.artifacts import require_outputs_free
+
+    require_outputs_free(out, folders=(overlays,))
     from ctendo_cli.io.artifacts import TIPS, Manifest, StagedOutputs, write_json
     from ctendo_cli.vision.config import load_detect_config
     from ctendo_cli.vision.detector import TipDetector

@@ -38,7 +38,11 @@ def segment_cmd(
     series: Annotated[Optional[str], typer.Option(
         "--series", help="SeriesInstanceUID to read when the folder holds several.")] = None,
 ) -> None:
+    from ctendo_cli.io.artifacts import require_outputs_free
     from ctendo_cli.segmentation.stage import run_segment
+
+    require_outputs_free(*(out_dir / n for n in ("cavity.npz", "segment.json", "walls.ply",
+                                                  "walls.vtk", "cavity_mesh.ply")), folders=(out_dir,))
 
     cfg_over = {"threshold_hu": threshold_hu}
     out = run_segment(ct, out_dir, landmarks_path=landmarks, series_uid=series,

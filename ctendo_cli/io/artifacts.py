@@ -204,6 +204,18 @@ def _check_target(path: Path) -> None:
                           "move it or choose another output", path)
 
 
+def require_outputs_free(*paths: str | Path | None, folders: tuple = ()) -> None:
+    """Before a stage's work: each output file name free of folders (and each output folder
+    in ``folders`` free of files), so a taken name fails at once rather than after minutes
+    of work (:class:`StagedOutputs` checks again when it writes)."""
+    for p in paths:
+        if p is not None:
+            _check_target(Path(p))
+    for f in folders:
+        if f is not None and Path(f).exists() and not Path(f).is_dir():
+            raise CtendoError("this output folder's name is taken by a file", f)
+
+
 # The one staging context of this thread, so a single-file write inside a stage's
 # StagedOutputs joins it instead of landing in place on its own.
 _ACTIVE: list["StagedOutputs"] = []

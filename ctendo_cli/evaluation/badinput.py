@@ -11,7 +11,8 @@ outputs of the pipeline on a small phantom, :func:`build_base`) of which one is 
 case's ``prepare``. The runner snapshots the case folder before the command and compares after,
 so "nothing written" covers every output, temp file and staging folder at once. Each command
 runs in its own process (``ctendo`` as a user runs it); its time and peak memory come from
-``os.wait4`` on that process.
+``os.wait4`` in a minimal launcher process (a child's peak RSS counts the memory of the
+process it was forked from).
 """
 
 from __future__ import annotations
@@ -147,29 +148,46 @@ def prepare_case(case: Case, base: Path, folder: Path) -> Path:
     return d
 
 
+# Runs argv[2:] as a child, writes the child's peak RSS (kB) to argv[1], exits with its code.
+_LAUNCH = """
+import os, sys
+pid = os.fork()
+if pid == 0:
+    os.execv(sys.argv[2], sys.argv[2:])
+_, status, usage = os.wait4(pid, 0)
+with open(sys.argv[1], "w") as fh:
+    fh.write(str(usage.ru_maxrss))
+code = os.waitstatus_to_exitcode(status)
+sys.exit(code if code >= 0 else 128 - code)
+"""
+
+
 def run_case(case: Case, base: Path, folder: Path, *, timeout_s: float = 60.0) -> Outcome:
     """Run one case in its own process and check the contract (see the module docstring)."""
     d = prepare_case(case, base, folder)
     before = _snapshot(d)
     argv = [a.replace("{c}", str(d)) for a in case.argv]
     env = {**os.environ, "COLUMNS": "80"}
+    import signal
     import tempfile
-    import threading
 
-    with tempfile.TemporaryFile() as err_file:
+    with tempfile.TemporaryFile() as err_file, tempfile.NamedTemporaryFile("r") as rss_file:
         t0 = time.perf_counter()
-        proc = subprocess.Popen(_ctendo() + argv, stdout=subprocess.DEVNULL, stderr=err_file,
-                                cwd=d, env=env)
-        timer = threading.Timer(timeout_s, proc.kill)
-        timer.start()
-        # wait4: this child's own peak memory (RUSAGE_CHILDREN would be the largest of all
-        # the children this process ever had)
-        _, status, usage = os.wait4(proc.pid, 0)
-        timer.cancel()
+        # through a minimal launcher: a child's peak RSS counts the memory of the process it
+        # was forked from, so fork from one that holds almost none (not from this process)
+        proc = subprocess.Popen([sys.executable, "-S", "-c", _LAUNCH, rss_file.name, *_ctendo(), *argv],
+                                stdout=subprocess.DEVNULL, stderr=err_file, cwd=d, env=env,
+                                start_new_session=True)
+        try:
+            proc.wait(timeout=timeout_s)
+            timed_out = False
+        except subprocess.TimeoutExpired:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()
+            timed_out = True
         seconds = time.perf_counter() - t0
-        proc.returncode = os.waitstatus_to_exitcode(status)
-        timed_out = seconds >= timeout_s
-        rss_mb = usage.ru_maxrss / 1024.0  # kB on Linux
+        text_rss = rss_file.read().strip()
+        rss_mb = float(text_rss) / 1024.0 if text_rss else float("nan")  # kB on Linux
         err_file.seek(0)
         err = err_file.read()
     text = err.decode("utf-8", "replace")

@@ -19,7 +19,7 @@ SolverName = Literal["clarabel", "daqp", "proxqp", "osqp", "quadprog"]
 class QpConfig(StrictModel):
     """The per-tick QP (paper eq. 7 with a soft task and velocity dampers)."""
 
-    solver: SolverName = "clarabel"
+    solver: SolverName = "daqp"
     dt_s: float = Field(0.01, gt=0.0, le=0.1)          # control tick
     arm_weight: float = Field(1.0, gt=0.0)            # diagonal of A for the 7 arm joints
     endo_weight: float = Field(0.02, gt=0.0)          # ... and the 4 endoscope joints
@@ -34,6 +34,7 @@ class QpConfig(StrictModel):
     damper_gain_mm_s: float = Field(2.0, gt=0.0)      # xi: approach speed at the influence distance
     influence_mm: float = Field(2.0, gt=0.0)          # damper active within this of d_safe
     recover_mm_s: float = Field(1.0, ge=0.0)          # max push-back speed requested inside d_safe
+    accel_retry_scale: float = Field(4.0, ge=1.0)     # acceleration window of an infeasible tick's retry
     margin_mm: float = Field(0.0, ge=0.0)             # extra clearance kept beyond d_o (model error)
     slack_margin_mm: float = Field(0.4, ge=0.0)       # extra damper margin where the path has room
     slack_keep_mm: float = Field(0.1, ge=0.0)         # ... leaving the path this much room inside it

@@ -29,8 +29,15 @@ Design choices (the paper leaves them open):
   plane, whose velocity is the body velocity projected along the scope onto that plane; a
   damper on the material point would be satisfied by inserting (moving inward, where the
   cavity widens) while each newly entering point comes closer to the rim.
-- **Infeasible ticks.** A failed solve is retried with the dampers at "no closer" and the
-  acceleration limits kept; if that fails too, the tick holds (zero velocity).
+- **Infeasible ticks.** The acceleration limits (the bounds around the previous command) and
+  the dampers can contradict each other: a joint moving fast cannot brake, within one tick,
+  to the approach speed a damper allows once a wall comes within ``d_s + d_i`` (why every
+  solver failed on the same 3 of 1371 benchmark states). Such a tick is solved again with the
+  acceleration window ``accel_retry_scale`` times wider, dampers and safety bounds kept:
+  braking harder than the limit for one tick, where the tick used to hold (q_dot = 0, the
+  hardest braking of all). A tick still infeasible is retried with the dampers at "no
+  closer"; if that fails too, it holds. (Giving way on the dampers instead, with a slack,
+  was tried: it let one of 40 study runs come within 0.40 mm of the wall, below d_o.)
 - **Margin where the plan has room.** The model's body points differ from the true scope
   by the registration error out of the image plane (about 0.2 mm per axis with the default
   tracker capture; ``run-control`` warns when the registration predicts more than the margin
@@ -320,9 +327,10 @@ class QpController:
         return self._path_room[j]
 
     # ------------------------------------------------------------------ constraints
-    def joint_bounds(self, q: np.ndarray, speed_scale: float = 1.0) -> tuple[np.ndarray, np.ndarray]:
-        """Velocity bounds (n,) from the velocity and acceleration limits and the joint-space
-        limit damper."""
+    def joint_bounds(self, q: np.ndarray, speed_scale: float = 1.0, *,
+                     accel_scale: float = 1.0) -> tuple[np.ndarray, np.ndarray]:
+        """Velocity bounds (n,) from the velocity and acceleration limits (times
+        ``accel_scale``) and the joint-space limit damper."""
         c = self.cfg
         m = self.model
         vmax = c.velocity_scale * np.asarray(m.qd_max) * max(speed_scale, 0.0)
@@ -336,7 +344,7 @@ class QpController:
         # velocity) always win.
         acc = np.full(self.n, c.arm_accel_rad_s2)
         acc[7:] = c.endo_accel_rad_s2
-        step = acc * c.dt_s
+        step = acc * c.dt_s * accel_scale
         lo_a, hi_a = self._q_dot_prev - step, self._q_dot_prev + step
         lb2, ub2 = np.maximum(lb, lo_a), np.minimum(ub, hi_a)
         # Where the window misses the safety range (a limit damper closing in faster than
@@ -486,6 +494,20 @@ class QpController:
             if H_b is not None:
                 H[:n, :n] += H_b
         sol = self.backend.solve(H, f, self._A_eq, b_eq, G, h, self._lb, self._ub)
+        if not sol.ok and self.m_body:
+            # Infeasible by construction: a joint moving fast cannot brake within one tick, at
+            # the acceleration limits, to the approach speed a damper that just became active
+            # allows (every solver failed on the same 3 of 1371 benchmark states, and a run
+            # held 5-13 ticks). The dampers and the safety bounds stay; the acceleration
+            # window widens for this tick (``accel_retry_scale``): braking harder than the
+            # limit beats holding (q_dot = 0), which is the hardest braking of all.
+            lb_w, ub_w = self.joint_bounds(q_eval, speed_scale, accel_scale=self.cfg.accel_retry_scale)
+            self._lb[:n], self._ub[:n] = lb_w, ub_w
+            t_first = sol.solve_time_s
+            sol = self.backend.solve(H, f, self._A_eq, b_eq, G, h, self._lb, self._ub)
+            sol.solve_time_s += t_first
+            if sol.ok:
+                sol.status = f"braked ({sol.status})"
         if not sol.ok and self.m_body:
             # Recover: a push-back request can make the problem infeasible after a model
             # error; retry with the dampers at "no closer". The acceleration limits stay: the

@@ -248,9 +248,10 @@ def test_the_entry_rim_is_kept_while_new_shaft_slides_in():
     assert worst < d_safe + 0.3, worst                 # ... pressed against the rim
 
 
-def test_recovery_after_an_infeasible_solve_keeps_the_acceleration_limits():
-    """A failed first solve is retried with relaxed dampers, never with the acceleration
-    limits dropped (that made the whole arm swing in one tick)."""
+def test_recovery_after_an_infeasible_solve_keeps_a_bounded_acceleration_window():
+    """A failed first solve is retried with the acceleration window ``accel_retry_scale``
+    times wider, never with the acceleration limits dropped (that made the whole arm swing
+    in one tick)."""
     model = LinearScope(seed=1)
     cfg = QpConfig(solver="clarabel", n_body_points=8, follow_weight=0.0, body_motion_weight=0.0)
     entry = Entry(np.array([-1000.0, 0.0, 0.0]), np.array([1.0, 0.0, 0.0]))
@@ -276,8 +277,8 @@ def test_recovery_after_an_infeasible_solve_keeps_the_acceleration_limits():
     step = np.r_[np.full(7, cfg.arm_accel_rad_s2), np.full(4, cfg.endo_accel_rad_s2)] * cfg.dt_s
     for _ in range(20):
         res = ctrl.tick(q, np.array([5.0, 0.0, 0.0]))
-        assert res.ok and res.status.startswith("recovered")
-        assert np.all(np.abs(res.q_dot - prev) <= step + 1e-9)
+        assert res.ok and res.status.startswith("braked")
+        assert np.all(np.abs(res.q_dot - prev) <= cfg.accel_retry_scale * step + 1e-9)
         prev = res.q_dot
         q = q + res.q_dot * cfg.dt_s
     assert len(calls) == 40
@@ -315,3 +316,29 @@ def test_polyline_index_matches_brute_force_projection():
     assert np.mean(got - exact < 1e-9) > 0.97
     seg = poly[j + 1] - poly[j]
     np.testing.assert_allclose(tang, seg / np.linalg.norm(seg, axis=1, keepdims=True))
+
+
+def test_a_tick_that_cannot_brake_in_time_brakes_harder_instead_of_holding():
+    """A tip moving at 5 mm/s toward a wall that enters the dampers' reach: the acceleration
+    limits cannot brake it within one tick to the approach speed the damper allows, so the
+    problem is infeasible as posed (every solver failed on such states, and the tick held).
+    The retry widens the acceleration window: the damper holds, and the command stays within
+    the wider window."""
+    model = LinearScope(3)
+    cfg = QpConfig(solver="daqp", n_body_points=4, follow_weight=0.0, body_motion_weight=0.0,
+                   smooth_weight=0.0, lag_compensation_s=0.0)
+    ctrl = QpController(model, Slab(10.0), None, config=cfg, d_o_mm=0.5,
+                        s_from_tip_mm=np.array([0.0, 5.0, 10.0, 15.0]))
+    v_toward = np.array([0.0, 5.0, 0.0])
+    ctrl._q_dot_prev = np.linalg.lstsq(model.M, v_toward, rcond=None)[0]
+    gap = 0.1  # mm inside the influence distance's start: the damper allows xi * gap / d_i
+    model.p0 = np.array([0.0, 10.0 - (ctrl.d_safe_mm + gap), 0.0])
+    allowed = cfg.damper_gain_mm_s * gap / cfg.influence_mm
+    lb, ub = ctrl.joint_bounds(np.zeros(11))
+    forced = float(np.sum(np.where(model.M[1] > 0, model.M[1] * lb, model.M[1] * ub)))
+    assert forced > allowed + 0.05  # the slowest approach the window permits beats the damper
+    lb_w, ub_w = ctrl.joint_bounds(np.zeros(11), accel_scale=cfg.accel_retry_scale)
+    res = ctrl.tick(np.zeros(11), v_toward)
+    assert res.ok and res.status.startswith("braked") and res.n_active_dampers >= 1
+    assert np.all(res.q_dot >= lb_w - 1e-7) and np.all(res.q_dot <= ub_w + 1e-7)
+    assert float(model.M[1] @ res.q_dot) <= allowed + 1e-6       # the damper held

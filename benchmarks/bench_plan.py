@@ -32,7 +32,8 @@ import numpy as np
 
 
 def phantom_cavity(seed: int, spacing_mm: float):
-    from ctendo_cli.phantom.anatomy import CAVITY, build_anatomy, signed_distance_mm
+    from ctendo_cli.phantom.anatomy import CAVITY, build_anatomy
+    from ctendo_cli.segmentation.distance import signed_distance_mm
     from ctendo_cli.segmentation.sdf import SignedDistanceField
 
     a = build_anatomy(seed, spacing_mm=spacing_mm)

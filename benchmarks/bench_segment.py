@@ -94,7 +94,7 @@ def accuracy(spacing: float) -> None:
     from scipy import ndimage
 
     from ctendo_cli.io.dicom import read_ct
-    from ctendo_cli.phantom.anatomy import check_route
+    from ctendo_cli.phantom.route_check import check_route
     from ctendo_cli.phantom.ct_phantom import load_phantom_config, make_phantom
     from ctendo_cli.phantom.ct_phantom_io import save_phantom
     from ctendo_cli.segmentation.airway import segment_cavity

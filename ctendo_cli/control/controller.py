@@ -62,15 +62,12 @@ from __future__ import annotations
 import itertools
 from dataclasses import dataclass, field
 from functools import lru_cache
-from typing import Protocol
 
 import numpy as np
 
-from ctendo_cli import frames
 from ctendo_cli.control.config import QpConfig
 from ctendo_cli.control.qp_backends import INF, QpBackend, make_backend
 from ctendo_cli.devices import ClearanceField, KinematicModel
-from ctendo_cli.segmentation.sdf import SdfInBase
 
 
 @dataclass(frozen=True)

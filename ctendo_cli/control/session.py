@@ -25,7 +25,8 @@ import numpy as np
 
 from ctendo_cli import frames
 from ctendo_cli.control.config import ControlConfig
-from ctendo_cli.control.controller import Entry, QpController, SdfInBase, speed_polytope
+from ctendo_cli.control.controller import Entry, QpController, speed_polytope
+from ctendo_cli.segmentation.sdf import SdfInBase
 from ctendo_cli.control.loop import LoopResult
 from ctendo_cli.control.perception import TipPerception
 from ctendo_cli.control.status import STATUS_NAMES, Status

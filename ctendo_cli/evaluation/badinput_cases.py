@@ -148,8 +148,8 @@ def _cases() -> list[Case]:
     c += _npz_family("run-control", "cavity.npz", {"sdf_mm": 3})
     c += _json_family("run-control", "frames.json", "transforms", ("transforms", 0, "matrix"))
     c += _json_family("run-control", "calibration.json", "k_c", ("k_c", 1), short_first=True)
-    c += [_case("frames-nonrigid", "run-control", _frames_json_rigid(_scaled, "scaled"), ("frames.json",), short=True),
-          _case("frames-singular", "run-control", _frames_json_rigid(_singular, "singular"), ("frames.json",)),
+    c += [_case("frames-nonrigid", "run-control", _frames_json_rigid(_scaled), ("frames.json",), short=True),
+          _case("frames-singular", "run-control", _frames_json_rigid(_singular), ("frames.json",)),
           _case("calibration-k-c-short", "run-control", _transform("calibration.json", ("k_c",), lambda a: a[:2]),
                 ("calibration.json",)),
           _case("cavity-other-grid", "run-control", _other_grid, ("cavity.npz",)),

@@ -157,16 +157,18 @@ def _json_family(cmd: str, rel: str, key: str, numeric_path: tuple, *, short_fir
     ]
 
 
-def _json_set(rel, path, value):
-    def prep(d: Path) -> None:
-        p = d / rel
-        doc = json.loads(p.read_text())
+def _json_update(rel, path, fn):
+    """Replace the value at ``path`` (keys / indices) of JSON file ``rel`` by ``fn(value)``."""
+    def edit(doc: dict) -> None:
         node = doc
         for k in path[:-1]:
             node = node[k]
-        node[path[-1]] = value
-        p.write_text(json.dumps(doc))  # 1e400 -> Infinity
-    return prep
+        node[path[-1]] = fn(node[path[-1]])
+    return edit_json(rel, edit)
+
+
+def _json_set(rel, path, value):
+    return _json_update(rel, path, lambda _old: value)  # json.dumps writes 1e400 as Infinity
 
 
 def _json_nan(rel, path):
@@ -192,15 +194,8 @@ def _markups_family(cmd: str, rel: str) -> list[Case]:
 
 
 def _transform(rel, path, fn):
-    def prep(d: Path) -> None:
-        p = d / rel
-        doc = json.loads(p.read_text())
-        node = doc
-        for k in path[:-1]:
-            node = node[k]
-        node[path[-1]] = fn(np.asarray(node[path[-1]], float)).tolist()
-        p.write_text(json.dumps(doc))
-    return prep
+    """The array at ``path`` of JSON file ``rel`` replaced by ``fn(array)``."""
+    return _json_update(rel, path, lambda old: fn(np.asarray(old, float)).tolist())
 
 
 def _scaled(m):
@@ -329,18 +324,17 @@ def _ras_affine(vol):
     return m
 
 
-def _path_through_wall(d: Path) -> None:
+def _path_through_wall_edit(doc: dict) -> None:
     """Waypoints pushed 12 mm sideways in the plane (through the wall), consistently in both frames."""
-    p = d / "path.json"
-    doc = json.loads(p.read_text())
     plane = np.asarray(doc["waypoints_plane"], float)
     n = len(plane)
     plane[n // 3: 2 * n // 3, 1] += 12.0
     t = np.asarray(doc["ct_from_plane"], float)
-    lps = (t[:3, :2] @ plane.T).T + t[:3, 3]
     doc["waypoints_plane"] = plane.tolist()
-    doc["waypoints_lps"] = lps.tolist()
-    p.write_text(json.dumps(doc))
+    doc["waypoints_lps"] = ((t[:3, :2] @ plane.T).T + t[:3, 3]).tolist()
+
+
+_path_through_wall = edit_json("path.json", _path_through_wall_edit)
 
 
 def _other_grid(d: Path) -> None:
@@ -363,15 +357,9 @@ def _config_case(name, text, names, cmd="plan", short=False) -> Case:
                 lambda d: _config(d, text), tuple(names), short)
 
 
-def _frames_json_rigid(fn, name):
-    def prep(d: Path) -> None:
-        p = d / "frames.json"
-        doc = json.loads(p.read_text())
-        t = doc["transforms"][0]
-        key = "matrix" if "matrix" in t else next(k for k, v in t.items() if isinstance(v, list))
-        t[key] = fn(np.asarray(t[key], float)).tolist()
-        p.write_text(json.dumps(doc))
-    return prep
+def _frames_json_rigid(fn):
+    """The first transform of frames.json replaced by ``fn(matrix)``."""
+    return _transform("frames.json", ("transforms", 0, "matrix"), fn)
 
 
 def _run_joints(n):
@@ -400,21 +388,19 @@ def _existing_output(cmd, target, src, prepare) -> Case:
     return _case(f"keeps-existing-{Path(target).name}", cmd, prep, ())
 
 
-def _markers_nan(d: Path) -> None:
-    p = d / "markers.json"
-    doc = json.loads(p.read_text())
+def _markers_nan_edit(doc: dict) -> None:
+    _first_number_list(next(iter(doc["bodies"].values())))[0] = float("nan")
+
+
+_markers_nan = edit_json("markers.json", _markers_nan_edit)
+
+
+def _markers_one_point_edit(doc: dict) -> None:
     body = next(iter(doc["bodies"].values()))
-    _first_number_list(body)[0] = float("nan")
-    p.write_text(json.dumps(doc))
-
-
-def _markers_one_point(d: Path) -> None:
-    p = d / "markers.json"
-    doc = json.loads(p.read_text())
-    name = next(iter(doc["bodies"]))
-    body = doc["bodies"][name]
     body["markers"] = body["markers"][:1]
-    p.write_text(json.dumps(doc))
+
+
+_markers_one_point = edit_json("markers.json", _markers_one_point_edit)
 
 
 def _first_number_list(node):
@@ -429,13 +415,12 @@ def _first_number_list(node):
     return None
 
 
-def _collinear_points(d: Path) -> None:
-    p = d / "image-points.json"
-    doc = json.loads(p.read_text())
-    n = len(doc["image_px"])
-    doc["image_px"] = [[float(i), float(i)] for i in range(n)]
-    doc["plane_mm"] = [[float(i), float(i)] for i in range(n)]
-    p.write_text(json.dumps(doc))
+def _collinear_points_edit(doc: dict) -> None:
+    line = [[float(i), float(i)] for i in range(len(doc["image_px"]))]
+    doc["image_px"], doc["plane_mm"] = line, [list(p) for p in line]
+
+
+_collinear_points = edit_json("image-points.json", _collinear_points_edit)
 
 
 def _sweep_cases() -> list[Case]:

@@ -23,6 +23,7 @@ import os
 import platform
 import sys
 import tempfile
+import threading
 import time
 import zipfile
 from dataclasses import dataclass, field
@@ -216,9 +217,15 @@ def require_outputs_free(*paths: str | Path | None, folders: tuple = ()) -> None
             raise CtendoError("this output folder's name is taken by a file", f)
 
 
-# The one staging context of this thread, so a single-file write inside a stage's
-# StagedOutputs joins it instead of landing in place on its own.
-_ACTIVE: list["StagedOutputs"] = []
+class _Active(threading.local):
+    """The open StagedOutputs blocks of this thread, innermost last: a single-file write
+    inside a stage's block joins it instead of landing in place on its own."""
+
+    def __init__(self) -> None:
+        self.stack: list[StagedOutputs] = []
+
+
+_ACTIVE = _Active()  # per thread: a Dask worker may run several stages at once
 
 
 @contextlib.contextmanager
@@ -227,8 +234,8 @@ def atomic_path(path: str | Path) -> Iterator[Path]:
     succeeds. Inside a :class:`StagedOutputs` block the file is staged with that block's
     outputs instead (moved into place with them, or not at all)."""
     path = Path(path)
-    if _ACTIVE:
-        staged = _ACTIVE[-1]
+    if _ACTIVE.stack:
+        staged = _ACTIVE.stack[-1]
         yield path if staged.owns(path) else staged.path(path)
         return
     _check_target(path)
@@ -296,11 +303,11 @@ class StagedOutputs:
         return Path(path).parent in self._staging.values()
 
     def __enter__(self) -> "StagedOutputs":
-        _ACTIVE.append(self)
+        _ACTIVE.stack.append(self)
         return self
 
     def __exit__(self, exc_type, exc, tb) -> None:
-        _ACTIVE.remove(self)
+        _ACTIVE.stack.remove(self)
         try:
             if exc_type is None:
                 missing = [t for tmp, t in self._pending if not tmp.exists()]

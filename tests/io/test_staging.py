@@ -88,3 +88,23 @@ def test_sigterm_while_writing_leaves_nothing(tmp_path):
     assert proc.returncode == 130, err
     assert len(lines) == 1 and "interrupted" in lines[0]
     assert not out.exists() or _tree(out) == []
+
+
+def test_a_stage_in_another_thread_does_not_join_this_ones_staging(tmp_path):
+    """Stages run side by side in one process (a Dask worker's threads): a single-file write
+    in one thread lands with its own outputs, not with another thread's open stage."""
+    import threading
+
+    other = threading.Thread(target=lambda: _write_one(tmp_path / "other.txt"))
+    with pytest.raises(RuntimeError):
+        with StagedOutputs() as st:
+            st.path(tmp_path / "mine.txt").write_text("mine")
+            other.start()
+            other.join()
+            raise RuntimeError("this stage fails")
+    assert _tree(tmp_path) == ["other.txt"]
+
+
+def _write_one(path):
+    with atomic_path(path) as p:
+        p.write_text("other")

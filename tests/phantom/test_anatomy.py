@@ -73,7 +73,7 @@ def test_route_check_fails_when_the_ostium_is_blocked():
     t = comp[_voxel(a.ijk_to_lps, a.landmarks_lps["target"])]
     assert n > 0 and t > 0 and n != t  # sinus air no longer reachable
     assert lab[_voxel(a.ijk_to_lps, a.landmarks_lps["ostium"])] == 4
-    from ctendo_cli.phantom.anatomy import check_route
+    from ctendo_cli.phantom.route_check import check_route
     chk = check_route(lab, a.ijk_to_lps, 1.0, a.landmarks_lps, required_clearance_mm=2.5)
     assert not chk.ok and any("no planar route" in r for r in chk.reasons)
 

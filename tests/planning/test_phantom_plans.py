@@ -5,7 +5,8 @@ import pytest
 
 from plan_synthetic import dense_segment_clearance
 from ctendo_cli.errors import CtendoError
-from ctendo_cli.phantom.anatomy import CAVITY, build_anatomy, signed_distance_mm
+from ctendo_cli.phantom.anatomy import CAVITY, build_anatomy
+from ctendo_cli.segmentation.distance import signed_distance_mm
 from ctendo_cli.planning.planner import PlanConfig, plan_path
 from ctendo_cli.segmentation.sdf import SignedDistanceField
 

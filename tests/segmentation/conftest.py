@@ -16,3 +16,18 @@ def seg_phantom(tmp_path_factory):
     out = tmp_path_factory.mktemp("segphantom")
     save_phantom(out, ph, seed=4, config=cfg)
     return out, ph
+
+
+@pytest.fixture(scope="session")
+def segmented(seg_phantom, tmp_path_factory):
+    """The outputs folder of ``ctendo segment-ct`` on :func:`seg_phantom` (run once, read by
+    several tests; none of them may write into it)."""
+    from ctendo_cli.cli.main import run
+
+    src, _ = seg_phantom
+    out = tmp_path_factory.mktemp("segmented") / "seg"
+    with pytest.raises(SystemExit) as e:
+        run(["--quiet", "segment-ct", str(src / "ct"), "--landmarks",
+             str(src / "landmarks.mrk.json"), "--out-dir", str(out)])
+    assert e.value.code == 0
+    return out

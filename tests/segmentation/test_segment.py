@@ -10,7 +10,7 @@ from ctendo_cli.cli.main import run
 from ctendo_cli.io.artifacts import CAVITY, SEGMENT_REPORT, read_json, read_npz
 from ctendo_cli.io.dicom import read_ct
 from ctendo_cli.io.ply import read_mesh, read_point_cloud
-from ctendo_cli.phantom.anatomy import check_route
+from ctendo_cli.phantom.route_check import check_route
 from ctendo_cli.segmentation.airway import segment_cavity
 from ctendo_cli.segmentation.sdf import SignedDistanceField
 from ctendo_cli.segmentation.stage import read_cavity_full_mask
@@ -20,13 +20,9 @@ def _dice(a, b):
     return 2 * (a & b).sum() / (a.sum() + b.sum())
 
 
-def test_cli_outputs_match_truth(seg_phantom, tmp_path):
-    src, ph = seg_phantom
-    out = tmp_path / "seg"
-    with pytest.raises(SystemExit) as e:
-        run(["--quiet", "segment-ct", str(src / "ct"), "--landmarks",
-             str(src / "landmarks.mrk.json"), "--out-dir", str(out)])
-    assert e.value.code == 0
+def test_cli_outputs_match_truth(seg_phantom, segmented):
+    _, ph = seg_phantom
+    out = segmented
     cav = read_npz(out / "cavity.npz", CAVITY)
     labels = ph.anatomy.labels
     truth = labels == 1

@@ -3,21 +3,14 @@
 from __future__ import annotations
 
 import numpy as np
-import pytest
 
-from ctendo_cli.cli.main import run
 from ctendo_cli.io.artifacts import SEGMENT_REPORT, read_json
 from ctendo_cli.io.ply import (HEADER_COMMENTS, read_header_comments, read_point_cloud,
                                read_vtk_polydata)
 
 
-def test_walls_vtk_holds_the_wall_points(seg_phantom, tmp_path):
-    src, _ = seg_phantom
-    out = tmp_path / "seg"
-    with pytest.raises(SystemExit) as e:
-        run(["--quiet", "segment-ct", str(src / "ct"), "--landmarks",
-             str(src / "landmarks.mrk.json"), "--out-dir", str(out)])
-    assert e.value.code == 0
+def test_walls_vtk_holds_the_wall_points(segmented):
+    out = segmented
     walls = read_point_cloud(out / "walls.ply")
     d = read_vtk_polydata(out / "walls.vtk")
     np.testing.assert_array_equal(d["points"], walls)

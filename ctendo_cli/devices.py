@@ -94,6 +94,7 @@ class KinematicModel(Protocol):
     """What the controller needs of the robot model (``kinematics.system.ScopeSystem``)."""
 
     n: int
+    n_arm: int  # the first n_arm joints are the arm's, the rest the endoscope's
     q_min: np.ndarray
     q_max: np.ndarray
     qd_max: np.ndarray

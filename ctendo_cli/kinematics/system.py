@@ -119,8 +119,8 @@ class ScopeSystem:
 
     Attributes
     ----------
-    n : int
-        11 joints: arm 1..7 then endoscope 1..4 (commanded).
+    n, n_arm : int
+        11 joints: arm 1..7 then endoscope 1..4 (commanded); 7 of them the arm's.
     q_min, q_max, qd_max : (11,)
         Joint limits (rad) and velocity limits (rad/s); the endoscope's bound the commanded joints.
     scope_radius_mm, scope_length_mm
@@ -128,6 +128,7 @@ class ScopeSystem:
     """
 
     n = N_JOINTS
+    n_arm = N_ARM
 
     def __init__(self, arm: Arm, endoscope: EndoscopeConfig,
                  compensation: Compensation | None = None) -> None:

@@ -33,8 +33,10 @@ class SignedDistanceField:
             raise ValueError("sdf_mm must be a 3-D array with at least 2 voxels per axis")
         self.ijk_to_lps = np.asarray(ijk_to_lps, dtype=float)
         self.lps_to_ijk = np.linalg.inv(self.ijk_to_lps)
+        # CT-LPS mm to the array index (k, j, i): the query frame of query_kji
+        self.lps_to_kji = self.lps_to_ijk[[2, 1, 0, 3]]
         self.outside_mm = float(outside_mm)
-        self._shape_kji = np.array(self.values.shape)
+        self._max_base_kji = np.array(self.values.shape) - 2  # last cell's corner index
         K, J, I = self.values.shape
         self._flat = self.values.ravel()
         self._strides = np.array([J * I, I, 1])
@@ -47,52 +49,50 @@ class SignedDistanceField:
         """From a :func:`~ctendo_cli.io.artifacts.read_npz` result of a ``ctendo.cavity`` file."""
         return cls(cavity["sdf_mm"], cavity["ijk_to_lps"])
 
-    def _locate(self, points_lps: np.ndarray):
-        p = np.atleast_2d(np.asarray(points_lps, dtype=float))
-        ijk = frames.apply(self.lps_to_ijk, p)
-        kji = ijk[:, ::-1]
-        base = np.floor(kji).astype(np.int64)
-        inside = np.all((base >= 0) & (base <= self._shape_kji - 2), axis=1)
-        base = np.clip(base, 0, self._shape_kji - 2)
-        frac = kji - base
-        return p, base, frac, inside
+    def query_kji(self, kji: np.ndarray, *, gradient: bool
+                  ) -> tuple[np.ndarray, np.ndarray | None]:
+        """Distance (N,) mm at array coordinates ``kji`` (N, 3) and, with ``gradient``, its
+        gradient (N, 3) per index step along (k, j, i); zero off the grid.
 
-    def _corners(self, base: np.ndarray) -> np.ndarray:
-        """Values (N, 2, 2, 2) of the 8 corners ``c[:, dk, dj, di]`` of cells ``base`` (N, 3) kji."""
-        flat = base @ self._strides
-        return self._flat[flat[:, None] + self._corner_offsets].astype(np.float64).reshape(-1, 2, 2, 2)
+        The one interpolation code path: :meth:`distance`, :meth:`distance_and_gradient` and
+        :class:`SdfInBase` map their points to index space with one affine and land here.
+        """
+        base = np.floor(kji).astype(np.int64)
+        inside = np.all((base >= 0) & (base <= self._max_base_kji), axis=1)
+        np.clip(base, 0, self._max_base_kji, out=base)
+        f = kji - base
+        c = self._flat[(base @ self._strides)[:, None] + self._corner_offsets].astype(np.float64)
+        c = c.reshape(-1, 2, 2, 2)  # c[:, dk, dj, di]
+        fk, fj, fi = f[:, 0, None, None], f[:, 1, None], f[:, 2]
+        # Trilinear interpolation axis by axis, carrying the partial derivatives along.
+        dk = c[:, 1] - c[:, 0]                            # d/dk, (N, 2, 2) over (dj, di)
+        ck = c[:, 0] + fk * dk
+        dj = ck[:, 1] - ck[:, 0]                          # d/dj, (N, 2) over di
+        cj = ck[:, 0] + fj * dj
+        d = cj[:, 0] + fi * (cj[:, 1] - cj[:, 0])
+        d[~inside] = self.outside_mm
+        if not gradient:
+            return d, None
+        dkj = dk[:, 0] + fj * (dk[:, 1] - dk[:, 0])
+        grad = np.empty((len(d), 3))
+        grad[:, 0] = dkj[:, 0] + fi * (dkj[:, 1] - dkj[:, 0])
+        grad[:, 1] = dj[:, 0] + fi * (dj[:, 1] - dj[:, 0])
+        grad[:, 2] = cj[:, 1] - cj[:, 0]
+        grad[~inside] = 0.0
+        return d, grad
 
     def distance(self, points_lps: np.ndarray) -> np.ndarray:
         """Signed distance (N,) mm at points (N, 3) or (3,) CT-LPS."""
-        p, base, f, inside = self._locate(points_lps)
-        c = self._corners(base)
-        fk, fj, fi = f[:, 0, None, None], f[:, 1, None], f[:, 2]
-        cj = c[:, 0] * (1 - fk) + c[:, 1] * fk          # (N, 2, 2) over (dj, di)
-        ci = cj[:, 0] * (1 - fj) + cj[:, 1] * fj        # (N, 2) over di
-        d = ci[:, 0] * (1 - fi) + ci[:, 1] * fi
-        return np.where(inside, d, self.outside_mm)
+        kji = frames.apply(self.lps_to_kji, np.atleast_2d(np.asarray(points_lps, dtype=float)))
+        return self.query_kji(kji, gradient=False)[0]
 
     def distance_and_gradient(self, points_lps: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Signed distance (N,) mm and its gradient (N, 3) (mm/mm, CT-LPS) at points (N, 3)."""
-        p, base, f, inside = self._locate(points_lps)
-        c = self._corners(base)
-        fk, fj, fi = f[:, 0, None, None], f[:, 1, None], f[:, 2]
-        # Trilinear interpolation axis by axis, carrying the partial derivatives along.
-        ck = c[:, 0] + fk * (c[:, 1] - c[:, 0])           # (N, 2, 2) over (dj, di)
-        dk = c[:, 1] - c[:, 0]                            # d/dk, (N, 2, 2)
-        cj = ck[:, 0] + fj * (ck[:, 1] - ck[:, 0])        # (N, 2) over di
-        dkj = dk[:, 0] + fj * (dk[:, 1] - dk[:, 0])
-        dj = ck[:, 1] - ck[:, 0]
-        d = cj[:, 0] + fi * (cj[:, 1] - cj[:, 0])
-        g_k = dkj[:, 0] + fi * (dkj[:, 1] - dkj[:, 0])
-        g_j = dj[:, 0] + fi * (dj[:, 1] - dj[:, 0])
-        g_i = cj[:, 1] - cj[:, 0]
-        grad_ijk = np.column_stack([g_i, g_j, g_k])  # d distance / d index
-        # chain rule: d/dx = d/dijk . dijk/dx, with dijk/dx = lps_to_ijk[:3, :3]
-        grad_lps = grad_ijk @ self.lps_to_ijk[:3, :3]
-        d = np.where(inside, d, self.outside_mm)
-        grad_lps[~inside] = 0.0
-        return d, grad_lps
+        to_kji = self.lps_to_kji
+        kji = frames.apply(to_kji, np.atleast_2d(np.asarray(points_lps, dtype=float)))
+        d, g_kji = self.query_kji(kji, gradient=True)
+        # chain rule: d/dx = d/dkji . dkji/dx
+        return d, g_kji @ to_kji[:3, :3]
 
 
 class SdfInBase:
@@ -109,11 +109,13 @@ class SdfInBase:
     def __init__(self, sdf, ct_from_base: np.ndarray):
         self.sdf = sdf
         self.ct_from_base = np.asarray(ct_from_base, dtype=float)
-        self._R_base_from_ct = self.ct_from_base[:3, :3].T
+        # base -> array index in one affine (one matrix product per query, every tick)
+        self._kji_from_base = sdf.lps_to_kji @ self.ct_from_base
+        self._dkji_dbase = np.ascontiguousarray(self._kji_from_base[:3, :3])
 
     def distance_and_gradient(self, points_base: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        d, g_ct = self.sdf.distance_and_gradient(frames.apply(self.ct_from_base, points_base))
-        return d, g_ct @ self._R_base_from_ct.T
+        d, g_kji = self.sdf.query_kji(frames.apply(self._kji_from_base, points_base), gradient=True)
+        return d, g_kji @ self._dkji_dbase
 
     def distance(self, points_base: np.ndarray) -> np.ndarray:
-        return self.sdf.distance(frames.apply(self.ct_from_base, points_base))
+        return self.sdf.query_kji(frames.apply(self._kji_from_base, points_base), gradient=False)[0]

@@ -19,6 +19,7 @@ class LinearScope:
     """
 
     n = 11
+    n_arm = 7
 
     def __init__(self, seed: int = 0):
         rng = np.random.default_rng(seed)
@@ -176,7 +177,7 @@ def test_slack_margin_uses_only_the_room_the_plan_leaves(slack_margin, margin):
     path = np.column_stack([np.linspace(-100.0, 100.0, 21), np.zeros(21), np.zeros(21)])
     ctrl = QpController(model, field, entry, config=cfg, d_o_mm=0.5,
                         s_from_tip_mm=np.linspace(0, 30, 8), path_base=path)
-    np.testing.assert_allclose(ctrl.slack_margin(path[:3] + [0.0, 1.0, 0.0]), margin)
+    np.testing.assert_allclose(ctrl.screen.slack_margin(path[:3] + [0.0, 1.0, 0.0]), margin)
     q = np.zeros(11)
     d_keep = 0.5 + model.scope_radius_mm + margin
     worst = np.inf
@@ -292,30 +293,36 @@ def test_acceleration_window_outside_the_safety_bounds_moves_one_step():
     ctrl = QpController(model, None, None, config=cfg, d_o_mm=0.5)
     q = np.zeros(11)
     q[0] = model.q_max[0] - cfg.joint_limit_margin_rad - 0.01   # ub = k * 0.01 = 0.02 rad/s
-    ctrl._q_dot_prev = np.zeros(11)
-    ctrl._q_dot_prev[0] = 0.4                                    # far above it
-    lb, ub = ctrl.joint_bounds(q)
+    q_dot_prev = np.zeros(11)
+    q_dot_prev[0] = 0.4                                          # far above it
+    lb, ub = ctrl.limits.bounds(q, q_dot_prev)
     step = cfg.arm_accel_rad_s2 * cfg.dt_s
     ub_safe = cfg.joint_limit_gain_per_s * 0.01
     assert ub[0] == pytest.approx(ub_safe)
     assert lb[0] == pytest.approx(ub_safe - step)
 
 
-def test_polyline_index_matches_brute_force_projection():
-    from ctendo_cli.control.controller import PolylineIndex
+def test_polyline_index_nearest_sample_is_within_half_a_step_of_the_foot():
+    """exact <= |sample - p| <= sqrt(exact^2 + step^2/4), and the tangent is its segment's."""
+    from ctendo_cli.control.screen import PolylineIndex
     from ctendo_cli.control.session import distance_to_polyline
 
     rng = np.random.default_rng(4)
     poly = np.cumsum(rng.normal(size=(40, 3)) * [3.0, 2.0, 0.5], axis=0)
     poly = np.vstack([poly[0] - 500.0 * (poly[1] - poly[0]) / np.linalg.norm(poly[1] - poly[0]), poly])
     pts = poly[rng.integers(1, len(poly), 300)] + rng.normal(scale=2.0, size=(300, 3))
-    foot, tang, j = PolylineIndex(poly, step_mm=0.5).closest(pts)
+    step = 0.5
+    foot, tang, j = PolylineIndex(poly, step_mm=step).closest(pts)
     exact = distance_to_polyline(pts, poly)
     got = np.linalg.norm(pts - foot, axis=1)
-    assert np.all(got >= exact - 1e-9) and np.all(got <= exact + 0.25)
-    assert np.mean(got - exact < 1e-9) > 0.97
+    assert np.all(got >= exact - 1e-9)
+    assert np.all(got <= np.sqrt(exact ** 2 + step ** 2 / 4) + 1e-9)
     seg = poly[j + 1] - poly[j]
     np.testing.assert_allclose(tang, seg / np.linalg.norm(seg, axis=1, keepdims=True))
+    # the foot lies on its segment
+    t = np.einsum("mk,mk->m", foot - poly[j], seg) / np.einsum("mk,mk->m", seg, seg)
+    np.testing.assert_allclose(poly[j] + t[:, None] * seg, foot, atol=1e-9)
+    assert np.all((t >= -1e-9) & (t <= 1 + 1e-9))
 
 
 def test_a_tick_that_cannot_brake_in_time_brakes_harder_instead_of_holding():
@@ -330,14 +337,14 @@ def test_a_tick_that_cannot_brake_in_time_brakes_harder_instead_of_holding():
     ctrl = QpController(model, Slab(10.0), None, config=cfg, d_o_mm=0.5,
                         s_from_tip_mm=np.array([0.0, 5.0, 10.0, 15.0]))
     v_toward = np.array([0.0, 5.0, 0.0])
-    ctrl._q_dot_prev = np.linalg.lstsq(model.M, v_toward, rcond=None)[0]
+    ctrl.q_dot_prev = np.linalg.lstsq(model.M, v_toward, rcond=None)[0]
     gap = 0.1  # mm inside the influence distance's start: the damper allows xi * gap / d_i
     model.p0 = np.array([0.0, 10.0 - (ctrl.d_safe_mm + gap), 0.0])
     allowed = cfg.damper_gain_mm_s * gap / cfg.influence_mm
-    lb, ub = ctrl.joint_bounds(np.zeros(11))
+    lb, ub = ctrl.limits.bounds(np.zeros(11), ctrl.q_dot_prev)
     forced = float(np.sum(np.where(model.M[1] > 0, model.M[1] * lb, model.M[1] * ub)))
     assert forced > allowed + 0.05  # the slowest approach the window permits beats the damper
-    lb_w, ub_w = ctrl.joint_bounds(np.zeros(11), accel_scale=cfg.accel_retry_scale)
+    lb_w, ub_w = ctrl.limits.bounds(np.zeros(11), ctrl.q_dot_prev, accel_scale=cfg.accel_retry_scale)
     res = ctrl.tick(np.zeros(11), v_toward)
     assert res.ok and res.status.startswith("braked") and res.n_active_dampers >= 1
     assert np.all(res.q_dot >= lb_w - 1e-7) and np.all(res.q_dot <= ub_w + 1e-7)

@@ -5,7 +5,8 @@ screen and the 20 distance constraints (velocity dampers) on the cavity SDF, the
 follow-the-leader and body-motion terms, and the QP solve. States come from one closed-loop
 run in a synthetic corridor (kinematic feedback, so dampers become active at the bend);
 every solver then replays the same states. The Rizon 4 real-time interface runs at 1 kHz:
-the target is p99 <= 1 ms for the fastest solver.
+the target (issue #21) is a tick p99 <= 0.5 ms (best of 3) and <= 1 ms (raw) for the default
+solver; the QP's share and the rest (kinematics, clearance screen, assembly) are shown apart.
 
 Each solver replays the states three times with a fresh controller; the table gives each
 state's best of the three (the computation itself: on a shared virtual machine the host's
@@ -65,10 +66,10 @@ def record_states(n_ticks: int):
     states = []
     for k in range(n_ticks):
         p = model.tip_position_jacobian(q)[0]
-        v = trk.update(p, k * cfg.qp.dt_s)
+        v = trk.update(p, k * ctrl.dt_s)
         states.append((q.copy(), v.copy()))
         res = ctrl.tick(q, v)
-        q = q + res.q_dot * cfg.qp.dt_s
+        q = q + res.q_dot * ctrl.dt_s
         if trk.reached:
             break
     return states
@@ -104,10 +105,12 @@ def time_solver(solver: str, states, *, via_qpsolvers: bool = False, repeats: in
     tick = np.stack([r[0] for r in runs]) * 1e3
     solve = np.stack([r[1] for r in runs]) * 1e3
     best_tick, best_solve = tick.min(axis=0), solve.min(axis=0)
+    best_rest = (tick - solve).min(axis=0)   # kinematics, screen, assembly: all but the solver
     return {"median": float(np.median(best_tick)), "p99": float(np.percentile(best_tick, 99)),
             "raw_median": float(np.median(tick[0])), "raw_p99": float(np.percentile(tick[0], 99)),
             "solve_median": float(np.median(best_solve)),
             "solve_p99": float(np.percentile(best_solve, 99)),
+            "rest_median": float(np.median(best_rest)), "rest_p99": float(np.percentile(best_rest, 99)),
             "fails": runs[0][2], "active_max": runs[0][3], "n": tick.shape[1]}
 
 
@@ -127,15 +130,22 @@ def main() -> None:
         results[name] = time_solver(solver, states, via_qpsolvers=via)
     print("per state, the best of 3 replays (the raw figures are one replay, host noise included)")
     print(f"{'solver':<22}{'tick median':>12}{'tick p99':>10}{'QP median':>11}{'QP p99':>9}"
-          f"{'failed':>8}{'raw median':>12}{'raw p99':>9}  (ms)")
+          f"{'rest median':>12}{'rest p99':>10}{'failed':>8}{'raw median':>12}{'raw p99':>9}  (ms)")
     for name, r in results.items():
         print(f"{name:<22}{r['median']:>12.3f}{r['p99']:>10.3f}{r['solve_median']:>11.3f}"
-              f"{r['solve_p99']:>9.3f}{r['fails']:>8d}{r['raw_median']:>12.3f}{r['raw_p99']:>9.3f}")
+              f"{r['solve_p99']:>9.3f}{r['rest_median']:>12.3f}{r['rest_p99']:>10.3f}"
+              f"{r['fails']:>8d}{r['raw_median']:>12.3f}{r['raw_p99']:>9.3f}")
+    from ctendo_cli.control.config import QpConfig
+
+    default = QpConfig().solver
+    d = results[default]
+    met = d["p99"] <= 0.5 and d["raw_p99"] <= 1.0
+    print(f"default solver {default}: tick p99 {d['p99']:.3f} ms best of 3, {d['raw_p99']:.3f} ms raw "
+          f"(targets <= 0.5 and <= 1 ms: {'met' if met else 'NOT met'}), {d['fails']} failed states")
     direct = {k: v for k, v in results.items() if "qpsolvers" not in k}
     best = min(direct, key=lambda k: direct[k]["p99"])
     b, c = direct[best], results["clarabel"]
-    print(f"fastest: {best}, p99 {b['p99']:.3f} ms (target <= 1 ms for 1 kHz: "
-          f"{'met' if b['p99'] <= 1.0 else 'NOT met'}); clarabel direct p99 {c['p99']:.3f} ms "
+    print(f"fastest: {best}, p99 {b['p99']:.3f} ms; clarabel direct p99 {c['p99']:.3f} ms "
           f"= {c['p99'] / b['p99']:.1f}x; clarabel via qpsolvers QP median "
           f"{results['clarabel (qpsolvers)']['solve_median']:.3f} ms vs direct "
           f"{c['solve_median']:.3f} ms ({results['clarabel (qpsolvers)']['solve_median'] / c['solve_median']:.1f}x)")

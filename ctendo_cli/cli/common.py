@@ -20,3 +20,15 @@ def require_file(path: Path) -> Path:
     if not path.is_file():
         raise CtendoError("file not found" if not path.exists() else "not a file", path)
     return path
+
+
+def require_detect_method(method: str | None, option: str) -> None:
+    """Usage error unless ``method`` is a registered tip detector (plugins register their own,
+    so the choices are the registry's, not a fixed enum)."""
+    if method is None:
+        return
+    from ctendo_cli.vision.detector import SEGMENTERS
+
+    if method not in SEGMENTERS:
+        raise typer.BadParameter(f"{method!r} is not one of {', '.join(SEGMENTERS)}",
+                                 param_hint=option)

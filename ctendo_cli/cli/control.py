@@ -8,15 +8,30 @@ Glue only: parse flags -> read inputs (:mod:`ctendo_cli.control.inputs`) -> buil
 
 from __future__ import annotations
 
+from enum import Enum
 from pathlib import Path
-from typing import Annotated, Optional
+from typing import Annotated, Optional, get_args
 
 import typer
 
 from ctendo_cli.cli import console
 from ctendo_cli.cli import limits
 from ctendo_cli.cli.app import app
-from ctendo_cli.cli.common import require_file
+from ctendo_cli.cli.common import require_detect_method, require_file
+from ctendo_cli.control.config import SolverName
+
+
+class PlantKind(str, Enum):
+    sim = "sim"
+    tcp = "tcp"
+
+
+class Feedback(str, Enum):
+    image = "image"
+    kinematic = "kinematic"
+
+
+Solver = Enum("Solver", {name: name for name in get_args(SolverName)}, type=str)
 
 _OUT = "Outputs"
 _FAULTS = "Fault injection (sim plant)"
@@ -86,13 +101,14 @@ def run_control_cmd(
         "--image-map", help="image_map.json: K, image -> plane (needed for image feedback).",
         dir_okay=False)] = None,
     seed: Annotated[int, typer.Option("--seed", help="Seeds image noise and fault draws.")] = 0,
-    plant: Annotated[str, typer.Option("--plant", help="sim (simulated bench) or tcp (real "
-                                       "controllers over the line protocol).")] = "sim",
-    feedback: Annotated[str, typer.Option(
+    plant_kind: Annotated[PlantKind, typer.Option(
+        "--plant", help="sim (simulated bench) or tcp (real controllers over the line "
+        "protocol).")] = PlantKind.sim,
+    feedback_kind: Annotated[Feedback, typer.Option(
         "--feedback", help="image (C-arm frames, detect-tip, K) or kinematic (open loop on "
-        "the model).")] = "image",
-    solver: Annotated[Optional[str], typer.Option(
-        "--solver", help="QP solver: clarabel, daqp, proxqp, osqp, quadprog.")] = None,
+        "the model).")] = Feedback.image,
+    solver_name: Annotated[Optional[Solver], typer.Option(
+        "--solver", help="QP solver (default: configs/control.toml's, daqp).")] = None,
     uncalibrated: Annotated[bool, typer.Option(
         "--uncalibrated", help="Ignore --calibration: the controller's model has no compensation.")
     ] = False,
@@ -142,13 +158,9 @@ def run_control_cmd(
     from ctendo_cli.control.inputs import load_inputs
     from ctendo_cli.errors import CtendoError
 
-    if plant not in ("sim", "tcp"):
-        raise typer.BadParameter("must be sim or tcp", param_hint="--plant")
-    if feedback not in ("image", "kinematic"):
-        raise typer.BadParameter("must be image or kinematic", param_hint="--feedback")
-    if solver is not None and solver not in ("clarabel", "daqp", "proxqp", "osqp", "quadprog"):
-        raise typer.BadParameter("must be clarabel, daqp, proxqp, osqp or quadprog",
-                                 param_hint="--solver")
+    plant, feedback = plant_kind.value, feedback_kind.value
+    solver = solver_name.value if solver_name is not None else None
+    require_detect_method(detector, "--detector")
     stuck = parse_stuck(stuck_joint)
     for p in (path, cavity, frames, calibration, image_map):
         if p is not None:

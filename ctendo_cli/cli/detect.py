@@ -13,7 +13,7 @@ import typer
 from ctendo_cli.cli import console
 from ctendo_cli.cli import limits
 from ctendo_cli.cli.app import app, simulate_app
-from ctendo_cli.cli.common import require_suffix
+from ctendo_cli.cli.common import require_detect_method, require_suffix
 from ctendo_cli.errors import CtendoError
 
 
@@ -67,10 +67,7 @@ def detect_tip_cmd(
 
     if segmenter:
         method = "plugin"
-    from ctendo_cli.vision.detector import SEGMENTERS
-
-    if method is not None and method not in SEGMENTERS:
-        raise typer.BadParameter(f"{method!r} is not one of {', '.join(SEGMENTERS)}", param_hint="--method")
+    require_detect_method(method, "--method")
     overrides = {"method": method, "invert": invert, "plugin": segmenter}
     if segmenter_weights is not None:
         overrides["plugin_weights" if (method or "") == "plugin" else "learned_weights"] = str(segmenter_weights)

@@ -112,7 +112,7 @@ def prepare_run(*, waypoints_plane: np.ndarray, ct_from_phantom: np.ndarray, sdf
     nominal_age = config.sim.latency_s + 1.5 / config.sim.fps
     supervisor = Supervisor(lambda q: model.tip_position_jacobian(q)[0], base_from_phantom_est,
                             config=config.supervisor, feedback=feedback,
-                            nominal_age_s=nominal_age, n_joints=model.n, dt_s=config.qp.dt_s)
+                            nominal_age_s=nominal_age, n_joints=model.n, dt_s=controller.dt_s)
     _, r = speed_polytope()
     tracker = WaypointTracker(path_base, config=config.tracking,
                               v_max_mm_s=config.qp.v_max_mm_s / r)

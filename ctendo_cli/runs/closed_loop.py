@@ -63,7 +63,7 @@ def run_session(inputs, cfg, *, plant: str = "sim", feedback: str = "image", see
         faults = lambda: {}  # noqa: E731
         renders = lambda: []  # noqa: E731
     result = run_loop(the_plant, imager, prep.controller, prep.supervisor, prep.tracker,
-                      prep.perception, q0=prep.q0, dt_s=cfg.qp.dt_s, max_time_s=cfg.max_time_s,
+                      prep.perception, q0=prep.q0, dt_s=prep.controller.dt_s, max_time_s=cfg.max_time_s,
                       realtime=(plant == "tcp"), progress=progress)
     arrays, meta, summary = summarise_run(
         prep, result, base_from_phantom_true=setup.base_from_phantom,

@@ -198,7 +198,8 @@ def test_cli_warns_when_the_margin_does_not_cover_the_registration_error(case, t
 
 
 @pytest.mark.parametrize("args,code,msg", [
-    (["--plant", "robot"], 2, "sim or tcp"),
+    (["--plant", "robot"], 2, "'sim'"),
+    (["--detector", "lisa"], 2, "classic"),
     (["--solver", "gurobi"], 2, "clarabel"),
     (["--feedback", "image"], 2, "--image-map"),
     (["--stuck-joint", "12@3"], 2, "1..11"),

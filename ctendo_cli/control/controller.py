@@ -28,7 +28,13 @@ recover``:
   benchmark states). Such a tick is solved again with the acceleration window
   ``accel_retry_scale`` times wider, dampers and safety bounds kept: braking harder than
   the limit for one tick beats holding (q_dot = 0, the hardest braking of all). A tick still
-  infeasible is retried with the dampers at "no closer"; if that fails too, it holds.
+  infeasible is retried with the dampers at "no closer", and then with the window stretched
+  to reach zero: the joints may brake toward rest as hard as needed but none may speed up,
+  so the tick takes the best motion between the previous one and a hold instead of holding
+  (the study's remaining holds, about one per run, were of this kind: the arm turning in its
+  null space at up to 0.8 rad/s, too fast for the widened window to reach any motion the
+  dampers allow). ``q_dot = 0`` satisfies the relaxed dampers, so only a joint the safety
+  bounds push away from zero (outside its limit margin) can still make a tick hold.
   (Giving way on the dampers instead, with a slack, was tried: it let one of 40 study runs
   come within 0.40 mm of the wall, below d_o.)
 - **Margin where the plan has room.** The model's body points differ from the true scope
@@ -162,9 +168,11 @@ class QpController:
         """The changes an infeasible tick is solved again with, in order (module docstring)."""
         if self.dampers is None:
             return
-        yield "braked", lambda: self.limits.add(self.problem, tick,
-                                                accel_scale=self.cfg.accel_retry_scale)
+        wide = self.cfg.accel_retry_scale
+        yield "braked", lambda: self.limits.add(self.problem, tick, accel_scale=wide)
         yield "recovered", lambda: self.dampers.relax(self.problem)
+        yield "braked to rest", lambda: self.limits.add(self.problem, tick, accel_scale=wide,
+                                                        to_rest=True)
 
     def tick(self, q: np.ndarray, x_dot_base: np.ndarray, *, speed_scale: float = 1.0,
              body_offset_base: np.ndarray | None = None) -> TickResult:

@@ -298,8 +298,13 @@ class JointLimits:
         self.locked = np.zeros(qp.n, dtype=bool)
 
     def bounds(self, q: np.ndarray, q_dot_prev: np.ndarray, speed_scale: float = 1.0, *,
-               accel_scale: float = 1.0) -> tuple[np.ndarray, np.ndarray]:
-        """Velocity bounds ``(lb, ub)`` (n,) rad/s at joints ``q`` (n,) rad."""
+               accel_scale: float = 1.0, to_rest: bool = False) -> tuple[np.ndarray, np.ndarray]:
+        """Velocity bounds ``(lb, ub)`` (n,) rad/s at joints ``q`` (n,) rad.
+
+        ``to_rest``: the acceleration window is stretched to reach zero, so that any braking
+        toward rest is allowed (but no joint speeds up beyond the window): the last retry of
+        an infeasible tick, in place of holding (zero), the hardest braking of all.
+        """
         vmax = self.v_max * max(speed_scale, 0.0)
         lb = np.maximum(-vmax, self.k * (self.q_lo - q))
         ub = np.minimum(vmax, self.k * (self.q_hi - q))
@@ -313,11 +318,15 @@ class JointLimits:
         if below.any() or above.any():
             lb2[below], ub2[below] = lb[below], np.minimum(ub[below], lb[below] + step[below])
             lb2[above], ub2[above] = np.maximum(lb[above], ub[above] - step[above]), ub[above]
+        if to_rest:
+            lb2 = np.maximum(np.minimum(lb2, 0.0), lb)
+            ub2 = np.minimum(np.maximum(ub2, 0.0), ub)
         lb2[self.locked] = 0.0
         ub2[self.locked] = 0.0
         return lb2, ub2
 
-    def add(self, qp: QpProblem, tick: TickState, *, accel_scale: float = 1.0) -> None:
+    def add(self, qp: QpProblem, tick: TickState, *, accel_scale: float = 1.0,
+            to_rest: bool = False) -> None:
         n = qp.n
         qp.lb[:n], qp.ub[:n] = self.bounds(tick.q, tick.q_dot_prev, tick.speed_scale,
-                                           accel_scale=accel_scale)
+                                           accel_scale=accel_scale, to_rest=to_rest)

@@ -349,3 +349,25 @@ def test_a_tick_that_cannot_brake_in_time_brakes_harder_instead_of_holding():
     assert res.ok and res.status.startswith("braked") and res.n_active_dampers >= 1
     assert np.all(res.q_dot >= lb_w - 1e-7) and np.all(res.q_dot <= ub_w + 1e-7)
     assert float(model.M[1] @ res.q_dot) <= allowed + 1e-6       # the damper held
+
+
+def test_a_tick_too_fast_for_the_widened_window_brakes_toward_rest_instead_of_holding():
+    """With an acceleration window too narrow even when widened, no motion near the previous
+    one keeps the damper, not even at "no closer": the last retry stretches the window to
+    zero, so the joints brake as hard as needed (none speeds up) and the tick does not hold."""
+    model = LinearScope(3)
+    cfg = QpConfig(solver="daqp", n_body_points=4, follow_weight=0.0, body_motion_weight=0.0,
+                   smooth_weight=0.0, lag_compensation_s=0.0, arm_accel_rad_s2=0.01,
+                   endo_accel_rad_s2=0.01, accel_retry_scale=1.0)
+    ctrl = QpController(model, Slab(10.0), None, config=cfg, d_o_mm=0.5,
+                        s_from_tip_mm=np.array([0.0, 5.0, 10.0, 15.0]))
+    v_toward = np.array([0.0, 5.0, 0.0])
+    prev = np.linalg.lstsq(model.M, v_toward, rcond=None)[0]
+    ctrl.q_dot_prev = prev.copy()
+    model.p0 = np.array([0.0, 10.0 - (ctrl.d_safe_mm - 0.05), 0.0])   # just inside d_safe
+    res = ctrl.tick(np.zeros(11), v_toward)
+    assert res.ok and res.status.startswith("braked to rest"), res.status
+    assert float(model.M[1] @ res.q_dot) <= 1e-6                      # no closer to the wall
+    step = 0.01 * cfg.dt_s
+    lo, hi = np.minimum(prev - step, 0.0), np.maximum(prev + step, 0.0)
+    assert np.all(res.q_dot >= lo - 1e-7) and np.all(res.q_dot <= hi + 1e-7)  # none sped up

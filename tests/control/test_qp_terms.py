@@ -152,6 +152,10 @@ def test_joint_limits_by_hand():
     np.testing.assert_allclose(ub, [0.02, -0.04, 0.2375])
     lb, ub = lim.bounds(np.zeros(3), np.zeros(3), accel_scale=4.0)   # a retry's wider window
     np.testing.assert_allclose(ub, [0.08, 0.08, 0.2])
+    # to rest: joint 2's window [0.25, 0.35] stretched to 0, within the safe [-0.475, 0.475]
+    lb, ub = lim.bounds(np.zeros(3), np.array([0.0, 0.0, 0.3]), to_rest=True)
+    np.testing.assert_allclose(lb, [-0.02, -0.02, 0.0])
+    np.testing.assert_allclose(ub, [0.02, 0.02, 0.35])
     lim.locked[1] = True
     lim.add(qp, _tick(q=np.zeros(3)))
     np.testing.assert_allclose(qp.lb[:3], [-0.02, 0.0, -0.05])

@@ -27,11 +27,89 @@ def _int_list(text: Optional[str], option: str) -> list[int]:
 
 
 # ----------------------------------------------------------------------------- detect-tip
+#: Accepted pixel sizes, mm/px on the scope's plane: a C-arm at the isocentre gives about
+#: 0.1-1; a value outside this range is a wrong unit or a wrong file, not a scale to trust.
+PIXEL_MM_RANGE = (0.05, 5.0)
+#: Pixel spacings whose row and column differ by more than this fraction are warned about
+#: (the detector assumes square pixels and takes their mean).
+ANISOTROPY_WARN = 0.01
+
+
+def _in_range(mm: float, what: str, path: Path) -> float:
+    """``mm`` (mm/px) when finite and within :data:`PIXEL_MM_RANGE`, else exit 1 naming
+    ``path`` and ``what`` it came from. Rounded to 1e-6 mm so that frames of one scale share
+    one detector."""
+    lo, hi = PIXEL_MM_RANGE
+    if not (lo <= mm <= hi):  # also NaN
+        raise CtendoError(f"pixel size {mm:.4g} mm/px from {what} is outside {lo}..{hi} mm/px", path)
+    return round(float(mm), 6)
+
+
+def _pixel_sizes(frames: list, pixel_mm: Optional[float], image_map: Optional[Path],
+                 default_mm: float) -> list[tuple[float, str]]:
+    """``(mm/px on the scope's plane, source)`` for each frame, first found of: ``--pixel-mm``;
+    the image map's local scale at the frame's centre pixel; the frame's DICOM pixel size;
+    ``default_mm`` (configs/detect.toml). Sources: "--pixel-mm", "image-map", "dicom",
+    "detect.toml"."""
+    if pixel_mm is not None:
+        return [(round(float(pixel_mm), 6), "--pixel-mm")] * len(frames)
+    if image_map is not None:
+        from ctendo_cli.calibration.image_map import load_image_map
+        from ctendo_cli.cli.common import require_file
+
+        imap = load_image_map(require_file(image_map))
+        out = []
+        for f in frames:
+            h, w = f.image.shape
+            centre = ((w - 1) / 2.0, (h - 1) / 2.0)  # (u, v) px
+            out.append((_in_range(imap.mm_per_pixel(centre), "the image map at the image centre",
+                                  image_map), "image-map"))
+        return out
+    return [(_in_range(f.pixel.mm, f.pixel.attribute, f.path), "dicom") if f.pixel is not None
+            else (round(float(default_mm), 6), "detect.toml") for f in frames]
+
+
+def _pixel_source(sizes: list[tuple[float, str]]) -> str:
+    """tips.json's ``pixel_mm_source``: the frames' one source, or "per frame"."""
+    sources = {src for _, src in sizes}
+    return sources.pop() if len(sources) == 1 else "per frame"
+
+
+def _report_pixel_sizes(frames: list, sizes: list[tuple[float, str]], image_map: Optional[Path]) -> None:
+    """One note on the pixel size used and where from (and one warning for non-square DICOM
+    pixels taken as their mean). Only once the frames are done: an error on the way stays
+    the one line on stderr."""
+    used = [f.pixel for f, (_, src) in zip(frames, sizes) if src == "dicom"]
+    skew = [px for px in used if px.anisotropy > ANISOTROPY_WARN]
+    if skew:
+        worst = max(skew, key=lambda px: px.anisotropy)
+        console.warn(f"{len(skew)} frame(s) have non-square pixels ({worst.attribute} "
+                     f"{worst.row_mm:.4g} x {worst.col_mm:.4g} mm, rows x columns, differ by "
+                     f"{100 * worst.anisotropy:.1f} %); the detector takes their mean")
+    values = sorted({mm for mm, _ in sizes})
+    span = f"{values[0]:.4g}" if len(values) == 1 else f"{values[0]:.4g}-{values[-1]:.4g}"
+    source = _pixel_source(sizes)
+    if source == "per frame":
+        counts = ", ".join(f"{src}: {sum(s == src for _, s in sizes)}"
+                           for src in sorted({src for _, src in sizes}))
+        console.note(f"pixel size {span} mm/px, per frame (frames by source: {counts})")
+        return
+    where = {"--pixel-mm": "--pixel-mm", "image-map": f"the image map {image_map} at the image centre",
+             "detect.toml": "configs/detect.toml (the frames give none)",
+             "dicom": f"the DICOM's {used[0].attribute}" if used else ""}
+    console.note(f"pixel size {span} mm/px from {where[source]}")
+
+
 @app.command("detect-tip", no_args_is_help=True, help=(
     "Find the endoscope tip in C-arm frames (the paper's segment -> skeleton -> endpoint).\n\n"
     "Input: a PNG (8/16-bit), an NPY image or (N, H, W) stack, a folder of them, an X-ray "
     "frames .npz, or a (multi-frame) DICOM. Writes tips.json (u, v sub-pixel, confidence, "
-    "found, time per frame).\n\n"
+    "found, pixel size, time per frame).\n\n"
+    "Pixel size (mm/px on the scope's plane), first found: --pixel-mm; --image-map (its "
+    "scale at the image centre); the DICOM's pixel spacing (functional groups, PixelSpacing, "
+    "or ImagerPixelSpacing over the magnification factor); configs/detect.toml.\n\n"
+    "Overlays are named after their frames: a.png -> a_overlay.png, frame 3 of frames.npz -> "
+    "frames_0003_overlay.png (a name taken twice gets the frame's index appended).\n\n"
     "Example: ctendo detect-tip out/demo/xray/frames.npz --out out/demo/xray/tips.json "
     "--overlays out/demo/xray/overlays"))
 def detect_tip_cmd(
@@ -48,6 +126,13 @@ def detect_tip_cmd(
                             "(group ctendo.segmenters); implies --method plugin.")] = None,
     segmenter_weights: Annotated[Optional[Path], typer.Option(
         "--segmenter-weights", help="Local weights for the plug-in or learned segmenter.")] = None,
+    pixel_mm: Annotated[Optional[float], typer.Option(
+        "--pixel-mm", min=PIXEL_MM_RANGE[0], max=PIXEL_MM_RANGE[1],
+        help="mm per pixel on the plane the scope moves in, for every frame.",
+        rich_help_panel="Pixel size")] = None,
+    image_map: Annotated[Optional[Path], typer.Option(
+        "--image-map", help="image_map.json (ctendo calibrate image-map): mm per pixel at the "
+                            "image centre.", dir_okay=False, rich_help_panel="Pixel size")] = None,
     track: Annotated[bool, typer.Option(
         "--track", help="Video mode: Kalman tracking with gating; hidden tips are predicted.")] = False,
     fps: Annotated[float, typer.Option("--fps", min=0.1, help="Frame rate for --track.")] = 15.0,
@@ -61,7 +146,7 @@ def detect_tip_cmd(
     from ctendo_cli.io.artifacts import TIPS, Manifest, StagedOutputs, write_json
     from ctendo_cli.vision.config import load_detect_config
     from ctendo_cli.vision.detector import TipDetector
-    from ctendo_cli.vision.frames_io import load_frames
+    from ctendo_cli.vision.frames_io import output_names, read_frames
     from ctendo_cli.vision.overlay import overlay
     from ctendo_cli.vision.tracking import TipTracker
 
@@ -72,22 +157,38 @@ def detect_tip_cmd(
     if segmenter_weights is not None:
         overrides["plugin_weights" if (method or "") == "plugin" else "learned_weights"] = str(segmenter_weights)
     cfg = load_detect_config(overrides)
-    frames_list = load_frames(frames_in)
-    detector = TipDetector(cfg.method, config=cfg)
-    manifest = Manifest.start("detect-tip", inputs=[frames_in], config=cfg)
+    frames_list = read_frames(frames_in, pixel_sizes=pixel_mm is None and image_map is None)
+    sizes = _pixel_sizes(frames_list, pixel_mm, image_map, cfg.pixel_mm)
+    pixel_source = _pixel_source(sizes)
+    detectors: dict[float, TipDetector] = {}  # one per pixel size (a detector's lengths are in px)
+
+    def detector_for(mm: float) -> TipDetector:
+        if mm not in detectors:
+            c = load_detect_config({**overrides, "pixel_mm": mm})
+            detectors[mm] = TipDetector(c.method, config=c)
+        return detectors[mm]
+
+    names = output_names(frames_list) if overlays is not None else None
+    first = detector_for(sizes[0][0])
+    manifest = Manifest.start("detect-tip", inputs=[frames_in, image_map],
+                              config=first.config if len({mm for mm, _ in sizes}) == 1 else cfg)
     tracker = TipTracker.from_config(cfg) if track else None
     rows, overlay_imgs = [], []
     prior = None
-    for k, (source, img) in enumerate(console.track(frames_list, "detecting tips")):
+    for k, fr in enumerate(console.track(frames_list, "detecting tips")):
+        mm, src = sizes[k]
+        detector = detector_for(mm)
         try:
-            det = detector.detect(img, prior_uv=prior)
+            det = detector.detect(fr.image, prior_uv=prior)
         except CtendoError as exc:
-            raise CtendoError(f"{source}: {exc.message}", frames_in) from None
-        row = {"index": k, "source": source, "found": bool(det.found),
+            raise CtendoError(f"{fr.source}: {exc.message}", frames_in) from None
+        row = {"index": k, "source": fr.source, "found": bool(det.found),
                "u": float(det.uv[0]) if det.found else None,
                "v": float(det.uv[1]) if det.found else None,
                "confidence": round(float(det.confidence), 4), "time_s": round(det.time_s, 6),
-               "predicted": False}
+               "predicted": False, "pixel_mm": mm}
+        if pixel_source == "per frame":
+            row["pixel_mm_source"] = src
         if not det.found and det.reason:
             row["reason"] = det.reason
         if tracker is not None:
@@ -97,30 +198,33 @@ def detect_tip_cmd(
                 row["u"], row["v"] = float(tr.uv[0]), float(tr.uv[1])
                 row["sigma_px"] = round(tr.sigma_px, 3)
                 prior = tr.uv
-        rows.append(row)
-        if overlays is not None:
-            overlay_imgs.append(overlay(img, det, config=cfg,
+        if names is not None:
+            row["overlay"] = names[k]
+            overlay_imgs.append(overlay(fr.image, det, config=detector.config,
                                         tracked=(row["u"], row["v"]) if tracker else None))
+        rows.append(row)
     times = [r["time_s"] for r in rows]
     n_found = sum(r["found"] for r in rows)
     summary = {"n_frames": len(rows), "n_found": n_found,
                "median_time_s": float(sorted(times)[len(times) // 2]) if times else None,
                "paper_time_s": 1.16}
-    payload = {"frames": rows, "method": detector.method, "tracking": bool(track),
-               "summary": summary, "frame": "image", "units": "px (u column, v row)"}
+    payload = {"frames": rows, "method": first.method, "tracking": bool(track),
+               "pixel_mm_source": pixel_source, "summary": summary, "frame": "image",
+               "units": "px (u column, v row); pixel_mm: mm per px on the scope's plane"}
     with StagedOutputs() as staged:
         if overlays is not None:
             import cv2
 
-            for k, ov in enumerate(overlay_imgs):
-                p = overlays / f"overlay_{k:04d}.png"
+            for name, ov in zip(names, overlay_imgs):
+                p = overlays / name
                 tmp = staged.path(p)
                 if not cv2.imwrite(str(tmp) + ".png", ov):
                     raise CtendoError("could not write overlay", p)
                 Path(str(tmp) + ".png").rename(tmp)
         write_json(staged.path(out), TIPS, payload, manifest=manifest)
+    _report_pixel_sizes(frames_list, sizes, image_map)
     console.note(f"tip found in {n_found}/{len(rows)} frames; median {summary['median_time_s'] or 0:.4f} s "
-                 f"per frame ({detector.method}), paper 1.16 s")
+                 f"per frame ({first.method}), paper 1.16 s")
     console.result(str(out))
 
 

@@ -29,6 +29,26 @@ from ctendo_cli.evaluation.badinput_families import (
     _collinear_points, _sweep_cases, _frame_file_cases)
 
 
+def _dicom_frame_spacing(name: str, spacing: list) -> Case:
+    """detect-tip on one slice of the CT series as a DICOM frame whose PixelSpacing is
+    ``spacing``: exit 1 naming the slice (no pixel size from a broken spacing)."""
+    def prep(d) -> None:
+        import warnings
+
+        import pydicom
+
+        f = sorted((d / "ct").glob("*.dcm"))[0]
+        with warnings.catch_warnings():  # pydicom warns about the value the case writes
+            warnings.simplefilter("ignore")
+            ds = pydicom.dcmread(f)
+            ds.PixelSpacing = spacing
+            ds.save_as(f)
+        f.rename(d / "frame.dcm")
+
+    return Case(f"detect-tip/pixel-dicom-spacing-{name}", ["detect-tip", "{c}/frame.dcm", "--out", "{c}/out/tips.json"],
+                ("ct",), prep, ("frame.dcm",))
+
+
 # ----------------------------------------------------------------------------- the corpus
 def _cases() -> list[Case]:
     c: list[Case] = []
@@ -140,6 +160,21 @@ def _cases() -> list[Case]:
           _flag("detect-tip", "--fps", "nan"), _flag("detect-tip", "--fps", "-5"), _flag("detect-tip", "--method", "magic"),
           _case("overlays-is-file", "detect-tip", write_text("ov", "x"), ("ov", "--overlays"), extra=["--overlays", "{c}/ov"]),
           _output_taken("detect-tip", "out/tips.json", short=True)]
+    # detect-tip's pixel size: the flags, the image map, a DICOM frame's spacing
+    c += [_flag("detect-tip", "--pixel-mm", "nan", short=True), _flag("detect-tip", "--pixel-mm", "0"),
+          _flag("detect-tip", "--pixel-mm", "-1"), _flag("detect-tip", "--pixel-mm", "inf"),
+          _case("pixel-image-map-missing", "detect-tip", None, ("none.json",), extra=["--image-map", "{c}/none.json"]),
+          _case("pixel-image-map-garbage", "detect-tip", write_text("image_map.json", GARBAGE), ("image_map.json",),
+                extra=["--image-map", "{c}/image_map.json"], short=True),
+          _case("pixel-image-map-nan", "detect-tip", _json_nan("image_map.json", ("plane_from_image", 0, 0)),
+                ("image_map.json",), extra=["--image-map", "{c}/image_map.json"],
+                uses=("xray.npz", "image_map.json")),
+          _case("pixel-image-map-wrong-unit", "detect-tip",  # mm/px x 1000: micrometres taken for mm
+                _transform("image_map.json", ("plane_from_image",), lambda m: np.vstack([m[:2] * 1000, m[2:]])),
+                ("image_map.json",), extra=["--image-map", "{c}/image_map.json"],
+                uses=("xray.npz", "image_map.json")),
+          _dicom_frame_spacing("zero", [0, 0]), _dicom_frame_spacing("nan", ["NaN", "0.5"]),
+          _dicom_frame_spacing("negative", [-0.5, 0.5])]
     # run-control
     c += [_case("path-through-wall", "run-control", _path_through_wall, ("path.json", "waypoint"), short=True)]
     for rel, other in (("path.json", "frames.json"), ("cavity.npz", "calib-data.npz"), ("frames.json", "path.json"),

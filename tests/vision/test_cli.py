@@ -53,7 +53,14 @@ def test_detect_tip_on_frames(xray_dir, tmp_path):
         assert row["found"] == bool(has)
         if has:
             assert np.hypot(row["u"] - tip[0], row["v"] - tip[1]) < 3.0
-    assert len(list((tmp_path / "ov").glob("overlay_*.png"))) == 5
+    # overlays named after their frames; tips.json names each frame's overlay
+    want = [f"frames_{k:04d}_overlay.png" for k in range(5)]
+    assert sorted(p.name for p in (tmp_path / "ov").iterdir()) == want
+    assert [row["overlay"] for row in rows] == want
+    from ctendo_cli.vision.config import load_detect_config
+
+    default_mm = load_detect_config().pixel_mm
+    assert doc["pixel_mm_source"] == "detect.toml" and all(row["pixel_mm"] == default_mm for row in rows)
     # Folder of PNGs and video mode.
     out2 = tmp_path / "tips2.json"
     r = _run("detect-tip", str(xray_dir), "--out", str(out2), "--track")

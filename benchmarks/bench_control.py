@@ -81,7 +81,7 @@ def _replay(solver: str, states, *, via_qpsolvers: bool = False):
     if via_qpsolvers:
         from ctendo_cli.control.qp_backends import QpsolversBackend
 
-        ctrl.backend = QpsolversBackend(ctrl.n + 3, 3, ctrl.m_in, solver)
+        ctrl.backend = QpsolversBackend(ctrl.n + 3, 3, len(ctrl.problem.h), solver)
     tick, solve, fails, active = [], [], 0, []
     gc.disable()
     try:

@@ -286,18 +286,39 @@ def train_tip_cmd(
     crop_px: Annotated[int, typer.Option("--crop-px", min=16, help="Training crop size.")] = 48,
     heatmap: Annotated[bool, typer.Option("--heatmap/--no-heatmap",
                                           help="Also learn a tip heat map (second output).")] = False,
+    generator_frames: Annotated[int, typer.Option(
+        "--generator-frames", min=0, max=limits.MAX_TRAIN_FRAMES,
+        help="Frames of the randomised generator (any background, scope, distractor and "
+        "display) besides the --n-frames of the C-arm simulator.")] = 0,
+    generator_seed: Annotated[int, typer.Option(
+        "--generator-seed", help="The generator's seed (keep apart from eval-detect's).")] = 11,
+    background_ct: Annotated[Optional[list[Path]], typer.Option(
+        "--background-ct", help="A CT (DICOM folder or NIfTI) the generator also draws "
+        "backgrounds from; repeatable.")] = None,
 ) -> None:
     require_suffix(out, (".pt",), "--out")
+    import numpy as np
+
     from ctendo_cli.vision import training, unet_train
 
+    for ct_path in background_ct or ():
+        if not ct_path.exists():
+            raise CtendoError("CT not found", ct_path)
     pool, ps, ss = _training_pool(phantom_seeds, synthetic_seeds)
     X, Y, T = training.make_training_set(pool, n_frames, seed, with_tips=True)
     console.note(f"simulated {len(X)} frames over {len(pool)} phantoms")
+    if generator_frames:
+        G = training.generator_training_set(generator_frames, generator_seed,
+                                            ct_paths=tuple(background_ct or ()), log=console.note)
+        X, Y, T = (np.concatenate([a, b]) for a, b in zip((X, Y, T), G))
+        console.note(f"and {generator_frames} frames of the randomised generator")
     model, rep = unet_train.train_unet(X, Y, T if heatmap else None, epochs=epochs, seed=seed,
                                        threads=threads, max_steps=max_steps, crop_px=crop_px,
                                        log=console.note)
     meta = _training_meta(rep, n_frames=n_frames, epochs=epochs, seed=seed, phantom_seeds=ps,
-                          synthetic_seeds=ss, crop_px=crop_px, heatmap=heatmap)
+                          synthetic_seeds=ss, crop_px=crop_px, heatmap=heatmap,
+                          generator_frames=generator_frames, generator_seed=generator_seed,
+                          background_ct=[str(p) for p in background_ct or ()])
     unet_train.save_weights(model, out, input_px=128, meta=meta)
     _trained(rep, out)
 

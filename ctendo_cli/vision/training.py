@@ -113,3 +113,35 @@ def make_training_set(pool, n: int, seed: int, *, input_px: int = 128, no_scope_
         return np.stack(xs).astype(np.float32), np.stack(ys), np.stack(ts)
     return np.stack(xs).astype(np.float32), np.stack(ys)
 
+
+
+def generator_training_set(n: int, seed: int, *, input_px: int = 128, frame_px: int = 512,
+                           n_heads: int = 4, anatomy_seeds=(), ct_paths=(), log=None):
+    """``(X, Y, T)`` like :func:`make_training_set` from the randomised generator
+    (:mod:`ctendo_cli.phantom.xray_random`): ``n`` frames of ``frame_px`` square, each downsampled
+    to ``input_px`` (the learned segmenter's fixed scale, 512 -> 128), at the generator's random
+    pixel sizes, backgrounds, distractors and display chains. Backgrounds: ``n_heads``
+    procedural heads drawn from ``seed``, the anatomy phantoms of ``anatomy_seeds`` and the CTs
+    in ``ct_paths``. Frames the generator draws with the scope bright are flipped back (the
+    detector's ``invert`` setting handles polarity), so every input has the scope dark.
+    """
+    import cv2
+
+    from ctendo_cli.phantom.xray_random import BackgroundBank, RandomXray, default_volumes
+    from ctendo_cli.vision.preprocess import normalise_image
+
+    rng = np.random.default_rng(seed)
+    gen = RandomXray(BackgroundBank(default_volumes(rng, n_heads=n_heads, anatomy_seeds=anatomy_seeds,
+                                                    ct_paths=ct_paths), rng))
+    s = frame_px / input_px
+    xs, ys, ts = [], [], []
+    for k in range(n):
+        f = gen.frame(rng, size_wh=(frame_px, frame_px))
+        img = normalise_image(1.0 - f.image if f.inverted else f.image)
+        xs.append(cv2.resize(img, (input_px, input_px), interpolation=cv2.INTER_AREA))
+        m = cv2.resize(f.mask.astype(np.float32), (input_px, input_px), interpolation=cv2.INTER_AREA)
+        ys.append((m > 0.25).astype(np.uint8))
+        ts.append((f.tip_uv + 0.5) / s - 0.5)
+        if log is not None and (k + 1) % 1000 == 0:
+            log(f"generator: {k + 1}/{n} frames")
+    return np.stack(xs).astype(np.float32), np.stack(ys), np.stack(ts)

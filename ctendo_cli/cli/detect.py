@@ -292,6 +292,9 @@ def train_tip_cmd(
         "display) besides the --n-frames of the C-arm simulator.")] = 0,
     generator_seed: Annotated[int, typer.Option(
         "--generator-seed", help="The generator's seed (keep apart from eval-detect's).")] = 11,
+    generator_heads: Annotated[int, typer.Option(
+        "--generator-heads", min=1, max=64,
+        help="Procedural head CTs the generator draws backgrounds from.")] = 4,
     background_ct: Annotated[Optional[list[Path]], typer.Option(
         "--background-ct", help="A CT (DICOM folder or NIfTI) the generator also draws "
         "backgrounds from; repeatable.")] = None,
@@ -308,7 +311,7 @@ def train_tip_cmd(
     X, Y, T = training.make_training_set(pool, n_frames, seed, with_tips=True)
     console.note(f"simulated {len(X)} frames over {len(pool)} phantoms")
     if generator_frames:
-        G = training.generator_training_set(generator_frames, generator_seed,
+        G = training.generator_training_set(generator_frames, generator_seed, n_heads=generator_heads,
                                             ct_paths=tuple(background_ct or ()), log=console.note)
         X, Y, T = (np.concatenate([a, b]) for a, b in zip((X, Y, T), G))
         console.note(f"and {generator_frames} frames of the randomised generator")
@@ -318,7 +321,7 @@ def train_tip_cmd(
     meta = _training_meta(rep, n_frames=n_frames, epochs=epochs, seed=seed, phantom_seeds=ps,
                           synthetic_seeds=ss, crop_px=crop_px, heatmap=heatmap,
                           generator_frames=generator_frames, generator_seed=generator_seed,
-                          background_ct=[str(p) for p in background_ct or ()])
+                          generator_heads=generator_heads, background_ct=[str(p) for p in background_ct or ()])
     unet_train.save_weights(model, out, input_px=128, meta=meta)
     _trained(rep, out)
 

@@ -32,12 +32,13 @@ def test_generator_training_set_matches_the_nets_input():
 def test_train_tip_with_generator_frames_round_trip(tmp_path):
     out = tmp_path / "unet.pt"
     r = subprocess.run([sys.executable, "-m", "ctendo_cli.cli.main", "train-tip", "--out", str(out),
-                        "--n-frames", "8", "--generator-frames", "8", "--epochs", "1",
+                        "--n-frames", "8", "--generator-frames", "8", "--generator-heads", "1", "--epochs", "1",
                         "--max-steps", "1", "--phantom-seeds", "", "--synthetic-seeds", "200"],
                        capture_output=True, text=True, timeout=300)
     assert r.returncode == 0, r.stderr
     ck = torch.load(out, map_location="cpu", weights_only=False)
     assert ck["meta"]["generator_frames"] == 8 and ck["meta"]["generator_seed"] == 11
+    assert ck["meta"]["generator_heads"] == 1
     from ctendo_cli.vision.learned import LearnedSegmenter
 
     assert LearnedSegmenter.load(out).segment(np.full((96, 96), 0.5, np.float32)).shape == (24, 24)

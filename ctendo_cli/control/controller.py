@@ -31,9 +31,9 @@ recover``:
   infeasible is retried with the dampers at "no closer", and then with the window stretched
   to reach zero: the joints may brake toward rest as hard as needed but none may speed up,
   so the tick takes the best motion between the previous one and a hold instead of holding
-  (the study's remaining holds, about one per run, were of this kind: the arm turning in its
-  null space at up to 0.8 rad/s, too fast for the widened window to reach any motion the
-  dampers allow). ``q_dot = 0`` satisfies the relaxed dampers, so only a joint the safety
+  (the study's remaining holds, about one per run, were of this kind: in the final bend the
+  arm pivots the scope about a point near the tip, joints turning at up to 0.8 rad/s while
+  the tip creeps, too fast for the widened window to reach any motion the dampers allow). ``q_dot = 0`` satisfies the relaxed dampers, so only a joint the safety
   bounds push away from zero (outside its limit margin) can still make a tick hold.
   (Giving way on the dampers instead, with a slack, was tried: it let one of 40 study runs
   come within 0.40 mm of the wall, below d_o.)

@@ -2,14 +2,23 @@
 
 from __future__ import annotations
 
+from pydantic import Field
+
 from ctendo_cli.config import StrictModel, load_section
+
+
+def _scope_radius_mm() -> float:
+    """The scope's radius from ``configs/endoscope.toml`` (one source of truth for its size)."""
+    from ctendo_cli.kinematics.endoscope_config import load_endoscope_config
+
+    return load_endoscope_config().scope_radius_mm
 
 
 class DetectConfig(StrictModel):
     """Tip detection settings (``configs/detect.toml``)."""
 
     method: str = "learned"
-    scope_radius_mm: float = 1.5
+    scope_radius_mm: float = Field(default_factory=_scope_radius_mm, gt=0.0)
     pixel_mm: float = 0.42
     invert: bool = False
     classic_scale: int = 2

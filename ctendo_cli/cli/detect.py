@@ -364,7 +364,8 @@ def train_tip_refiner_cmd(
     model, rep = tip_refiner_train.train_refiner(X, T, epochs=epochs, seed=seed, threads=threads,
                                                  max_steps=max_steps, log=console.note)
     meta = _training_meta(rep, n_frames=n_frames, epochs=epochs, seed=seed, phantom_seeds=ps,
-                          synthetic_seeds=ss, mine=mine, n_patches=len(X))
+                          synthetic_seeds=ss, mine=mine, n_patches=len(X),
+                          distal_end=pool[0][1].distal_end)
     tip_refiner_train.save_refiner(model, out, meta=meta)
     _trained(rep, out)
 

@@ -17,6 +17,7 @@ so 178 mm from the flange to the tip along the straight centreline.
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Literal
 
 import numpy as np
 from pydantic import Field
@@ -40,6 +41,10 @@ class EndoscopeConfig(StrictModel):
     bend_limit_deg: float = Field(90.0, gt=0.0, le=180.0)
     wrist_limit_deg: float = Field(45.0, gt=0.0, le=90.0)
     velocity_limit_rad_s: tuple[float, float, float, float] = (1.0, 1.0, 1.5, 1.5)
+    # The distal end's shape: a hemispherical cap (the tip point is the cap's centre, one
+    # radius inside the visible end) or a flat face (the tip is the face's centre, at the
+    # visible end). The X-ray renderer draws it and the tip detector follows it.
+    distal_end: Literal["hemisphere", "flat"] = "hemisphere"
 
     @property
     def scope_radius_mm(self) -> float:

@@ -16,7 +16,8 @@ A frame is formed in line-integral space and then as a detector would see it:
 
 Images are float32 in [0, 1] with attenuation shown dark (the fluoroscopy convention: the scope
 is dark on a brighter background). The tip truth is the projection of the centerline's last
-point (the centre of the tip's end cap), u = column, v = row, in pixels of the full image.
+point (the centre of the tip's end cap, or of its flat face where ``configs/endoscope.toml``
+says ``distal_end = "flat"``), u = column, v = row, in pixels of the full image.
 
 Frames: the centerline comes in the robot base frame; ``carm_from_base`` defaults to the true
 ``inv(setup.base_from_carm)`` and can be overridden (the closed-loop controller passes its
@@ -191,10 +192,21 @@ def compute_drr(mu_volume: np.ndarray, ijk_from_carm: np.ndarray, carm, *, downs
     return np.maximum(up, 0.0).astype(np.float32)
 
 
+def _distal_end() -> str:
+    """``configs/endoscope.toml``'s distal end shape: "hemisphere" or "flat"."""
+    from ctendo_cli.kinematics.endoscope_config import load_endoscope_config
+
+    return load_endoscope_config().distal_end
+
+
 def add_tube(acc: np.ndarray, uv: np.ndarray, radius_px: np.ndarray, radius_mm: float,
              mu_per_mm: float, obliquity: np.ndarray | None = None,
-             mask: np.ndarray | None = None) -> None:
+             mask: np.ndarray | None = None, *, flat_end: bool = False) -> None:
     """Add a tube's line integral ``mu * chord`` to ``acc`` (H, W) in place.
+
+    The ends are hemispherical caps (the distance to the centerline's end points); with
+    ``flat_end`` the last end is a flat face across the projected axis at the last point
+    (exact where the scope lies parallel to the detector).
 
     Parameters
     ----------
@@ -243,9 +255,16 @@ def add_tube(acc: np.ndarray, uv: np.ndarray, radius_px: np.ndarray, radius_mm: 
     rows = np.arange(len(P))
     d = np.sqrt(d2[rows, j])
     tj = tt[rows, j]
+    beyond = None
+    if flat_end and seg[-1] == len(uv) - 2:
+        # past the last point along the last segment: outside a flat face
+        t_last = (px[:, -1] * AB[-1, 0] + py[:, -1] * AB[-1, 1]) / L2[-1]
+        beyond = (j == len(seg) - 1) & (t_last > 1.0)
     r_here = (rpx[seg][j] * (1.0 - tj) + rpx[seg + 1][j] * tj).astype(np.float32)
     q = 1.0 - (d / r_here) ** 2
     inside = q > 0.0
+    if beyond is not None:
+        inside &= ~beyond
     chord = np.zeros_like(d)
     chord[inside] = 2.0 * radius_mm * np.sqrt(q[inside])
     if obliquity is not None:
@@ -339,6 +358,7 @@ class XraySimulator:
         self.config = config if config is not None else load_xray_config()
         self.setup = setup
         self.carm = setup.carm
+        self.distal_end = _distal_end()
         self.ct_from_phantom = np.asarray(ct_from_phantom, dtype=float)
         t0 = time.perf_counter()
         hu = np.asarray(ct.hu, dtype=np.float32)
@@ -358,6 +378,7 @@ class XraySimulator:
         self.config = config if config is not None else load_xray_config()
         self.setup = setup
         self.carm = setup.carm
+        self.distal_end = _distal_end()
         self.ct_from_phantom = None
         self.drr = np.ascontiguousarray(drr, dtype=np.float32)
         if self.drr.shape != (setup.carm.height_px, setup.carm.width_px):
@@ -410,7 +431,8 @@ class XraySimulator:
             sin_a = np.sqrt(np.maximum(1.0 - d3[:, 2] ** 2, 0.0))
             obliq = np.minimum(1.0 / np.maximum(sin_a, 1e-6), cfg.scope_obliquity_max)
             mu = draw(cfg.scope_mu_per_mm)
-            add_tube(acc, uv, radius_mm * px_per_mm, radius_mm, mu, obliq, mask)
+            add_tube(acc, uv, radius_mm * px_per_mm, radius_mm, mu, obliq, mask,
+                     flat_end=self.distal_end == "flat")
             tip_uv = uv[-1].copy()
             tip_visible = bool(0 <= tip_uv[0] <= w - 1 and 0 <= tip_uv[1] <= h - 1)
             params["scope_mu_per_mm"] = mu

@@ -2,16 +2,27 @@
 
 from __future__ import annotations
 
+from typing import Literal
+
 from pydantic import Field
 
 from ctendo_cli.config import StrictModel, load_section
 
 
-def _scope_radius_mm() -> float:
-    """The scope's radius from ``configs/endoscope.toml`` (one source of truth for its size)."""
+def _endoscope():
     from ctendo_cli.kinematics.endoscope_config import load_endoscope_config
 
-    return load_endoscope_config().scope_radius_mm
+    return load_endoscope_config()
+
+
+def _scope_radius_mm() -> float:
+    """The scope's radius from ``configs/endoscope.toml`` (one source of truth for its size)."""
+    return _endoscope().scope_radius_mm
+
+
+def _distal_end() -> str:
+    """The distal end's shape from ``configs/endoscope.toml`` (the renderer draws the same)."""
+    return _endoscope().distal_end
 
 
 class DetectConfig(StrictModel):
@@ -19,6 +30,7 @@ class DetectConfig(StrictModel):
 
     method: str = "learned"
     scope_radius_mm: float = Field(default_factory=_scope_radius_mm, gt=0.0)
+    distal_end: Literal["hemisphere", "flat"] = Field(default_factory=_distal_end)
     pixel_mm: float = 0.42
     invert: bool = False
     classic_scale: int = 2

@@ -91,6 +91,10 @@ def _learned_factory(config: DetectConfig) -> Segmenter:
     from ctendo_cli.vision.learned import LearnedSegmenter
 
     refiner = TipRefiner.load(config.learned_refiner_weights or None) if config.learned_refiner else None
+    if refiner is not None and refiner.distal_end != config.distal_end:
+        # It learned where the tip sits behind a cap of the other shape (one radius apart):
+        # the profile alone places the tip (train-tip-refiner on frames of this shape fixes it).
+        refiner = None
     seg = LearnedSegmenter.load(config.learned_weights or None, threshold=config.learned_threshold,
                                 refiner=refiner)
     if config.learned_fallback:

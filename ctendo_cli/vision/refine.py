@@ -4,9 +4,9 @@ image (:func:`refine_tip`).
 The scope's axis is fitted (a quadratic) through the centres of cross-profiles behind the tip
 (:func:`_cross_sections`), and the tip is the crossing of the profile along that axis at
 :data:`EDGE_LEVEL` of the way to the background (:func:`_end_edge`), moved back by
-:data:`END_OFFSET` times the measured tube width (the end cap is a hemisphere, so the tip point
-sits inside the edge in every direction); :func:`_acceptance` gives the confidence and the
-reason for a rejection.
+:data:`END_OFFSET` times the measured tube width (for a hemispherical end cap the tip point
+sits inside the edge in every direction; a flat face is at the edge: ``configs/endoscope.toml:
+distal_end``); :func:`_acceptance` gives the confidence and the reason for a rejection.
 """
 
 from __future__ import annotations
@@ -228,7 +228,8 @@ def refine_tip(image: np.ndarray, branch: np.ndarray, config: DetectConfig
         # top is wide: a scope clipped black over a dark background reads up to twice as wide,
         # and its end cap spreads as far past the edge level (1.35, the top before, left such
         # tips 1-3 px long).
-        t_tip = t_edge - END_OFFSET * min(max(float(width), 0.9 * exp_w), 2.0 * exp_w)
+        t_tip = t_edge - END_OFFSET[config.distal_end] * min(max(float(width), 0.9 * exp_w),
+                                                             2.0 * exp_w)
         new_tip = tip + t_tip * axis + np.polyval(coef, t_tip) * nrm
         tan = axis + np.polyval(np.polyder(coef), t_tip) * nrm
         moved = _norm2(new_tip - tip)
@@ -261,12 +262,16 @@ def _acceptance(snr: float, width_ratio: float, end_ratio: float, config: Detect
 
 
 #: Tip = end edge (:data:`EDGE_LEVEL` of the way to the background) minus this fraction of the
-#: measured FWHM width. About 0.5 for the half-way edge of an unblurred hemispherical cap (both
-#: are 0.866 r from the axis), less for a lower level (the edge lies nearer the tip); blur widens
-#: the cross-section more than it moves the edge. 0.35 removes the bias measured on simulated
-#: frames (the development set, not the held-out one; benchmarks/eval_detect.py reports the
-#: residual along-axis bias).
-END_OFFSET = 0.35
+#: measured FWHM width, per distal end shape (``configs/endoscope.toml: distal_end``).
+#: Hemisphere: about 0.5 for the half-way edge of an unblurred cap (both are 0.866 r from the
+#: axis), less for a lower level (the edge lies nearer the tip); blur widens the cross-section
+#: more than it moves the edge. 0.35 removes the bias measured on simulated frames (the
+#: development set, not the held-out one). Flat face: the tip is at the face, which a blurred
+#: step puts just past the edge level (EDGE_LEVEL < 0.5 lies on the shaft's side of the step),
+#: so the offset is slightly negative: -0.03 removes the bias measured the same way (160 flat-end
+#: frames of training phantoms: median along-axis bias -0.22 px at 0, +0.13 px at -0.05; with the
+#: hemisphere's 0.35 a flat tip is placed 2.7 px short).
+END_OFFSET = {"hemisphere": 0.35, "flat": -0.03}
 
 #: :func:`_end_edge`'s level: the fraction of the way to the background past the end.
 EDGE_LEVEL = 0.3

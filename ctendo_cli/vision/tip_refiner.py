@@ -54,9 +54,10 @@ def crop_patch(image: np.ndarray, center_uv: np.ndarray, size: int) -> tuple[np.
 class TipRefiner:
     """The trained refiner: :meth:`locate` the tip near a point of a normalised frame."""
 
-    def __init__(self, model, patch_px: int = PATCH_PX) -> None:
+    def __init__(self, model, patch_px: int = PATCH_PX, distal_end: str = "hemisphere") -> None:
         self.model = model
         self.patch_px = int(patch_px)
+        self.distal_end = distal_end  # the end shape of the frames it was trained on
 
     @classmethod
     def load(cls, path: str | Path | None = None) -> "TipRefiner":
@@ -65,7 +66,9 @@ class TipRefiner:
 
         ck, model = load_checkpoint(path or DEFAULT_REFINER_WEIGHTS, REFINER_FORMAT,
                                     what="tip refiner", train_hint="ctendo train-tip-refiner")
-        return cls(model, int(ck["input_px"]))
+        # weights from before the setting were trained on hemispherical ends
+        return cls(model, int(ck["input_px"]),
+                   (ck.get("meta") or {}).get("distal_end", "hemisphere"))
 
     def heat(self, patch: np.ndarray) -> np.ndarray:
         """Tip probability (P, P) for a (P, P) float32 patch of a normalised frame."""

@@ -49,8 +49,8 @@ def _pixel_sizes(frames: list, pixel_mm: Optional[float], image_map: Optional[Pa
                  default_mm: float) -> list[tuple[float, str]]:
     """``(mm/px on the scope's plane, source)`` for each frame, first found of: ``--pixel-mm``;
     the image map's local scale at the frame's centre pixel; the frame's DICOM pixel size;
-    ``default_mm`` (configs/detect.toml). Sources: "--pixel-mm", "image-map", "dicom",
-    "detect.toml"."""
+    ``default_mm`` (configs/detect.toml). Sources: "--pixel-mm", "image-map", "dicom", "npz"
+    (a frames file's metadata), "detect.toml"."""
     if pixel_mm is not None:
         return [(round(float(pixel_mm), 6), "--pixel-mm")] * len(frames)
     if image_map is not None:
@@ -65,8 +65,8 @@ def _pixel_sizes(frames: list, pixel_mm: Optional[float], image_map: Optional[Pa
             out.append((_in_range(imap.mm_per_pixel(centre), "the image map at the image centre",
                                   image_map), "image-map"))
         return out
-    return [(_in_range(f.pixel.mm, f.pixel.attribute, f.path), "dicom") if f.pixel is not None
-            else (round(float(default_mm), 6), "detect.toml") for f in frames]
+    return [(_in_range(f.pixel.mm, f.pixel.attribute, f.path), f.pixel.source)
+            if f.pixel is not None else (round(float(default_mm), 6), "detect.toml") for f in frames]
 
 
 def _pixel_source(sizes: list[tuple[float, str]]) -> str:
@@ -79,7 +79,7 @@ def _report_pixel_sizes(frames: list, sizes: list[tuple[float, str]], image_map:
     """One note on the pixel size used and where from (and one warning for non-square DICOM
     pixels taken as their mean). Only once the frames are done: an error on the way stays
     the one line on stderr."""
-    used = [f.pixel for f, (_, src) in zip(frames, sizes) if src == "dicom"]
+    used = [f.pixel for f, (_, src) in zip(frames, sizes) if src in ("dicom", "npz")]
     skew = [px for px in used if px.anisotropy > ANISOTROPY_WARN]
     if skew:
         worst = max(skew, key=lambda px: px.anisotropy)
@@ -96,7 +96,8 @@ def _report_pixel_sizes(frames: list, sizes: list[tuple[float, str]], image_map:
         return
     where = {"--pixel-mm": "--pixel-mm", "image-map": f"the image map {image_map} at the image centre",
              "detect.toml": "configs/detect.toml (the frames give none)",
-             "dicom": f"the DICOM's {used[0].attribute}" if used else ""}
+             "dicom": f"the DICOM's {used[0].attribute}" if used else "",
+             "npz": f"the frames file's {used[0].attribute}" if used else ""}
     console.note(f"pixel size {span} mm/px from {where[source]}")
 
 

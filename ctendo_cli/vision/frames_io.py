@@ -33,6 +33,7 @@ class PixelSize:
     row_mm: float
     col_mm: float
     attribute: str
+    source: str = "dicom"  # the kind of file: "dicom", or "npz" (simulated frames' metadata)
 
     @property
     def mm(self) -> float:
@@ -98,14 +99,24 @@ def _read_npy(path: Path) -> list[Frame]:
     return _frames(path, a, "NPY", stack=a.ndim == 3)
 
 
-def _read_npz(path: Path) -> list[Frame]:
+def _read_npz(path: Path, pixel_sizes: bool) -> list[Frame]:
+    """X-ray frames ``.npz``; the pixel size from its metadata's ``pixel_mm_at_iso`` (what
+    ``ctendo simulate xray`` records), where present."""
     from ctendo_cli.io.artifacts import XRAY_FRAMES, read_npz
 
     art = read_npz(path, XRAY_FRAMES)
     imgs = art["images"]
     if imgs.ndim != 3 or len(imgs) == 0:
         raise CtendoError(f"images: expected (N, H, W) with N >= 1, got shape {imgs.shape}", path)
-    return _frames(path, imgs, "images", stack=True)
+    px = None
+    if pixel_sizes and art.meta.get("pixel_mm_at_iso") is not None:
+        value = art.meta["pixel_mm_at_iso"]
+        if isinstance(value, bool) or not isinstance(value, (int, float)) \
+                or not math.isfinite(value) or value <= 0:
+            raise CtendoError(f"__meta__ pixel_mm_at_iso {value!r} must be a finite number > 0 mm",
+                              path)
+        px = PixelSize(float(value), float(value), "__meta__ pixel_mm_at_iso", source="npz")
+    return _frames(path, imgs, "images", stack=True, pixels=[px] * len(imgs))
 
 
 # ----------------------------------------------------------------------------- DICOM
@@ -202,8 +213,9 @@ def _read_dicom(path: Path, pixel_sizes: bool = True) -> list[Frame]:
 def read_frames(path: str | Path, *, pixel_sizes: bool = True) -> list[Frame]:
     """Frames from a file or a folder (PNG/NPY/DICOM files in name order), in file order.
 
-    ``pixel_sizes=False`` leaves the DICOM pixel spacing unread (``Frame.pixel`` None): for a
-    caller that takes the size from elsewhere, a broken spacing it would not use is no error.
+    ``pixel_sizes=False`` leaves the pixel size unread (the DICOM spacing, the frames file's
+    metadata; ``Frame.pixel`` None): for a caller that takes the size from elsewhere, a broken
+    spacing it would not use is no error.
     """
     p = Path(path)
     if not p.exists():
@@ -219,7 +231,7 @@ def read_frames(path: str | Path, *, pixel_sizes: bool = True) -> list[Frame]:
     if suf == ".npy":
         return _read_npy(p)
     if suf == ".npz":
-        return _read_npz(p)
+        return _read_npz(p, pixel_sizes)
     if suf in (".dcm", ".dicom") or _looks_dicom(p):
         return _read_dicom(p, pixel_sizes)
     raise CtendoError("unsupported frame file (use PNG, NPY, NPZ frames or DICOM)", p)

@@ -302,3 +302,34 @@ def test_a_failing_frame_is_still_one_line(tmp_path):
     code, err, _ = _detect(tmp_path, tmp_path / "nan.npy", "--pixel-mm", "0.3")
     lines = err.strip().splitlines()
     assert code == 1 and len(lines) == 1 and "nan.npy" in lines[0], err
+
+
+def _write_frames_npz(path: Path, meta: dict) -> Path:
+    """An X-ray frames .npz (what `simulate xray` writes) of 2 frames with ``meta``."""
+    from ctendo_cli.io.artifacts import XRAY_FRAMES, write_npz
+
+    imgs = _stack(2).astype(np.float32) / 4000.0
+    write_npz(path, XRAY_FRAMES, {"images": imgs, "tip_uv": np.full((2, 2), np.nan),
+                                  "has_scope": np.zeros(2, bool), "masks": np.zeros(imgs.shape, bool),
+                                  "centerlines_base": np.zeros((2, 4, 3))}, meta=meta)
+    return path
+
+
+def test_frames_npz_gives_its_pixel_size(tmp_path):
+    npz = _write_frames_npz(tmp_path / "frames.npz", {"pixel_mm_at_iso": 0.3})
+    code, err, doc = _detect(tmp_path, npz)
+    assert code == 0, err
+    assert _pixel(doc) == ([0.3, 0.3], "npz")
+    code, err, doc = _detect(tmp_path, npz, "--pixel-mm", "0.5", out="flag.json")
+    assert _pixel(doc) == ([0.5, 0.5], "--pixel-mm")
+    plain = _write_frames_npz(tmp_path / "plain.npz", {})
+    code, err, doc = _detect(tmp_path, plain, out="plain.json")
+    assert _pixel(doc)[1] == "detect.toml"
+
+
+@pytest.mark.parametrize("value", [-1.0, 0.0, "x", True])
+def test_frames_npz_with_a_broken_pixel_size_exits_1(tmp_path, value):
+    npz = _write_frames_npz(tmp_path / "frames.npz", {"pixel_mm_at_iso": value})
+    code, err, _ = _detect(tmp_path, npz)
+    assert code == 1 and "pixel_mm_at_iso" in err and "frames.npz" in err
+    assert len(err.strip().splitlines()) == 1

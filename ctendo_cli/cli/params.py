@@ -6,6 +6,7 @@ an integer in [0, 2**32 - 1] (what numpy's generators accept) on every command."
 from __future__ import annotations
 
 import math
+from typing import get_args
 
 from typer._click.exceptions import BadParameter
 
@@ -25,11 +26,42 @@ def _check(param, ctx, value):
     return value
 
 
+def _non_finite(value) -> str | None:
+    """The first item of a raw option value (text, or a list of texts) that reads as NaN or
+    +-Inf, else None."""
+    for v in value if isinstance(value, (tuple, list)) else (value,):
+        try:
+            if isinstance(v, str) and not math.isfinite(float(v)):
+                return v
+        except ValueError:
+            pass
+    return None
+
+
+def _takes_floats(param) -> bool:
+    """Whether the option's annotation is a float (or an optional float, a list of them)."""
+    ann = getattr(getattr(param, "type_descriptor", None), "annotation", None)
+    kinds = {ann, *get_args(ann)}
+    for k in list(kinds):
+        kinds |= set(get_args(k))
+    return float in kinds
+
+
 def _wrap(param) -> None:
     process = param.process_value
+    floats = _takes_floats(param)
 
     def process_value(ctx, value):
-        return _check(param, ctx, process(ctx, value))
+        try:
+            converted = process(ctx, value)
+        except BadParameter:
+            # An option's range check runs first and would report NaN as out of range
+            # ("should be less than or equal to 5"); say what is wrong with it instead.
+            bad = _non_finite(value) if floats else None
+            if bad is not None:
+                raise BadParameter(f"{bad} is not a finite number", ctx=ctx, param=param) from None
+            raise
+        return _check(param, ctx, converted)
 
     param.process_value = process_value
 

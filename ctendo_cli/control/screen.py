@@ -157,7 +157,9 @@ class ClearanceScreen:
         self.m = int(config.n_body_points)
         self.s_follow = np.asarray(s_from_tip_mm, dtype=float)
         span = float(np.max(self.s_follow)) if len(self.s_follow) else 0.0
-        self.s_dense = np.linspace(0.0, span, max(2, int(np.ceil(span / config.screen_step_mm)) + 1))
+        # at least m samples: the m constrained points are picked among them
+        n_dense = max(2, self.m, int(np.ceil(span / config.screen_step_mm)) + 1)
+        self.s_dense = np.linspace(0.0, span, n_dense)
         self._path_index = None
         self._path_room = None
         if path_base is not None:

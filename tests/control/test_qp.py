@@ -371,3 +371,15 @@ def test_a_tick_too_fast_for_the_widened_window_brakes_toward_rest_instead_of_ho
     step = 0.01 * cfg.dt_s
     lo, hi = np.minimum(prev - step, 0.0), np.maximum(prev + step, 0.0)
     assert np.all(res.q_dot >= lo - 1e-7) and np.all(res.q_dot <= hi + 1e-7)  # none sped up
+
+
+def test_a_short_screen_still_constrains_n_body_points():
+    """A scope span shorter than n_body_points screen steps: the screen holds at least as many
+    samples as points to constrain (each tick constrains exactly n_body_points)."""
+    model = LinearScope(1)
+    cfg = QpConfig(solver="daqp", n_body_points=12, follow_weight=0.0, lag_compensation_s=0.0)
+    ctrl = QpController(model, Slab(3.0), None, config=cfg, d_o_mm=0.5,
+                        s_from_tip_mm=np.array([0.0, 1.0, 2.0]))
+    assert len(ctrl.screen.s_dense) >= 12
+    res = ctrl.tick(np.zeros(11), np.array([0.5, 3.0, 0.0]))
+    assert res.ok

@@ -57,10 +57,9 @@ def test_detect_tip_on_frames(xray_dir, tmp_path):
     want = [f"frames_{k:04d}_overlay.png" for k in range(5)]
     assert sorted(p.name for p in (tmp_path / "ov").iterdir()) == want
     assert [row["overlay"] for row in rows] == want
-    from ctendo_cli.vision.config import load_detect_config
-
-    default_mm = load_detect_config().pixel_mm
-    assert doc["pixel_mm_source"] == "detect.toml" and all(row["pixel_mm"] == default_mm for row in rows)
+    # the pixel size the frames file records (simulate xray: the C-arm's at the isocentre)
+    recorded = read_npz(xray_dir / "frames.npz", XRAY_FRAMES).meta["pixel_mm_at_iso"]
+    assert doc["pixel_mm_source"] == "npz" and all(row["pixel_mm"] == recorded for row in rows)
     # Folder of PNGs and video mode.
     out2 = tmp_path / "tips2.json"
     r = _run("detect-tip", str(xray_dir), "--out", str(out2), "--track")

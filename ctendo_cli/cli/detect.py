@@ -15,6 +15,7 @@ from ctendo_cli.cli import limits
 from ctendo_cli.cli.app import app, simulate_app
 from ctendo_cli.cli.common import require_detect_method, require_suffix
 from ctendo_cli.errors import CtendoError
+from ctendo_cli.vision.pixel_size import PIXEL_MM_RANGE, pixel_source, pixel_sizes
 
 
 def _int_list(text: Optional[str], option: str) -> list[int]:
@@ -27,52 +28,9 @@ def _int_list(text: Optional[str], option: str) -> list[int]:
 
 
 # ----------------------------------------------------------------------------- detect-tip
-#: Accepted pixel sizes, mm/px on the scope's plane: a C-arm at the isocentre gives about
-#: 0.1-1; a value outside this range is a wrong unit or a wrong file, not a scale to trust.
-PIXEL_MM_RANGE = (0.05, 5.0)
 #: Pixel spacings whose row and column differ by more than this fraction are warned about
 #: (the detector assumes square pixels and takes their mean).
 ANISOTROPY_WARN = 0.01
-
-
-def _in_range(mm: float, what: str, path: Path) -> float:
-    """``mm`` (mm/px) when finite and within :data:`PIXEL_MM_RANGE`, else exit 1 naming
-    ``path`` and ``what`` it came from. Rounded to 1e-6 mm so that frames of one scale share
-    one detector."""
-    lo, hi = PIXEL_MM_RANGE
-    if not (lo <= mm <= hi):  # also NaN
-        raise CtendoError(f"pixel size {mm:.4g} mm/px from {what} is outside {lo}..{hi} mm/px", path)
-    return round(float(mm), 6)
-
-
-def _pixel_sizes(frames: list, pixel_mm: Optional[float], image_map: Optional[Path],
-                 default_mm: float) -> list[tuple[float, str]]:
-    """``(mm/px on the scope's plane, source)`` for each frame, first found of: ``--pixel-mm``;
-    the image map's local scale at the frame's centre pixel; the frame's DICOM pixel size;
-    ``default_mm`` (configs/detect.toml). Sources: "--pixel-mm", "image-map", "dicom", "npz"
-    (a frames file's metadata), "detect.toml"."""
-    if pixel_mm is not None:
-        return [(round(float(pixel_mm), 6), "--pixel-mm")] * len(frames)
-    if image_map is not None:
-        from ctendo_cli.calibration.image_map import load_image_map
-        from ctendo_cli.cli.common import require_file
-
-        imap = load_image_map(require_file(image_map))
-        out = []
-        for f in frames:
-            h, w = f.image.shape
-            centre = ((w - 1) / 2.0, (h - 1) / 2.0)  # (u, v) px
-            out.append((_in_range(imap.mm_per_pixel(centre), "the image map at the image centre",
-                                  image_map), "image-map"))
-        return out
-    return [(_in_range(f.pixel.mm, f.pixel.attribute, f.path), f.pixel.source)
-            if f.pixel is not None else (round(float(default_mm), 6), "detect.toml") for f in frames]
-
-
-def _pixel_source(sizes: list[tuple[float, str]]) -> str:
-    """tips.json's ``pixel_mm_source``: the frames' one source, or "per frame"."""
-    sources = {src for _, src in sizes}
-    return sources.pop() if len(sources) == 1 else "per frame"
 
 
 def _report_pixel_sizes(frames: list, sizes: list[tuple[float, str]], image_map: Optional[Path]) -> None:
@@ -88,7 +46,7 @@ def _report_pixel_sizes(frames: list, sizes: list[tuple[float, str]], image_map:
                      f"{100 * worst.anisotropy:.1f} %); the detector takes their mean")
     values = sorted({mm for mm, _ in sizes})
     span = f"{values[0]:.4g}" if len(values) == 1 else f"{values[0]:.4g}-{values[-1]:.4g}"
-    source = _pixel_source(sizes)
+    source = pixel_source(sizes)
     if source == "per frame":
         counts = ", ".join(f"{src}: {sum(s == src for _, s in sizes)}"
                            for src in sorted({src for _, src in sizes}))
@@ -159,8 +117,9 @@ def detect_tip_cmd(
         overrides["plugin_weights" if (method or "") == "plugin" else "learned_weights"] = str(segmenter_weights)
     cfg = load_detect_config(overrides)
     frames_list = read_frames(frames_in, pixel_sizes=pixel_mm is None and image_map is None)
-    sizes = _pixel_sizes(frames_list, pixel_mm, image_map, cfg.pixel_mm)
-    pixel_source = _pixel_source(sizes)
+    sizes = pixel_sizes(frames_list, pixel_mm=pixel_mm, image_map=image_map,
+                        default_mm=cfg.pixel_mm)
+    source = pixel_source(sizes)
     detectors: dict[float, TipDetector] = {}  # one per pixel size (a detector's lengths are in px)
 
     def detector_for(mm: float) -> TipDetector:
@@ -188,7 +147,7 @@ def detect_tip_cmd(
                "v": float(det.uv[1]) if det.found else None,
                "confidence": round(float(det.confidence), 4), "time_s": round(det.time_s, 6),
                "predicted": False, "pixel_mm": mm}
-        if pixel_source == "per frame":
+        if source == "per frame":
             row["pixel_mm_source"] = src
         if not det.found and det.reason:
             row["reason"] = det.reason
@@ -210,7 +169,7 @@ def detect_tip_cmd(
                "median_time_s": float(sorted(times)[len(times) // 2]) if times else None,
                "paper_time_s": 1.16}
     payload = {"frames": rows, "method": first.method, "tracking": bool(track),
-               "pixel_mm_source": pixel_source, "summary": summary, "frame": "image",
+               "pixel_mm_source": source, "summary": summary, "frame": "image",
                "units": "px (u column, v row); pixel_mm: mm per px on the scope's plane"}
     with StagedOutputs() as staged:
         if overlays is not None:

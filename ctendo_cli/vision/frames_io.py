@@ -102,7 +102,7 @@ def _read_npy(path: Path) -> list[Frame]:
 def _read_npz(path: Path, pixel_sizes: bool) -> list[Frame]:
     """X-ray frames ``.npz``; the pixel size from its metadata's ``pixel_mm_at_iso`` (what
     ``ctendo simulate xray`` records), where present."""
-    from ctendo_cli.io.artifacts import XRAY_FRAMES, read_npz
+    from ctendo_cli.io.artifacts import XRAY_FRAMES, finite_array, read_npz
 
     art = read_npz(path, XRAY_FRAMES)
     imgs = art["images"]
@@ -110,12 +110,11 @@ def _read_npz(path: Path, pixel_sizes: bool) -> list[Frame]:
         raise CtendoError(f"images: expected (N, H, W) with N >= 1, got shape {imgs.shape}", path)
     px = None
     if pixel_sizes and art.meta.get("pixel_mm_at_iso") is not None:
-        value = art.meta["pixel_mm_at_iso"]
-        if isinstance(value, bool) or not isinstance(value, (int, float)) \
-                or not math.isfinite(value) or value <= 0:
-            raise CtendoError(f"__meta__ pixel_mm_at_iso {value!r} must be a finite number > 0 mm",
-                              path)
-        px = PixelSize(float(value), float(value), "__meta__ pixel_mm_at_iso", source="npz")
+        mm = float(finite_array(path, "__meta__ pixel_mm_at_iso", art.meta["pixel_mm_at_iso"],
+                                shape=()))
+        if mm <= 0:
+            raise CtendoError(f"__meta__ pixel_mm_at_iso {mm} must be > 0 mm", path)
+        px = PixelSize(mm, mm, "__meta__ pixel_mm_at_iso", source="npz")
     return _frames(path, imgs, "images", stack=True, pixels=[px] * len(imgs))
 
 

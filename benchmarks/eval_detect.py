@@ -1,7 +1,10 @@
 """Tip detection per family of frames (issue #20), beside the acceptance figures.
 
     .venv/bin/python benchmarks/eval_detect.py [--families all] [--methods learned,classic]
-        [--n 300] [--seed 0] [--json out/eval/detect.json]
+        [--n 300] [--seed 0] [--json out/eval/detect.json] [--config my.toml]
+
+``--config`` takes a TOML file with a ``[detect]`` table, as every ``ctendo`` command's
+``--config`` does (e.g. ``learned_weights = "unet.pt"`` to evaluate weights of your own).
 
 The logic lives in :mod:`ctendo_cli.evaluation.detect_eval` (families, figures); this script
 prints its table and writes the JSON (figures and, per frame, truth, answer and error).
@@ -40,7 +43,12 @@ def main() -> None:
     ap.add_argument("--n", type=int, default=300, help="frames per family")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--json", default=None)
+    ap.add_argument("--config", default=None, help="TOML with a [detect] table (overrides configs/detect.toml)")
     a = ap.parse_args()
+    if a.config:
+        from ctendo_cli.config import set_user_config
+
+        set_user_config(a.config)
     fams = family_names() if a.families == "all" else [f for f in a.families.split(",") if f]
     unknown = sorted(set(fams) - set(family_names()))
     if unknown:

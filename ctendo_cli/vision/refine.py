@@ -268,9 +268,10 @@ def _acceptance(snr: float, width_ratio: float, end_ratio: float, config: Detect
 #: more than it moves the edge. 0.35 removes the bias measured on simulated frames (the
 #: development set, not the held-out one). Flat face: the tip is at the face, which a blurred
 #: step puts just past the edge level (EDGE_LEVEL < 0.5 lies on the shaft's side of the step),
-#: so the offset is slightly negative: -0.03 removes the bias measured the same way (160 flat-end
-#: frames of training phantoms: median along-axis bias -0.22 px at 0, +0.13 px at -0.05; with the
-#: hemisphere's 0.35 a flat tip is placed 2.7 px short).
+#: so the offset is slightly negative; -0.03 was set on flat-end frames of training phantoms.
+#: ``benchmarks/eval_tip_offset.py`` measures both on those (dev) and on held-out phantoms
+#: (held-out median bias -0.06 px for caps, +0.01 px for faces; the other shape's setting
+#: puts the tip about 2.7 px off).
 END_OFFSET = {"hemisphere": 0.35, "flat": -0.03}
 
 #: :func:`_end_edge`'s level: the fraction of the way to the background past the end.

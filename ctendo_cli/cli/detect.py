@@ -330,6 +330,109 @@ def train_tip_refiner_cmd(
     _trained(rep, out)
 
 
+# ----------------------------------------------------------------------------- train-tip-heatmap
+@app.command("train-tip-heatmap", help=(
+    "Train the heat-map tip detector (`detect-tip --method heatmap`: a coarse and a fine tiny "
+    "U-Net, each predicting the scope mask and a tip heat map at a scale set by the scope's "
+    "width in pixels) on frames of the randomised generator and of the C-arm simulator.\n\n"
+    "Example (the shipped weights): ctendo train-tip-heatmap --generator-frames 20000 "
+    "--n-frames 4000 --epochs 8 --seed 11 --jobs 2 --out ctendo_cli/vision/weights/tip_heatmap.pt"))
+def train_tip_heatmap_cmd(
+    out: _WeightsOut,
+    generator_frames: Annotated[int, typer.Option(
+        "--generator-frames", min=0, max=limits.MAX_TRAIN_FRAMES,
+        help="Frames of the randomised generator (any background, scope, distractor, display, "
+        "pixel size).")] = 2000,
+    n_frames: Annotated[int, typer.Option("--n-frames", min=0, max=limits.MAX_TRAIN_FRAMES,
+                                          help="Frames of the C-arm simulator (the closed loop's renderer).")] = 500,
+    epochs: _Epochs = 4,
+    seed: _FrameSeed = 11,
+    phantom_seeds: _PhantomSeeds = TRAIN_PHANTOM_SEEDS,
+    synthetic_seeds: _SyntheticSeeds = TRAIN_SYNTHETIC_SEEDS,
+    generator_heads: Annotated[int, typer.Option(
+        "--generator-heads", min=1, max=64,
+        help="Procedural head CTs each generator process draws backgrounds from.")] = 4,
+    background_ct: Annotated[Optional[list[Path]], typer.Option(
+        "--background-ct", help="A CT (DICOM folder or NIfTI) the generator also draws "
+        "backgrounds from; repeatable.")] = None,
+    jobs: Annotated[int, typer.Option("--jobs", min=1, max=64, help="Processes drawing generator frames.")] = 1,
+    threads: _Threads = 1,
+    max_steps: _MaxSteps = None,
+) -> None:
+    require_suffix(out, (".pt",), "--out")
+    if generator_frames + n_frames < 8:
+        raise typer.BadParameter("give at least 8 frames in all", param_hint="--generator-frames")
+    for ct_path in background_ct or ():
+        if not ct_path.exists():
+            raise CtendoError("CT not found", ct_path)
+    from ctendo_cli.vision import heatmap_train
+    from ctendo_cli.vision.config import load_detect_config
+
+    parts, ps, ss = [], [], []
+    if generator_frames:
+        with console.status(f"drawing {generator_frames} generator frames"):
+            parts.append(heatmap_train.generator_samples_parallel(
+                generator_frames, seed, jobs=jobs, n_heads=generator_heads,
+                ct_paths=tuple(str(p) for p in background_ct or ()), log=console.note))
+    if n_frames:
+        pool, ps, ss = _training_pool(phantom_seeds, synthetic_seeds)
+        with console.status(f"simulating {n_frames} C-arm frames"):
+            parts.append(heatmap_train.simulator_samples(pool, n_frames, seed + 1,
+                                                         radius_mm=load_detect_config().scope_radius_mm))
+    samples = heatmap_train.concat_samples(parts)
+    console.note(f"{len(samples.xc)} coarse crops, {len(samples.xf)} fine patches")
+    meta = {"generator_frames": generator_frames, "n_frames": n_frames, "epochs": epochs, "seed": seed,
+            "phantom_seeds": ps, "synthetic_seeds": ss, "generator_heads": generator_heads, "jobs": jobs,
+            "background_ct": [str(p) for p in background_ct or ()]}
+    rep_c, rep_f = heatmap_train.train_heatmap(samples, out, epochs=epochs, seed=seed, threads=threads,
+                                               max_steps=max_steps, meta=meta, log=console.note)
+    console.note(f"trained {rep_c.params} + {rep_f.params} parameters in {rep_c.time_s + rep_f.time_s:.0f} s; "
+                 f"coarse loss {rep_c.losses[0]:.3f} -> {rep_c.losses[-1]:.3f}, "
+                 f"fine {rep_f.losses[0]:.3f} -> {rep_f.losses[-1]:.3f}")
+    console.result(str(out))
+
+
+@app.command("calibrate-tip-heatmap", help=(
+    "Calibrate the heat-map detector's confidence: map its raw heat-map peak to the fraction of "
+    "labelled frames whose tip it finds within 3 px (isotonic regression), stored in the "
+    "weights file. Frames: an X-ray frames .npz with truth (ctendo simulate xray), else the "
+    "randomised generator's own stream.\n\nExample (the shipped weights): ctendo "
+    "calibrate-tip-heatmap --weights ctendo_cli/vision/weights/tip_heatmap.pt "
+    "--generator-frames 2000 --seed 21"))
+def calibrate_tip_heatmap_cmd(
+    weights: Annotated[Path, typer.Option("--weights", help="Weights file of train-tip-heatmap (updated in place).")],
+    frames: Annotated[Optional[Path], typer.Option(
+        "--frames", help="X-ray frames .npz with tip_uv and has_scope (default: generator frames).")] = None,
+    generator_frames: Annotated[int, typer.Option("--generator-frames", min=1, max=limits.MAX_TRAIN_FRAMES)] = 1000,
+    seed: Annotated[int, typer.Option("--seed", help="The generator's seed (keep apart from training and eval-detect).")] = 21,
+    pixel_mm: Annotated[Optional[float], typer.Option(
+        "--pixel-mm", min=PIXEL_MM_RANGE[0], max=PIXEL_MM_RANGE[1],
+        help="Pixel size of --frames (default: the file's recorded one).")] = None,
+) -> None:
+    require_suffix(weights, (".pt",), "--weights")
+    import numpy as np
+    import torch
+
+    from ctendo_cli.vision import heatmap_calibrate
+    from ctendo_cli.vision.config import load_detect_config
+    from ctendo_cli.vision.heatmap import HeatmapLocator
+
+    torch.set_num_threads(1)
+    locator = HeatmapLocator.load(weights)
+    if frames is not None:
+        cfg = load_detect_config()
+        source = heatmap_calibrate.labelled_frames(frames, pixel_mm=pixel_mm, invert=cfg.invert,
+                                                   scope_diameter_mm=2 * cfg.scope_radius_mm)
+    else:
+        source = heatmap_calibrate.generator_frames(generator_frames, seed)
+    with console.status("calibrating"):
+        table = heatmap_calibrate.calibrate(locator, source, log=console.note)
+    heatmap_calibrate.write_calibration(weights, table)
+    p = np.asarray(table["p"])
+    console.note(f"{table['n']} frames; {len(p)} knots, confidence {p[0]:.2f} (lowest peak) to {p[-1]:.2f} (highest)")
+    console.result(str(weights))
+
+
 # ----------------------------------------------------------------------------- simulate xray
 @simulate_app.command("xray", no_args_is_help=True, help=(
     "C-arm frames of the phantom with the endoscope inside (DRR + radio-opaque tube + noise), "

@@ -62,6 +62,8 @@ class DetectConfig(StrictModel):
     learned_fallback: bool = True
     refiner_min_peak: float = 0.5
     refiner_sure_peak: float = 0.95
+    heatmap_weights: str = ""
+    heatmap_min_confidence: float = Field(default=0.5, ge=0.0, le=1.0)
     plugin: str = ""
     plugin_weights: str = ""
     track_accel_px_s2: float = 400.0

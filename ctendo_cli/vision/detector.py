@@ -110,7 +110,14 @@ def _plugin_factory(config: DetectConfig) -> Segmenter:
 
 register_segmenter("classic", ClassicSegmenter)
 register_segmenter("learned", _learned_factory)
+def _heatmap_factory(config: DetectConfig) -> Segmenter:
+    from ctendo_cli.vision.heatmap import HeatmapSegmenter
+
+    return HeatmapSegmenter.from_config(config)
+
+
 register_segmenter("plugin", _plugin_factory)
+register_segmenter("heatmap", _heatmap_factory)
 
 
 class TipDetector:
@@ -334,6 +341,9 @@ class TipDetector:
         ``from_min`` (see :func:`normalise_image`)."""
         img = normalise_image(image, invert=self.config.invert,
                               out=self._buffer("frame", np.shape(image)), from_min=from_min)
+        find_tip = getattr(segmenter, "find_tip", None)
+        if find_tip is not None:
+            return find_tip(img)  # a segmenter that finds the tip itself (the heat-map method)
         self._smoothed = None  # blurred frame, made on first use by _scope_paths
         self._verified: tuple = (None, "")  # (path, verify_scope_path's reason) of the last check
         mask = np.asarray(segmenter.segment(img))

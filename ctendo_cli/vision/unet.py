@@ -59,9 +59,11 @@ def build_unet(channels: tuple[int, ...] = (8, 16, 32, 32), out_channels: int = 
     return TinyUNet()
 
 
-def load_checkpoint(path: str | Path, fmt: str, *, what: str, train_hint: str):
+def load_checkpoint(path: str | Path, fmt: str, *, what: str, train_hint: str, key: str | None = None):
     """``(checkpoint dict, model in eval mode)`` from a :func:`save_weights` file of format
-    ``fmt``; :class:`CtendoError` naming ``what`` for a missing or unreadable file."""
+    ``fmt``; with ``key``, the net stored under that key of a file holding several (its
+    ``channels``, ``out_channels`` and ``state_dict``). :class:`CtendoError` naming ``what``
+    for a missing or unreadable file."""
     import torch
 
     p = Path(path)
@@ -71,8 +73,9 @@ def load_checkpoint(path: str | Path, fmt: str, *, what: str, train_hint: str):
         ck = torch.load(p, map_location="cpu", weights_only=True)
         if ck.get("format") != fmt:
             raise ValueError(f"not a {fmt} file")
-        model = build_unet(tuple(ck["channels"]), out_channels=int(ck.get("out_channels", 1)))
-        model.load_state_dict(ck["state_dict"])
+        net = ck if key is None else ck[key]
+        model = build_unet(tuple(net["channels"]), out_channels=int(net.get("out_channels", 1)))
+        model.load_state_dict(net["state_dict"])
     except Exception as exc:  # torch raises many kinds for a bad file
         raise CtendoError(f"cannot load {what} weights ({exc})", p) from None
     return ck, fold_batchnorm(model.eval())

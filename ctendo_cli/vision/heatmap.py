@@ -1,0 +1,217 @@
+"""The ``heatmap`` method: the tip straight from two small nets' tip heat maps, at a scale set by
+the scope's width in pixels (issue #20, items 2, 4 and 5).
+
+1. **Coarse**: the normalised frame, resampled so that the scope is :data:`COARSE_SCOPE_PX`
+   pixels wide (its diameter, ``configs/endoscope.toml``, over the frame's pixel size), goes
+   through the tiny U-Net of :mod:`ctendo_cli.vision.unet` (outputs: the scope mask and a tip
+   heat map). The heat map's peak is the tip's place and the confidence; under
+   ``heatmap_min_confidence`` the frame has no tip.
+   The confidence is the peak mapped through the weights' calibration table (the fraction of
+   tips found within :data:`~ctendo_cli.vision.heatmap_calibrate.TOLERANCE_PX` at that peak
+   on labelled frames, :mod:`ctendo_cli.vision.heatmap_calibrate`), so ``heatmap_min_confidence``
+   reads as a probability whatever the weights.
+2. **Fine**: a :data:`FINE_PATCH_PX` square patch around the coarse tip, resampled so that the
+   scope is :data:`FINE_SCOPE_PX` wide, goes through a second net of the same build; the
+   centroid of its heat map around the peak is the sub-pixel tip.
+
+Both nets run once per frame whatever the frame holds: the cost is bounded by the frame's
+area in scope widths, not by how hard the frame is (no fallback cascade). Pixel lengths all
+derive from the scope's width in pixels; the scales the weights were trained at are stored
+in them and used here. Training: :mod:`ctendo_cli.vision.heatmap_train`.
+
+Coordinates: (u column, v row) pixels of the frame, pixel centres at integers; the tip is the
+centre of the scope's distal end as :mod:`ctendo_cli.phantom.xray` documents.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from ctendo_cli.vision.unet import WEIGHTS_DIR, load_checkpoint
+
+HEATMAP_FORMAT = "ctendo.tip_heatmap/1"
+DEFAULT_HEATMAP_WEIGHTS = WEIGHTS_DIR / "tip_heatmap.pt"
+COARSE_SCOPE_PX = 2.0     # the scope's width at the coarse net's input: enough to see a tube, small enough for ~10 ms
+FINE_SCOPE_PX = 6.0       # ... at the fine net's input: its end cap spans several pixels
+FINE_PATCH_PX = 48        # the fine patch, px at the fine scale: 8 widths, the coarse tip's error is < 2 widths
+PEAK_WINDOW_PX = 2        # the centroid's half window around the heat map's peak, input px
+
+
+@dataclass
+class HeatmapTip:
+    """``tip_uv`` (2,) frame px, ``confidence`` (the calibrated coarse peak, [0, 1]), ``peak``
+    (the raw one),
+    ``coarse_uv`` (2,) frame px, the coarse net's ``mask`` (h, w) at its input scale and that
+    scale (frame px per input px)."""
+
+    tip_uv: np.ndarray
+    confidence: float
+    peak: float
+    coarse_uv: np.ndarray
+    mask: np.ndarray
+    coarse_px: float
+
+
+def peak_centroid(heat: np.ndarray, half: int = PEAK_WINDOW_PX) -> tuple[np.ndarray, float]:
+    """``((u, v) input px, peak value)``: the heat map's (h, w) argmax refined by the centroid
+    of a ``2 half + 1`` window around it."""
+    v, u = np.unravel_index(int(np.argmax(heat)), heat.shape)
+    v0, v1 = max(v - half, 0), min(v + half + 1, heat.shape[0])
+    u0, u1 = max(u - half, 0), min(u + half + 1, heat.shape[1])
+    win = heat[v0:v1, u0:u1].astype(np.float64)
+    yy, xx = np.mgrid[v0:v1, u0:u1]
+    s = win.sum()
+    return np.array([(win * xx).sum() / s, (win * yy).sum() / s]), float(heat[v, u])
+
+
+def resample(image: np.ndarray, scale: float) -> np.ndarray:
+    """The (H, W) frame at ``1/scale`` of its size (``scale`` frame px per output px; area
+    averaging when shrinking). Output pixel ``(j, i)`` is centred at frame
+    ``((i + 0.5) scale - 0.5, (j + 0.5) scale - 0.5)``."""
+    import cv2
+
+    h, w = image.shape
+    size = (max(int(round(w / scale)), 8), max(int(round(h / scale)), 8))
+    interp = cv2.INTER_AREA if scale > 1 else cv2.INTER_LINEAR
+    return cv2.resize(image, size, interpolation=interp)
+
+
+def patch_at(image: np.ndarray, centre_uv: np.ndarray, scale: float, size: int) -> np.ndarray:
+    """A ``size`` square patch of the frame around ``centre_uv`` (frame px), ``scale`` frame px
+    per patch px (blurred first when shrinking, so the patch is area-like); patch pixel
+    ``(j, i)`` lies at ``centre + (i - (size - 1) / 2, j - (size - 1) / 2) scale``; outside the
+    frame: its border replicated."""
+    import cv2
+
+    src = image
+    if scale > 1.2:
+        src = cv2.GaussianBlur(image, (0, 0), 0.45 * scale)
+    c = (size - 1) / 2.0
+    m = np.array([[scale, 0.0, centre_uv[0] - c * scale], [0.0, scale, centre_uv[1] - c * scale]])
+    return cv2.warpAffine(src, m, (size, size), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
+                          borderMode=cv2.BORDER_REPLICATE)
+
+
+class HeatmapLocator:
+    """The two nets and the scales they were trained at; :meth:`locate` per frame."""
+
+    def __init__(self, coarse, fine, *, coarse_scope_px: float = COARSE_SCOPE_PX,
+                 fine_scope_px: float = FINE_SCOPE_PX, fine_patch_px: int = FINE_PATCH_PX,
+                 meta: dict | None = None, calibration: tuple | None = None) -> None:
+        self.coarse, self.fine = coarse, fine
+        # (peaks (K,), P(within tolerance) (K,)), increasing; None: the raw peak is the confidence
+        self.calibration = calibration
+        self.coarse_scope_px = float(coarse_scope_px)
+        self.fine_scope_px = float(fine_scope_px)
+        self.fine_patch_px = int(fine_patch_px)
+        self.meta = meta or {}
+
+    @classmethod
+    def load(cls, path: str | Path | None = None) -> "HeatmapLocator":
+        """Both nets from one weights file (default: the shipped ``tip_heatmap.pt``)."""
+        from ctendo_cli.errors import CtendoError
+
+        p = Path(path) if path else DEFAULT_HEATMAP_WEIGHTS
+        ck, coarse = load_checkpoint(p, HEATMAP_FORMAT, what="tip heat-map", train_hint="ctendo train-tip --heatmap",
+                                     key="coarse")
+        try:
+            _, fine = load_checkpoint(p, HEATMAP_FORMAT, what="tip heat-map", train_hint="ctendo train-tip --heatmap",
+                                      key="fine")
+            scales = ck["scales"]
+            return cls(coarse, fine, coarse_scope_px=float(scales["coarse_scope_px"]),
+                       fine_scope_px=float(scales["fine_scope_px"]),
+                       fine_patch_px=int(scales["fine_patch_px"]), meta=ck.get("meta", {}),
+                       calibration=_calibration(ck.get("calibration")))
+        except (KeyError, TypeError, ValueError) as exc:
+            raise CtendoError(f"cannot load tip heat-map weights ({exc})", p) from None
+
+    def locate(self, image: np.ndarray, scope_width_px: float) -> HeatmapTip:
+        """The tip in a normalised frame (H, W) float32 in [0, 1], scope dark, whose scope is
+        ``scope_width_px`` frame px wide."""
+        import torch
+
+        s = float(scope_width_px) / self.coarse_scope_px
+        small = resample(image, s)
+        s_u, s_v = image.shape[1] / small.shape[1], image.shape[0] / small.shape[0]
+        with torch.inference_mode():
+            out = self.coarse(torch.from_numpy(np.ascontiguousarray(small, np.float32))[None, None])
+            heat = torch.sigmoid(out[0, 1]).numpy()
+            mask = (out[0, 0] > 0).numpy()
+            c_uv, peak = peak_centroid(heat)
+            coarse_uv = np.array([(c_uv[0] + 0.5) * s_u - 0.5, (c_uv[1] + 0.5) * s_v - 0.5])
+            f = float(scope_width_px) / self.fine_scope_px
+            patch = patch_at(image, coarse_uv, f, self.fine_patch_px)
+            fine = torch.sigmoid(self.fine(torch.from_numpy(np.ascontiguousarray(patch, np.float32))
+                                           [None, None])[0, 1]).numpy()
+        f_uv, f_peak = peak_centroid(fine)
+        c = (self.fine_patch_px - 1) / 2.0
+        tip = coarse_uv + (f_uv - c) * f if f_peak > 0.05 else coarse_uv
+        return HeatmapTip(tip, self.confidence(peak), peak, coarse_uv, mask, 0.5 * (s_u + s_v))
+
+    def confidence(self, peak: float) -> float:
+        """The calibrated confidence of a raw coarse peak (the peak itself without a table)."""
+        if self.calibration is None:
+            return float(peak)
+        return float(np.interp(peak, *self.calibration))
+
+
+def _calibration(table) -> tuple | None:
+    """A stored calibration table ``{"peak": [...], "p": [...]}`` as arrays, checked."""
+    if table is None:
+        return None
+    x, y = np.asarray(table["peak"], float), np.asarray(table["p"], float)
+    if x.ndim != 1 or x.shape != y.shape or len(x) < 1 or np.any(np.diff(x) < 0) or np.any((y < 0) | (y > 1)):
+        raise ValueError("calibration table is not increasing peaks with probabilities in [0, 1]")
+    return x, y
+
+
+def axis_from_mask(mask: np.ndarray, tip_rc: np.ndarray, reach_px: float) -> np.ndarray:
+    """Unit (2,) (u, v) from the centroid of the ``mask`` (h, w) pixels within ``reach_px`` of
+    ``tip_rc`` (u, v, the mask's px) toward the tip; NaN where too few pixels lie there."""
+    vv, uu = np.nonzero(mask)
+    d = np.hypot(uu - tip_rc[0], vv - tip_rc[1])
+    near = d <= reach_px
+    if near.sum() < 3:
+        return np.full(2, np.nan)
+    a = tip_rc - np.array([uu[near].mean(), vv[near].mean()])
+    n = float(np.linalg.norm(a))
+    return a / n if n > 1e-6 else np.full(2, np.nan)
+
+
+class HeatmapSegmenter:
+    """The ``heatmap`` method as a :class:`~ctendo_cli.vision.types.Segmenter`: ``segment``
+    gives the coarse net's mask (for a caller that wants the scope's pixels), ``find_tip`` the
+    whole detection (the detector's path steps are not used)."""
+
+    name = "heatmap"
+
+    def __init__(self, locator: HeatmapLocator, *, scope_width_px: float, min_confidence: float) -> None:
+        self.locator = locator
+        self.scope_width_px = float(scope_width_px)
+        self.min_confidence = float(min_confidence)
+
+    @classmethod
+    def from_config(cls, config) -> "HeatmapSegmenter":
+        """From a :class:`~ctendo_cli.vision.config.DetectConfig`: its weights, its pixel size
+        and the scope's diameter (the scope's width in px), its peak threshold."""
+        return cls(HeatmapLocator.load(config.heatmap_weights or None),
+                   scope_width_px=2.0 * config.scope_radius_mm / config.pixel_mm,
+                   min_confidence=config.heatmap_min_confidence)
+
+    def segment(self, image: np.ndarray) -> np.ndarray:
+        return self.locator.locate(image, self.scope_width_px).mask
+
+    def find_tip(self, image: np.ndarray):
+        """The :class:`~ctendo_cli.vision.types.TipDetection` in a normalised frame (time 0:
+        the detector times it)."""
+        from ctendo_cli.vision.types import TipDetection
+
+        t = self.locator.locate(image, self.scope_width_px)
+        found = bool(t.confidence >= self.min_confidence)
+        tip_small = (t.tip_uv + 0.5) / t.coarse_px - 0.5
+        axis = axis_from_mask(t.mask, tip_small, 3.0 * self.locator.coarse_scope_px)
+        return TipDetection(found, t.tip_uv.copy(), t.confidence, 0.0, self.scope_width_px, axis,
+                            "" if found else f"heat-map confidence {t.confidence:.2f} below heatmap_min_confidence")

@@ -1,0 +1,226 @@
+"""Training the ``heatmap`` method's two nets (:mod:`ctendo_cli.vision.heatmap`) on the
+randomised generator (:mod:`ctendo_cli.phantom.xray_random`); ``ctendo train-tip --heatmap``.
+
+Each generator frame is normalised as the detector normalises it, then resampled so that the
+scope is the nets' width in pixels times a random factor: the factor stands for a pixel size
+the user states wrongly (a frame of unknown magnification read at ``detect.toml``'s
+``pixel_mm``), so the nets see the scope from ``COARSE_SCOPE_PX / max`` to ``/ min`` of
+:data:`SCALE_JITTER` wide. From each frame: :data:`COARSE_CROPS` crops of the coarse input
+(one around the tip, one anywhere), and around the tip one fine patch displaced as the coarse
+tip's error displaces it.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from ctendo_cli.vision.heatmap import (COARSE_SCOPE_PX, FINE_PATCH_PX, FINE_SCOPE_PX, HEATMAP_FORMAT,
+                                       patch_at, resample)
+
+SCALE_JITTER = (0.65, 1.5)   # true over assumed scope width, log-uniform (0.42 mm/px assumed, 0.28-0.63 true)
+COARSE_CROP_PX = 64          # coarse training crop, input px (32 scope widths)
+COARSE_CROPS = 2             # crops per frame: around the tip, anywhere
+TIP_CROP_SHIFT = 0.35        # the tip lies within this fraction of the crop from its centre
+FINE_SHIFT_WIDTHS = 0.6      # the fine patch's centre off the tip: normal, sigma in scope widths ...
+FINE_SHIFT_MAX_WIDTHS = 2.0  # ... at most this far (the coarse tip's error)
+COARSE_CHANNELS = (8, 16, 32, 64, 64)   # five levels: a receptive field of ~70 scope widths (a tube from the border)
+FINE_CHANNELS = (8, 16, 32)             # the end cap's neighbourhood only
+
+
+@dataclass
+class HeatmapSamples:
+    """Coarse crops ``xc`` (N, C, C) float32, masks ``yc`` uint8, tips ``tc`` (N, 2) input px
+    (NaN: none in the crop); fine patches ``xf`` (M, P, P), ``yf``, ``tf`` likewise."""
+
+    xc: np.ndarray
+    yc: np.ndarray
+    tc: np.ndarray
+    xf: np.ndarray
+    yf: np.ndarray
+    tf: np.ndarray
+
+
+def _origin(centre: float, size: int, c: int) -> int:
+    """A ``c`` crop's first index around ``centre`` on an axis of ``size``, inside it where it fits."""
+    o = int(round(centre)) - c // 2
+    return int(np.clip(o, 0, size - c)) if size >= c else o
+
+
+def _crop(a: np.ndarray, v0: int, u0: int, c: int) -> np.ndarray:
+    """The ``c`` square of ``a`` from (v0, u0); its border replicated where ``a`` is smaller
+    (not reflected: a mirrored scope would be a second, unlabelled tip)."""
+    h, w = a.shape
+    pad = max(0, -v0, -u0, v0 + c - h, u0 + c - w)
+    if pad:
+        a = np.pad(a, pad, mode="edge")
+        v0, u0 = v0 + pad, u0 + pad
+    return a[v0:v0 + c, u0:u0 + c]
+
+
+def frame_samples(rng: np.random.Generator, image: np.ndarray, mask: np.ndarray, tip_uv: np.ndarray,
+                  width_px: float, *, coarse_scope_px: float = COARSE_SCOPE_PX,
+                  fine_scope_px: float = FINE_SCOPE_PX, fine_patch_px: int = FINE_PATCH_PX,
+                  crop_px: int = COARSE_CROP_PX):
+    """The coarse crops and the fine patch (or None without a scope) of one normalised frame
+    (H, W) whose scope is ``width_px`` wide: ``([(x, y, t)] , (x, y, t) | None)``."""
+    j = float(np.exp(rng.uniform(*np.log(SCALE_JITTER))))
+    s = width_px / (coarse_scope_px * j)   # frame px per coarse px
+    small = resample(image, s)
+    m_small = resample(mask.astype(np.float32), s) > 0.25
+    h, w = small.shape
+    has = bool(np.all(np.isfinite(tip_uv)))
+    t_small = (tip_uv + 0.5) / np.array([image.shape[1] / w, image.shape[0] / h]) - 0.5
+    crops = []
+    for k in range(COARSE_CROPS):
+        if k == 0 and has:
+            centre = t_small + rng.uniform(-TIP_CROP_SHIFT, TIP_CROP_SHIFT, 2) * crop_px
+        else:
+            centre = rng.uniform([0, 0], [w, h])
+        u0, v0 = _origin(centre[0], w, crop_px), _origin(centre[1], h, crop_px)
+        t = t_small - [u0, v0] if has else np.full(2, np.nan)
+        if not np.all((t >= 0) & (t <= crop_px - 1)):
+            t = np.full(2, np.nan)
+        crops.append((_crop(small, v0, u0, crop_px), _crop(m_small.astype(np.uint8), v0, u0, crop_px), t))
+    fine = None
+    if has:
+        f = width_px / (fine_scope_px * j)
+        shift = np.clip(rng.normal(0, FINE_SHIFT_WIDTHS, 2), -FINE_SHIFT_MAX_WIDTHS, FINE_SHIFT_MAX_WIDTHS)
+        centre = tip_uv + shift * width_px
+        c = (fine_patch_px - 1) / 2.0
+        x = patch_at(image, centre, f, fine_patch_px)
+        y = patch_at(mask.astype(np.float32), centre, f, fine_patch_px) > 0.25
+        fine = (x, y.astype(np.uint8), (tip_uv - centre) / f + c)
+    return crops, fine
+
+
+def samples_from(frames, rng: np.random.Generator, *, log=None) -> HeatmapSamples:
+    """:class:`HeatmapSamples` from ``frames``, an iterable of ``(normalised image (H, W),
+    mask (H, W) bool, tip_uv (2,) px or NaN, scope width px)``."""
+    coarse, fine = [], []
+    t0 = time.perf_counter()
+    for k, (img, mask, tip, width) in enumerate(frames):
+        c, f = frame_samples(rng, img, mask, tip, width)
+        coarse += c
+        if f is not None:
+            fine.append(f)
+        if log is not None and (k + 1) % 1000 == 0:
+            log(f"{k + 1} frames ({time.perf_counter() - t0:.0f} s)")
+
+    def stack(rows):
+        return (np.stack([r[0] for r in rows]).astype(np.float32), np.stack([r[1] for r in rows]),
+                np.stack([r[2] for r in rows]).astype(np.float64))
+
+    return HeatmapSamples(*stack(coarse), *stack(fine))
+
+
+def generator_samples(n_frames: int, seed: int, *, n_heads: int = 4, anatomy_seeds=(), ct_paths=(),
+                      log=None) -> HeatmapSamples:
+    """:class:`HeatmapSamples` from ``n_frames`` generator frames (backgrounds: ``n_heads``
+    procedural heads drawn from ``seed``, the anatomy phantoms of ``anatomy_seeds``, the CTs in
+    ``ct_paths``); frames drawn with the scope bright are flipped back (``invert`` handles
+    polarity)."""
+    from ctendo_cli.phantom.xray_random import BackgroundBank, RandomXray, default_volumes
+    from ctendo_cli.vision.preprocess import normalise_image
+
+    rng = np.random.default_rng(seed)
+    gen = RandomXray(BackgroundBank(default_volumes(rng, n_heads=n_heads, anatomy_seeds=anatomy_seeds,
+                                                    ct_paths=ct_paths), rng))
+
+    def frames():
+        for _ in range(n_frames):
+            fr = gen.frame(rng)
+            yield (normalise_image(1.0 - fr.image if fr.inverted else fr.image), fr.mask, fr.tip_uv,
+                   fr.width_px)
+
+    return samples_from(frames(), rng, log=log)
+
+
+def simulator_samples(pool, n_frames: int, seed: int, *, radius_mm: float, log=None) -> HeatmapSamples:
+    """:class:`HeatmapSamples` from ``n_frames`` frames of the project's C-arm simulator over
+    ``pool`` (:func:`ctendo_cli.vision.training.simulator_pool`), the closed loop's renderer."""
+    from ctendo_cli.vision.preprocess import normalise_image
+    from ctendo_cli.vision.training import simulated_frames
+
+    def frames():
+        for f in simulated_frames(pool, n_frames, seed, radius_mm=radius_mm):
+            yield normalise_image(f.image), f.mask, f.tip_uv, 2 * radius_mm / pool_pixel_mm(pool)
+
+    return samples_from(frames(), np.random.default_rng(seed + 1), log=log)
+
+
+def pool_pixel_mm(pool) -> float:
+    """The simulators' pixel size at the isocentre, mm (one C-arm for the whole pool)."""
+    return float(pool[0][1].carm.pixel_mm_at_iso)
+
+
+def save_samples(samples: HeatmapSamples, path: str | Path) -> None:
+    np.savez(path, **samples.__dict__)
+
+
+def concat_samples(parts) -> HeatmapSamples:
+    """Several :class:`HeatmapSamples` as one."""
+    return HeatmapSamples(*(np.concatenate([getattr(z, k) for z in parts]) for k in ("xc", "yc", "tc", "xf", "yf", "tf")))
+
+
+def load_samples(paths) -> HeatmapSamples:
+    """Several :func:`save_samples` files concatenated."""
+    return concat_samples([HeatmapSamples(**dict(np.load(p))) for p in paths])
+
+
+def train_heatmap(samples: HeatmapSamples, out: str | Path, *, epochs: int, seed: int, threads: int = 1,
+                  channels=COARSE_CHANNELS, fine_channels=FINE_CHANNELS, max_steps: int | None = None,
+                  meta: dict | None = None, log=None):
+    """Train the coarse and the fine net on ``samples`` and save both in one weights file;
+    returns ``(coarse report, fine report)``."""
+    import torch
+
+    from ctendo_cli.io.artifacts import atomic_path
+    from ctendo_cli.vision.unet_train import train_unet
+
+    coarse, rep_c = train_unet(samples.xc, samples.yc, samples.tc, epochs=epochs, seed=seed, threads=threads,
+                               channels=channels, crop_px=None, max_steps=max_steps, log=log)
+    fine, rep_f = train_unet(samples.xf, samples.yf, samples.tf, epochs=epochs, seed=seed + 1, threads=threads,
+                             channels=fine_channels, crop_px=None, max_steps=max_steps, log=log)
+
+    def net(m):
+        return {"channels": list(m.channels), "out_channels": int(m.out_channels), "state_dict": m.state_dict()}
+
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    with atomic_path(out) as tmp:
+        torch.save({"format": HEATMAP_FORMAT, "coarse": net(coarse), "fine": net(fine),
+                    "scales": {"coarse_scope_px": COARSE_SCOPE_PX, "fine_scope_px": FINE_SCOPE_PX,
+                               "fine_patch_px": FINE_PATCH_PX},
+                    "meta": dict(meta or {}, coarse_loss=rep_c.losses, fine_loss=rep_f.losses,
+                                 train_s=rep_c.time_s + rep_f.time_s)}, tmp)
+    return rep_c, rep_f
+
+
+def _generator_job(args) -> HeatmapSamples:
+    n, seed, n_heads, ct_paths = args
+    import cv2
+
+    cv2.setNumThreads(1)
+    return generator_samples(n, seed, n_heads=n_heads, ct_paths=ct_paths)
+
+
+def generator_samples_parallel(n_frames: int, seed: int, *, jobs: int = 1, n_heads: int = 4, ct_paths=(),
+                               log=None) -> HeatmapSamples:
+    """:func:`generator_samples` split over ``jobs`` processes, each with its own stream
+    (child seeds of ``seed``) and its own background bank; the same for the same ``jobs``."""
+    if jobs <= 1:
+        return generator_samples(n_frames, seed, n_heads=n_heads, ct_paths=tuple(ct_paths), log=log)
+    import multiprocessing as mp
+
+    seeds = [int(s.generate_state(1)[0]) for s in np.random.SeedSequence(seed).spawn(jobs)]
+    sizes = [n_frames // jobs + (k < n_frames % jobs) for k in range(jobs)]
+    args = [(n, s, n_heads, tuple(ct_paths)) for n, s in zip(sizes, seeds) if n]
+    with mp.get_context("spawn").Pool(len(args)) as pool:
+        parts = pool.map(_generator_job, args)
+    if log is not None:
+        log(f"generator: {n_frames} frames in {len(args)} processes")
+    return concat_samples(parts)

@@ -1,0 +1,167 @@
+"""The heat-map method (vision/heatmap.py, heatmap_train.py): its geometry, its training
+samples, the weights' round trip and the train-tip-heatmap command."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+import torch
+
+from ctendo_cli.errors import CtendoError
+from ctendo_cli.vision.heatmap import (HeatmapLocator, axis_from_mask, patch_at, peak_centroid,
+                                       resample)
+from ctendo_cli.vision.heatmap_train import frame_samples, samples_from, train_heatmap
+
+
+def _dot(shape, uv, sigma=1.0):
+    yy, xx = np.mgrid[0:shape[0], 0:shape[1]]
+    return np.exp(-((xx - uv[0]) ** 2 + (yy - uv[1]) ** 2) / (2 * sigma ** 2)).astype(np.float32)
+
+
+def test_peak_centroid_is_sub_pixel():
+    uv, peak = peak_centroid(_dot((40, 50), (21.3, 17.6)))
+    assert np.allclose(uv, (21.3, 17.6), atol=0.05) and peak > 0.8
+
+
+def test_resample_and_patch_keep_the_pixel_centre_convention():
+    img = 1.0 - _dot((200, 240), (101.0, 77.0), sigma=4.0)
+    small = resample(img, 4.0)
+    assert small.shape == (50, 60)
+    v, u = np.unravel_index(np.argmin(small), small.shape)
+    assert abs((u + 0.5) * 4 - 0.5 - 101) <= 2.5 and abs((v + 0.5) * 4 - 0.5 - 77) <= 2.5
+    for scale in (0.5, 1.0, 2.0):
+        p = patch_at(img, np.array([95.0, 81.0]), scale, 33)  # the dot on a patch pixel
+        uv, _ = peak_centroid(1.0 - p, half=3)
+        # patch px (i, j) lies at centre + ((i, j) - 16) * scale
+        assert np.allclose(np.array([95.0, 81.0]) + (uv - 16) * scale, (101, 77), atol=0.1)
+
+
+def test_axis_points_from_the_shaft_to_the_tip():
+    m = np.zeros((30, 30), bool)
+    m[15, 3:20] = True                      # a shaft along +u ending at u = 19
+    a = axis_from_mask(m, np.array([19.0, 15.0]), 6.0)
+    assert np.allclose(a, (1, 0), atol=1e-6)
+    assert np.all(np.isnan(axis_from_mask(m, np.array([2.0, 2.0]), 1.0)))
+
+
+def _frame(rng, tip=(140.0, 90.0), width=7.0):
+    """A dark horizontal tube from the left border to ``tip`` on a noisy grey frame."""
+    h, w = 200, 260
+    img = np.full((h, w), 0.7, np.float32) + rng.normal(0, 0.02, (h, w)).astype(np.float32)
+    yy, xx = np.mgrid[0:h, 0:w]
+    d = np.where(xx <= tip[0], np.abs(yy - tip[1]), np.hypot(xx - tip[0], yy - tip[1]))
+    mask = d <= width / 2
+    img[mask] = 0.2
+    return np.clip(img, 0, 1), mask, np.array(tip), width
+
+
+def test_frame_samples_label_the_tip_where_it_is_drawn():
+    rng = np.random.default_rng(0)
+    img, mask, tip, width = _frame(rng)
+    for _ in range(10):
+        crops, fine = frame_samples(rng, img, mask, tip, width)
+        x, y, t = crops[0]                      # the crop around the tip
+        assert x.shape == (64, 64) and np.all(np.isfinite(t))
+        u, v = np.round(t).astype(int)
+        assert y[v, max(u - 1, 0)]                # on the mask just behind the tip ...
+        assert not y[v, min(u + 2, 63)]           # ... and off it a scope radius ahead
+        xf, yf, tf = fine
+        assert xf.shape == (48, 48)
+        u, v = np.round(tf).astype(int)
+        assert yf[v, u - 2] and not yf[v, min(u + 5, 47)]
+
+
+def test_frames_without_a_scope_give_no_tip_and_no_fine_patch():
+    rng = np.random.default_rng(1)
+    img = np.full((100, 120), 0.5, np.float32)
+    crops, fine = frame_samples(rng, img, np.zeros(img.shape, bool), np.full(2, np.nan), 7.0)
+    assert fine is None and all(np.all(np.isnan(t)) and not y.any() for _, y, t in crops)
+
+
+def test_trained_weights_round_trip_and_detect(tmp_path):
+    rng = np.random.default_rng(2)
+    frames = [_frame(rng, tip=(rng.uniform(60, 200), rng.uniform(40, 160))) for _ in range(12)]
+    s = samples_from(frames, rng)
+    out = tmp_path / "hm.pt"
+    train_heatmap(s, out, epochs=1, seed=0, max_steps=2, meta={"note": "test"})
+    loc = HeatmapLocator.load(out)
+    assert loc.meta["note"] == "test" and loc.coarse_scope_px == 2.0
+    t = loc.locate(frames[0][0], 7.0)
+    assert t.tip_uv.shape == (2,) and 0.0 <= t.confidence <= 1.0 and t.mask.ndim == 2
+
+    from ctendo_cli.vision.config import load_detect_config
+    from ctendo_cli.vision.detector import TipDetector
+
+    det = TipDetector("heatmap", config=load_detect_config({"heatmap_weights": str(out)}))
+    r = det.detect(frames[0][0])
+    assert r.time_s > 0 and r.uv.shape == (2,) and r.found == (r.confidence >= 0.5)
+
+
+def test_bad_weights_are_a_clear_error(tmp_path):
+    with pytest.raises(CtendoError, match="not found"):
+        HeatmapLocator.load(tmp_path / "missing.pt")
+    bad = tmp_path / "bad.pt"
+    torch.save({"format": "ctendo.tip_heatmap/1", "coarse": {}}, bad)
+    with pytest.raises(CtendoError, match="cannot load tip heat-map weights"):
+        HeatmapLocator.load(bad)
+
+
+def test_train_tip_heatmap_command(tmp_path):
+    out = tmp_path / "hm.pt"
+    r = subprocess.run([sys.executable, "-m", "ctendo_cli.cli.main", "train-tip-heatmap", "--out", str(out),
+                        "--generator-frames", "6", "--generator-heads", "1", "--n-frames", "4",
+                        "--phantom-seeds", "", "--synthetic-seeds", "200", "--epochs", "1", "--max-steps", "1"],
+                       capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr
+    loc = HeatmapLocator.load(out)
+    assert loc.meta["generator_frames"] == 6 and loc.meta["n_frames"] == 4
+    r = subprocess.run([sys.executable, "-m", "ctendo_cli.cli.main", "train-tip-heatmap", "--out", str(out),
+                        "--background-ct", str(tmp_path / "nope")], capture_output=True, text=True, timeout=60)
+    assert r.returncode == 1 and "CT not found" in r.stderr
+
+
+def test_isotonic_fit_is_monotone_and_exact_on_sorted_data():
+    from ctendo_cli.vision.heatmap_calibrate import calibration_table, isotonic
+
+    x = np.array([0.1, 0.2, 0.3, 0.4, 0.5, 0.6])
+    y = np.array([0.0, 1.0, 0.0, 1.0, 1.0, 1.0])
+    kx, ky = isotonic(x, y)
+    assert np.all(np.diff(ky) >= 0) and np.all(np.diff(kx) > 0)
+    assert np.allclose(ky, [0.0, 0.5, 1.0]) and np.allclose(kx, [0.1, 0.25, 0.5])
+    rng = np.random.default_rng(0)
+    peaks = rng.uniform(0, 1, 2000)
+    t = calibration_table(peaks, rng.uniform(0, 1, 2000) < peaks)   # P(correct | peak) = peak
+    assert np.allclose(np.interp([0.2, 0.5, 0.8], t["peak"], t["p"]), [0.2, 0.5, 0.8], atol=0.08)
+    with pytest.raises(CtendoError, match="at least"):
+        calibration_table(peaks[:10], peaks[:10] > 0.5)
+
+
+def test_calibrate_command_stores_a_table_the_locator_uses(tmp_path):
+    rng = np.random.default_rng(3)
+    frames = [_frame(rng, tip=(rng.uniform(60, 200), rng.uniform(40, 160))) for _ in range(8)]
+    out = tmp_path / "hm.pt"
+    train_heatmap(samples_from(frames, rng), out, epochs=1, seed=0, max_steps=1)
+    assert HeatmapLocator.load(out).calibration is None
+    # labelled frames as simulate xray writes them
+    from ctendo_cli.io.artifacts import XRAY_FRAMES, write_npz
+
+    n = 60
+    imgs = np.stack([frames[k % 8][0] for k in range(n)])
+    tips = np.stack([frames[k % 8][2] for k in range(n)])
+    npz = tmp_path / "frames.npz"
+    write_npz(npz, XRAY_FRAMES, {"images": imgs, "tip_uv": tips, "has_scope": np.ones(n, bool),
+                                 "masks": np.stack([frames[k % 8][1] for k in range(n)]),
+                                 "centerlines_base": np.zeros((n, 2, 3))}, meta={"pixel_mm_at_iso": 0.42})
+    r = subprocess.run([sys.executable, "-m", "ctendo_cli.cli.main", "calibrate-tip-heatmap", "--weights", str(out),
+                        "--frames", str(npz)], capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr
+    loc = HeatmapLocator.load(out)
+    x, p = loc.calibration
+    assert np.all(np.diff(p) >= 0) and 0.0 <= p.min() and p.max() <= 1.0
+    assert loc.confidence(float(x[0]) - 1.0) == p[0]
+    r = subprocess.run([sys.executable, "-m", "ctendo_cli.cli.main", "calibrate-tip-heatmap", "--weights",
+                        str(tmp_path / "none.pt")], capture_output=True, text=True, timeout=60)
+    assert r.returncode == 1 and "not found" in r.stderr

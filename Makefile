@@ -76,7 +76,7 @@ DETECT_N ?= 300
 eval-detect: $(STAMP)
 	@mkdir -p out/eval
 	$(BIN)/python benchmarks/eval_detect.py --families $(DETECT_FAMILIES) --n $(DETECT_N) \
-	  --methods learned,classic --json out/eval/detect.json
+	  --methods heatmap,learned,classic --json out/eval/detect.json
 
 # The closed-loop study (seeds 0-19 x calibrated, faults) as a sweep on a Dask LocalCluster
 # (ctendo_cli/sweep/; issue #22). Resumes where it stopped; SWEEP_ARGS e.g. --workers 1.

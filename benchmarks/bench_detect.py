@@ -60,7 +60,7 @@ def main() -> None:
           f"load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores")
     print(f"phantom + DRR set-up: {t_drr:.2f} s; render: median {1e3 * np.median(t_render):.2f} ms "
           f"(target <= 10 ms)")
-    targets = {"classic": 5.0, "learned": 30.0}
+    targets = {"classic": 5.0, "learned": 30.0, "heatmap": 30.0}
     # Frames without a scope take the classic second looks and the learned method's classic
     # fallback (no tip to be sure of).
     empty = [sim.render(None, 1.5, rng, scope=False).image for _ in range(max(a.n // 4, 5))]

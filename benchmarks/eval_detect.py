@@ -39,7 +39,7 @@ def main() -> None:
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--families", default="all", help=f"comma-separated of {', '.join(family_names())} or all")
-    ap.add_argument("--methods", default="learned,classic")
+    ap.add_argument("--methods", default="heatmap,learned,classic")
     ap.add_argument("--n", type=int, default=300, help="frames per family")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--json", default=None)

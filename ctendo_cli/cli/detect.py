@@ -331,6 +331,31 @@ def train_tip_refiner_cmd(
 
 
 # ----------------------------------------------------------------------------- train-tip-heatmap
+def _ct_key(paths: tuple[str, ...]) -> str:
+    """A short stable key of the background CTs' paths (for the sample cache's file names)."""
+    import hashlib
+
+    return hashlib.sha256("\n".join(paths).encode()).hexdigest()[:10] if paths else "none"
+
+
+def _cached_samples(cache_dir: Path | None, key: str, what: str, make):
+    """``make()``'s :class:`~ctendo_cli.vision.heatmap_train.HeatmapSamples`, read from
+    ``cache_dir/key.npz`` where present and written there after drawing."""
+    from ctendo_cli.vision import heatmap_train
+
+    path = cache_dir / f"{key}.npz" if cache_dir is not None else None
+    if path is not None and path.is_file():
+        console.note(f"samples from {path}")
+        return heatmap_train.load_samples([path])
+    with console.status(what):
+        samples = make()
+    if path is not None:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        heatmap_train.save_samples(samples, path)
+        console.note(f"samples kept in {path}")
+    return samples
+
+
 @app.command("train-tip-heatmap", help=(
     "Train the heat-map tip detector (`detect-tip --method heatmap`: a coarse and a fine tiny "
     "U-Net, each predicting the scope mask and a tip heat map at a scale set by the scope's "
@@ -358,6 +383,9 @@ def train_tip_heatmap_cmd(
     jobs: Annotated[int, typer.Option("--jobs", min=1, max=64, help="Processes drawing generator frames.")] = 1,
     threads: _Threads = 1,
     max_steps: _MaxSteps = None,
+    cache_dir: Annotated[Optional[Path], typer.Option(
+        "--cache-dir", help="Keep the drawn training samples here (.npz per source and settings) "
+        "and reuse them on the next run with the same settings.")] = None,
 ) -> None:
     require_suffix(out, (".pt",), "--out")
     if generator_frames + n_frames < 8:
@@ -369,16 +397,20 @@ def train_tip_heatmap_cmd(
     from ctendo_cli.vision.config import load_detect_config
 
     parts, ps, ss = [], [], []
+    ct_paths = tuple(str(p) for p in background_ct or ())
     if generator_frames:
-        with console.status(f"drawing {generator_frames} generator frames"):
-            parts.append(heatmap_train.generator_samples_parallel(
-                generator_frames, seed, jobs=jobs, n_heads=generator_heads,
-                ct_paths=tuple(str(p) for p in background_ct or ()), log=console.note))
+        key = f"generator-{generator_frames}-s{seed}-h{generator_heads}-j{jobs}-ct{_ct_key(ct_paths)}"
+        parts.append(_cached_samples(cache_dir, key, f"drawing {generator_frames} generator frames",
+                                     lambda: heatmap_train.generator_samples_parallel(
+                                         generator_frames, seed, jobs=jobs, n_heads=generator_heads,
+                                         ct_paths=ct_paths, log=console.note)))
     if n_frames:
         pool, ps, ss = _training_pool(phantom_seeds, synthetic_seeds)
-        with console.status(f"simulating {n_frames} C-arm frames"):
-            parts.append(heatmap_train.simulator_samples(pool, n_frames, seed + 1,
-                                                         radius_mm=load_detect_config().scope_radius_mm))
+        r_mm = load_detect_config().scope_radius_mm
+        key = f"simulator-{n_frames}-s{seed + 1}-p{'_'.join(map(str, ps))}-y{'_'.join(map(str, ss))}-r{r_mm:g}"
+        parts.append(_cached_samples(cache_dir, key, f"simulating {n_frames} C-arm frames",
+                                     lambda: heatmap_train.simulator_samples(pool, n_frames, seed + 1,
+                                                                             radius_mm=r_mm)))
     samples = heatmap_train.concat_samples(parts)
     console.note(f"{len(samples.xc)} coarse crops, {len(samples.xf)} fine patches")
     meta = {"generator_frames": generator_frames, "n_frames": n_frames, "epochs": epochs, "seed": seed,

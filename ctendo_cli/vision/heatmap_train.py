@@ -158,7 +158,12 @@ def pool_pixel_mm(pool) -> float:
 
 
 def save_samples(samples: HeatmapSamples, path: str | Path) -> None:
-    np.savez(path, **samples.__dict__)
+    """Write ``samples`` as one ``.npz`` (atomically: a cache an interrupted run left is whole)."""
+    from ctendo_cli.io.artifacts import atomic_path
+
+    with atomic_path(Path(path)) as tmp:
+        with open(tmp, "wb") as fh:
+            np.savez(fh, **samples.__dict__)
 
 
 def concat_samples(parts) -> HeatmapSamples:

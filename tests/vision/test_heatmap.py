@@ -111,13 +111,17 @@ def test_bad_weights_are_a_clear_error(tmp_path):
 
 def test_train_tip_heatmap_command(tmp_path):
     out = tmp_path / "hm.pt"
-    r = subprocess.run([sys.executable, "-m", "ctendo_cli.cli.main", "train-tip-heatmap", "--out", str(out),
-                        "--generator-frames", "6", "--generator-heads", "1", "--n-frames", "4",
-                        "--phantom-seeds", "", "--synthetic-seeds", "200", "--epochs", "1", "--max-steps", "1"],
-                       capture_output=True, text=True, timeout=300)
+    args = [sys.executable, "-m", "ctendo_cli.cli.main", "train-tip-heatmap", "--out", str(out),
+            "--generator-frames", "6", "--generator-heads", "1", "--n-frames", "4", "--phantom-seeds", "",
+            "--synthetic-seeds", "200", "--epochs", "1", "--max-steps", "1", "--cache-dir", str(tmp_path / "cache")]
+    r = subprocess.run(args, capture_output=True, text=True, timeout=300)
     assert r.returncode == 0, r.stderr
     loc = HeatmapLocator.load(out)
     assert loc.meta["generator_frames"] == 6 and loc.meta["n_frames"] == 4
+    cached = sorted(p.name for p in (tmp_path / "cache").iterdir())
+    assert len(cached) == 2 and cached[0].startswith("generator-6-") and cached[1].startswith("simulator-4-")
+    r = subprocess.run(args, capture_output=True, text=True, timeout=300)   # the second run reads them
+    assert r.returncode == 0 and r.stderr.count("samples from") == 2, r.stderr
     r = subprocess.run([sys.executable, "-m", "ctendo_cli.cli.main", "train-tip-heatmap", "--out", str(out),
                         "--background-ct", str(tmp_path / "nope")], capture_output=True, text=True, timeout=60)
     assert r.returncode == 1 and "CT not found" in r.stderr

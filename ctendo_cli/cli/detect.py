@@ -386,8 +386,18 @@ def train_tip_heatmap_cmd(
     cache_dir: Annotated[Optional[Path], typer.Option(
         "--cache-dir", help="Keep the drawn training samples here (.npz per source and settings) "
         "and reuse them on the next run with the same settings.")] = None,
+    mine_frames: Annotated[int, typer.Option(
+        "--mine-frames", min=0, max=limits.MAX_TRAIN_FRAMES,
+        help="Fresh generator frames on which the trained coarse net's highest peaks become the "
+        "fine net's training patches (its negatives where no tip is there); 0: none, the "
+        "detector then judges the highest coarse peak only.")] = 0,
+    coarse_from: Annotated[Optional[Path], typer.Option(
+        "--coarse-from", help="Take the coarse net from these weights (made by this command with "
+        "the same samples) and train the fine net only.")] = None,
 ) -> None:
     require_suffix(out, (".pt",), "--out")
+    if coarse_from is not None and not coarse_from.is_file():
+        raise CtendoError("weights not found", coarse_from)
     if generator_frames + n_frames < 8:
         raise typer.BadParameter("give at least 8 frames in all", param_hint="--generator-frames")
     for ct_path in background_ct or ():
@@ -415,12 +425,15 @@ def train_tip_heatmap_cmd(
     console.note(f"{len(samples.xc)} coarse crops, {len(samples.xf)} fine patches")
     meta = {"generator_frames": generator_frames, "n_frames": n_frames, "epochs": epochs, "seed": seed,
             "phantom_seeds": ps, "synthetic_seeds": ss, "generator_heads": generator_heads, "jobs": jobs,
-            "background_ct": [str(p) for p in background_ct or ()]}
+            "background_ct": [str(p) for p in background_ct or ()],
+            "coarse_from": str(coarse_from) if coarse_from else None}
     rep_c, rep_f = heatmap_train.train_heatmap(samples, out, epochs=epochs, seed=seed, threads=threads,
-                                               max_steps=max_steps, meta=meta, log=console.note)
-    console.note(f"trained {rep_c.params} + {rep_f.params} parameters in {rep_c.time_s + rep_f.time_s:.0f} s; "
-                 f"coarse loss {rep_c.losses[0]:.3f} -> {rep_c.losses[-1]:.3f}, "
-                 f"fine {rep_f.losses[0]:.3f} -> {rep_f.losses[-1]:.3f}")
+                                               max_steps=max_steps, mine_frames=mine_frames, jobs=jobs,
+                                               coarse_from=coarse_from, meta=meta, log=console.note)
+    coarse = (f"coarse {rep_c.params} parameters, loss {rep_c.losses[0]:.3f} -> {rep_c.losses[-1]:.3f}, "
+              f"{rep_c.time_s:.0f} s" if rep_c else f"coarse net from {coarse_from}")
+    console.note(f"trained: {coarse}; fine {rep_f.params} parameters, loss {rep_f.losses[0]:.3f} -> "
+                 f"{rep_f.losses[-1]:.3f}, {rep_f.time_s:.0f} s")
     console.result(str(out))
 
 

@@ -38,6 +38,7 @@ COARSE_SCOPE_PX = 2.0     # the scope's width at the coarse net's input: enough 
 FINE_SCOPE_PX = 6.0       # ... at the fine net's input: its end cap spans several pixels
 FINE_PATCH_PX = 48        # the fine patch, px at the fine scale: 8 widths, the coarse tip's error is < 2 widths
 PEAK_WINDOW_PX = 2        # the centroid's half window around the heat map's peak, input px
+CANDIDATE_FLOOR = 0.05    # coarse peaks below this are no candidates
 
 
 @dataclass
@@ -65,6 +66,18 @@ def peak_centroid(heat: np.ndarray, half: int = PEAK_WINDOW_PX) -> tuple[np.ndar
     yy, xx = np.mgrid[v0:v1, u0:u1]
     s = win.sum()
     return np.array([(win * xx).sum() / s, (win * yy).sum() / s]), float(heat[v, u])
+
+
+def local_peaks(heat: np.ndarray, k: int, *, floor: float = CANDIDATE_FLOOR, sep_px: int = 3) -> list[tuple[int, int]]:
+    """Up to ``k`` local maxima ``(v, u)`` of the heat map (h, w), highest first: maxima of a
+    ``2 sep_px + 1`` window at or above ``floor``; the global maximum always."""
+    from scipy.ndimage import maximum_filter
+
+    top = maximum_filter(heat, size=2 * sep_px + 1, mode="nearest")
+    vv, uu = np.nonzero((heat >= top) & (heat >= floor))
+    order = np.argsort(-heat[vv, uu], kind="stable")[:k]
+    peaks = [(int(vv[i]), int(uu[i])) for i in order]
+    return peaks or [tuple(int(x) for x in np.unravel_index(int(np.argmax(heat)), heat.shape))]
 
 
 def resample(image: np.ndarray, scale: float) -> np.ndarray:
@@ -100,8 +113,11 @@ class HeatmapLocator:
 
     def __init__(self, coarse, fine, *, coarse_scope_px: float = COARSE_SCOPE_PX,
                  fine_scope_px: float = FINE_SCOPE_PX, fine_patch_px: int = FINE_PATCH_PX,
-                 meta: dict | None = None, calibration: tuple | None = None) -> None:
+                 meta: dict | None = None, calibration: tuple | None = None, candidates: int = 1) -> None:
         self.coarse, self.fine = coarse, fine
+        # coarse peaks the fine net judges (1: the highest only; more where it was trained on
+        # the coarse net's other peaks as negatives)
+        self.candidates = int(candidates)
         # (peaks (K,), P(within tolerance) (K,)), increasing; None: the raw peak is the confidence
         self.calibration = calibration
         self.coarse_scope_px = float(coarse_scope_px)
@@ -124,38 +140,66 @@ class HeatmapLocator:
             return cls(coarse, fine, coarse_scope_px=float(scales["coarse_scope_px"]),
                        fine_scope_px=float(scales["fine_scope_px"]),
                        fine_patch_px=int(scales["fine_patch_px"]), meta=ck.get("meta", {}),
-                       calibration=_calibration(ck.get("calibration")))
+                       calibration=_calibration(ck.get("calibration")),
+                       candidates=int(scales.get("candidates", 1)))
         except (KeyError, TypeError, ValueError) as exc:
             raise CtendoError(f"cannot load tip heat-map weights ({exc})", p) from None
 
-    def locate(self, image: np.ndarray, scope_width_px: float) -> HeatmapTip:
-        """The tip in a normalised frame (H, W) float32 in [0, 1], scope dark, whose scope is
-        ``scope_width_px`` frame px wide."""
+    def coarse_maps(self, image: np.ndarray, scope_width_px: float):
+        """The coarse net on the frame: ``(heat (h, w), mask logits > 0 (h, w), (s_u, s_v)
+        frame px per input px)``."""
         import torch
 
-        s = float(scope_width_px) / self.coarse_scope_px
-        small = resample(image, s)
-        s_u, s_v = image.shape[1] / small.shape[1], image.shape[0] / small.shape[0]
+        small = resample(image, float(scope_width_px) / self.coarse_scope_px)
         with torch.inference_mode():
             out = self.coarse(torch.from_numpy(np.ascontiguousarray(small, np.float32))[None, None])
-            heat = torch.sigmoid(out[0, 1]).numpy()
-            mask = (out[0, 0] > 0).numpy()
-            c_uv, peak = peak_centroid(heat)
-            coarse_uv = np.array([(c_uv[0] + 0.5) * s_u - 0.5, (c_uv[1] + 0.5) * s_v - 0.5])
-            f = float(scope_width_px) / self.fine_scope_px
-            patch = patch_at(image, coarse_uv, f, self.fine_patch_px)
-            fine = torch.sigmoid(self.fine(torch.from_numpy(np.ascontiguousarray(patch, np.float32))
+        s = (image.shape[1] / small.shape[1], image.shape[0] / small.shape[0])
+        return torch.sigmoid(out[0, 1]).numpy(), (out[0, 0] > 0).numpy(), s
+
+    def fine_tip(self, image: np.ndarray, centre_uv: np.ndarray, scope_width_px: float
+                 ) -> tuple[np.ndarray, float]:
+        """The fine net on the patch around ``centre_uv``: (tip (2,) frame px, its peak)."""
+        import torch
+
+        f = float(scope_width_px) / self.fine_scope_px
+        patch = patch_at(image, centre_uv, f, self.fine_patch_px)
+        with torch.inference_mode():
+            heat = torch.sigmoid(self.fine(torch.from_numpy(np.ascontiguousarray(patch, np.float32))
                                            [None, None])[0, 1]).numpy()
-        f_uv, f_peak = peak_centroid(fine)
-        c = (self.fine_patch_px - 1) / 2.0
-        tip = coarse_uv + (f_uv - c) * f if f_peak > 0.05 else coarse_uv
-        return HeatmapTip(tip, self.confidence(peak), peak, coarse_uv, mask, 0.5 * (s_u + s_v))
+        uv, peak = peak_centroid(heat)
+        return centre_uv + (uv - (self.fine_patch_px - 1) / 2.0) * f, peak
+
+    def locate(self, image: np.ndarray, scope_width_px: float) -> HeatmapTip:
+        """The tip in a normalised frame (H, W) float32 in [0, 1], scope dark, whose scope is
+        ``scope_width_px`` frame px wide: the coarse peak (of the ``candidates`` highest) whose
+        fine patch holds the highest fine peak; its score is that fine peak (the coarse one
+        where the weights judge one candidate only)."""
+        heat, mask, (s_u, s_v) = self.coarse_maps(image, scope_width_px)
+        best = None
+        for v, u in local_peaks(heat, self.candidates):
+            c_uv, c_peak = peak_centroid(heat, PEAK_WINDOW_PX) if self.candidates == 1 else \
+                _centroid_at(heat, v, u)
+            coarse_uv = np.array([(c_uv[0] + 0.5) * s_u - 0.5, (c_uv[1] + 0.5) * s_v - 0.5])
+            tip, f_peak = self.fine_tip(image, coarse_uv, scope_width_px)
+            score = c_peak if self.candidates == 1 else f_peak
+            if best is None or score > best[0]:
+                best = (score, tip if f_peak > 0.05 else coarse_uv, coarse_uv)
+        score, tip, coarse_uv = best
+        return HeatmapTip(tip, self.confidence(score), score, coarse_uv, mask, 0.5 * (s_u + s_v))
 
     def confidence(self, peak: float) -> float:
         """The calibrated confidence of a raw coarse peak (the peak itself without a table)."""
         if self.calibration is None:
             return float(peak)
         return float(np.interp(peak, *self.calibration))
+
+
+def _centroid_at(heat: np.ndarray, v: int, u: int, half: int = PEAK_WINDOW_PX) -> tuple[np.ndarray, float]:
+    """:func:`peak_centroid` around the given maximum ``(v, u)`` instead of the global one."""
+    v0, v1 = max(v - half, 0), min(v + half + 1, heat.shape[0])
+    u0, u1 = max(u - half, 0), min(u + half + 1, heat.shape[1])
+    uv, _ = peak_centroid(heat[v0:v1, u0:u1], half)
+    return uv + [u0, v0], float(heat[v, u])
 
 
 def _calibration(table) -> tuple | None:

@@ -27,6 +27,7 @@ COARSE_CROPS = 2             # crops per frame: around the tip, anywhere
 TIP_CROP_SHIFT = 0.35        # the tip lies within this fraction of the crop from its centre
 FINE_SHIFT_WIDTHS = 0.6      # the fine patch's centre off the tip: normal, sigma in scope widths ...
 FINE_SHIFT_MAX_WIDTHS = 2.0  # ... at most this far (the coarse tip's error)
+FINE_CANDIDATES = 4                     # coarse peaks the fine net judges per frame (and is trained on)
 COARSE_CHANNELS = (8, 16, 32, 64, 64)   # five levels: a receptive field of ~70 scope widths (a tube from the border)
 FINE_CHANNELS = (8, 16, 32)             # the end cap's neighbourhood only
 
@@ -178,31 +179,107 @@ def load_samples(paths) -> HeatmapSamples:
 
 def train_heatmap(samples: HeatmapSamples, out: str | Path, *, epochs: int, seed: int, threads: int = 1,
                   channels=COARSE_CHANNELS, fine_channels=FINE_CHANNELS, max_steps: int | None = None,
+                  mine_frames: int = 0, candidates: int = FINE_CANDIDATES, jobs: int = 1, coarse_from=None,
                   meta: dict | None = None, log=None):
-    """Train the coarse and the fine net on ``samples`` and save both in one weights file;
-    returns ``(coarse report, fine report)``."""
+    """Train the coarse net on ``samples`` (or take it from the weights file ``coarse_from``),
+    then the fine net on ``samples``' fine patches plus, with ``mine_frames``, the patches at
+    the coarse net's peaks on that many fresh generator frames (:func:`mine_fine_samples`), and
+    save both in one weights file; returns ``(coarse report or None, fine report)``."""
     import torch
 
     from ctendo_cli.io.artifacts import atomic_path
+    from ctendo_cli.vision.unet import load_checkpoint
     from ctendo_cli.vision.unet_train import train_unet
 
-    coarse, rep_c = train_unet(samples.xc, samples.yc, samples.tc, epochs=epochs, seed=seed, threads=threads,
-                               channels=channels, crop_px=None, max_steps=max_steps, log=log)
-    fine, rep_f = train_unet(samples.xf, samples.yf, samples.tf, epochs=epochs, seed=seed + 1, threads=threads,
+    rep_c = None
+    if coarse_from is not None:
+        _, coarse = load_checkpoint(coarse_from, HEATMAP_FORMAT, what="tip heat-map",
+                                    train_hint="ctendo train-tip-heatmap", key="coarse", fold=False)
+    else:
+        coarse, rep_c = train_unet(samples.xc, samples.yc, samples.tc, epochs=epochs, seed=seed, threads=threads,
+                                   channels=channels, crop_px=None, max_steps=max_steps, log=log)
+    xf, yf, tf = samples.xf, samples.yf, samples.tf
+    if mine_frames:
+        mx, my, mt = mine_fine_samples(coarse, mine_frames, seed + 2, candidates=candidates, jobs=jobs, log=log)
+        xf, yf, tf = np.concatenate([xf, mx]), np.concatenate([yf, my]), np.concatenate([tf, mt])
+    fine, rep_f = train_unet(xf, yf, tf, epochs=epochs, seed=seed + 1, threads=threads,
                              channels=fine_channels, crop_px=None, max_steps=max_steps, log=log)
-
-    def net(m):
-        return {"channels": list(m.channels), "out_channels": int(m.out_channels), "state_dict": m.state_dict()}
-
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
     with atomic_path(out) as tmp:
-        torch.save({"format": HEATMAP_FORMAT, "coarse": net(coarse), "fine": net(fine),
+        torch.save({"format": HEATMAP_FORMAT, "coarse": _net_state(coarse), "fine": _net_state(fine),
                     "scales": {"coarse_scope_px": COARSE_SCOPE_PX, "fine_scope_px": FINE_SCOPE_PX,
-                               "fine_patch_px": FINE_PATCH_PX},
-                    "meta": dict(meta or {}, coarse_loss=rep_c.losses, fine_loss=rep_f.losses,
-                                 train_s=rep_c.time_s + rep_f.time_s)}, tmp)
+                               "fine_patch_px": FINE_PATCH_PX, "candidates": candidates if mine_frames else 1},
+                    "meta": dict(meta or {}, coarse_loss=rep_c.losses if rep_c else None, fine_loss=rep_f.losses,
+                                 train_s=(rep_c.time_s if rep_c else 0.0) + rep_f.time_s,
+                                 mine_frames=mine_frames, fine_patches=len(xf))}, tmp)
     return rep_c, rep_f
+
+
+def _net_state(m) -> dict:
+    return {"channels": list(m.channels), "out_channels": int(m.out_channels), "state_dict": m.state_dict()}
+
+
+def _mine_job(args):
+    """Fine patches at the coarse net's ``candidates`` highest peaks in ``n`` generator frames:
+    ``(x, y, t)`` lists, ``t`` the tip in patch px where it lies in the patch, else NaN."""
+    coarse_state, n, seed, candidates, n_heads = args
+    import cv2
+    import torch
+
+    from ctendo_cli.phantom.xray_random import BackgroundBank, RandomXray, default_volumes
+    from ctendo_cli.vision.heatmap import HeatmapLocator, local_peaks
+    from ctendo_cli.vision.preprocess import normalise_image
+    from ctendo_cli.vision.unet import build_unet, fold_batchnorm
+
+    cv2.setNumThreads(1)
+    torch.set_num_threads(1)
+    coarse = build_unet(tuple(coarse_state["channels"]), out_channels=coarse_state["out_channels"])
+    coarse.load_state_dict(coarse_state["state_dict"])
+    loc = HeatmapLocator(fold_batchnorm(coarse.eval()), None)
+    rng = np.random.default_rng(seed)
+    gen = RandomXray(BackgroundBank(default_volumes(rng, n_heads=n_heads), rng))
+    rows = []
+    c = (FINE_PATCH_PX - 1) / 2.0
+    for _ in range(n):
+        fr = gen.frame(rng)
+        img = normalise_image(1.0 - fr.image if fr.inverted else fr.image)
+        j = float(np.exp(rng.uniform(*np.log(SCALE_JITTER))))
+        width = fr.width_px / j          # the width the detector assumes
+        heat, _, (s_u, s_v) = loc.coarse_maps(img, width)
+        f = width / FINE_SCOPE_PX
+        for v, u in local_peaks(heat, candidates):
+            centre = np.array([(u + 0.5) * s_u - 0.5, (v + 0.5) * s_v - 0.5])
+            t = (fr.tip_uv - centre) / f + c
+            if not (np.all(np.isfinite(t)) and np.all((t >= 0) & (t <= FINE_PATCH_PX - 1))):
+                t = np.full(2, np.nan)
+            rows.append((patch_at(img, centre, f, FINE_PATCH_PX),
+                         (patch_at(fr.mask.astype(np.float32), centre, f, FINE_PATCH_PX) > 0.25).astype(np.uint8), t))
+    return rows
+
+
+def mine_fine_samples(coarse, n_frames: int, seed: int, *, candidates: int = FINE_CANDIDATES, jobs: int = 1,
+                      n_heads: int = 4, log=None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(x, y, t)`` fine patches where the trained ``coarse`` net peaks on ``n_frames`` fresh
+    generator frames (its own stream ``seed``): the distractors it mistakes for a tip become
+    the fine net's negatives (no tip in the patch: an empty heat map), a peak at the tip a
+    positive. Split over ``jobs`` processes."""
+    import multiprocessing as mp
+
+    state = _net_state(coarse)
+    seeds = [int(q.generate_state(1)[0]) for q in np.random.SeedSequence(seed).spawn(max(jobs, 1))]
+    sizes = [n_frames // len(seeds) + (k < n_frames % len(seeds)) for k in range(len(seeds))]
+    args = [(state, n, q, candidates, n_heads) for n, q in zip(sizes, seeds) if n]
+    if len(args) == 1:
+        parts = [_mine_job(args[0])]
+    else:
+        with mp.get_context("spawn").Pool(len(args)) as pool:
+            parts = pool.map(_mine_job, args)
+    rows = [r for p in parts for r in p]
+    t = np.stack([r[2] for r in rows])
+    if log is not None:
+        log(f"mined {len(rows)} fine patches on {n_frames} frames ({int(np.isfinite(t[:, 0]).sum())} hold the tip)")
+    return (np.stack([r[0] for r in rows]).astype(np.float32), np.stack([r[1] for r in rows]), t)
 
 
 def _generator_job(args) -> HeatmapSamples:

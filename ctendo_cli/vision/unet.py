@@ -59,11 +59,13 @@ def build_unet(channels: tuple[int, ...] = (8, 16, 32, 32), out_channels: int = 
     return TinyUNet()
 
 
-def load_checkpoint(path: str | Path, fmt: str, *, what: str, train_hint: str, key: str | None = None):
+def load_checkpoint(path: str | Path, fmt: str, *, what: str, train_hint: str, key: str | None = None,
+                    fold: bool = True):
     """``(checkpoint dict, model in eval mode)`` from a :func:`save_weights` file of format
     ``fmt``; with ``key``, the net stored under that key of a file holding several (its
     ``channels``, ``out_channels`` and ``state_dict``). :class:`CtendoError` naming ``what``
-    for a missing or unreadable file."""
+    for a missing or unreadable file. ``fold=False``: the model as trained (batch norms kept,
+    to train on)."""
     import torch
 
     p = Path(path)
@@ -78,7 +80,7 @@ def load_checkpoint(path: str | Path, fmt: str, *, what: str, train_hint: str, k
         model.load_state_dict(net["state_dict"])
     except Exception as exc:  # torch raises many kinds for a bad file
         raise CtendoError(f"cannot load {what} weights ({exc})", p) from None
-    return ck, fold_batchnorm(model.eval())
+    return ck, fold_batchnorm(model.eval()) if fold else model.eval()
 
 
 def fold_batchnorm(model):

@@ -122,6 +122,14 @@ def test_train_tip_heatmap_command(tmp_path):
     assert len(cached) == 2 and cached[0].startswith("generator-6-") and cached[1].startswith("simulator-4-")
     r = subprocess.run(args, capture_output=True, text=True, timeout=300)   # the second run reads them
     assert r.returncode == 0 and r.stderr.count("samples from") == 2, r.stderr
+    # the fine net again, on the coarse net's peaks in fresh frames
+    fine = tmp_path / "fine.pt"
+    r = subprocess.run([*args[:5], str(fine), *args[6:], "--coarse-from", str(out), "--mine-frames", "3"],
+                       capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr
+    loc2 = HeatmapLocator.load(fine)
+    assert loc2.candidates == 4 and loc2.meta["mine_frames"] == 3
+    assert all(torch.equal(a, b) for a, b in zip(loc.coarse.state_dict().values(), loc2.coarse.state_dict().values()))
     r = subprocess.run([sys.executable, "-m", "ctendo_cli.cli.main", "train-tip-heatmap", "--out", str(out),
                         "--background-ct", str(tmp_path / "nope")], capture_output=True, text=True, timeout=60)
     assert r.returncode == 1 and "CT not found" in r.stderr

@@ -49,6 +49,15 @@ def _dicom_frame_spacing(name: str, spacing: list) -> Case:
                 ("ct",), prep, ("frame.dcm",))
 
 
+def _copy_shipped_heatmap(d) -> None:
+    """The shipped heat-map weights as ``w.pt`` (calibrate-tip-heatmap updates its file in place)."""
+    import shutil
+
+    from ctendo_cli.vision.heatmap import DEFAULT_HEATMAP_WEIGHTS
+
+    shutil.copy(DEFAULT_HEATMAP_WEIGHTS, d / "w.pt")
+
+
 # ----------------------------------------------------------------------------- the corpus
 def _cases() -> list[Case]:
     c: list[Case] = []
@@ -254,6 +263,17 @@ def _cases() -> list[Case]:
              (), None, ("--n-frames",)),
         Case("train-tip/epochs-0", ["train-tip", "--out", "{c}/out/w.pt", "--epochs", "0"], (), None, ("--epochs",)),
         Case("train-tip/threads-0", ["train-tip", "--out", "{c}/out/w.pt", "--threads", "0"], (), None, ("--threads",)),
+        Case("train-tip-heatmap/no-frames", ["train-tip-heatmap", "--out", "{c}/out/w.pt", "--generator-frames", "0",
+                                             "--n-frames", "0"], (), None, ("--generator-frames",)),
+        Case("train-tip-heatmap/coarse-from-missing", ["train-tip-heatmap", "--out", "{c}/out/w.pt", "--coarse-from",
+                                                       "{c}/none.pt"], (), None, ("none.pt",)),
+        Case("train-tip-heatmap/out-not-pt", ["train-tip-heatmap", "--out", "{c}/out/w.txt"], (), None, ("--out",)),
+        Case("calibrate-tip-heatmap/weights-missing", ["calibrate-tip-heatmap", "--weights", "{c}/none.pt"], (), None,
+             ("none.pt",)),
+        Case("calibrate-tip-heatmap/weights-garbage", ["calibrate-tip-heatmap", "--weights", "{c}/w.pt"], (),
+             write_text("w.pt", GARBAGE), ("w.pt",)),
+        Case("calibrate-tip-heatmap/frames-nan", ["calibrate-tip-heatmap", "--weights", "{c}/w.pt", "--frames", "{c}/xray.npz"],
+             ("xray.npz",), both(_copy_shipped_heatmap, edit_npz("xray.npz", _set("images", _with_nan))), ("xray.npz",)),
         Case("calib-data/robot-urdf-garbage", ["simulate", "calib-data", "--out", "{c}/out/cd.npz",
                                                "--robot-urdf", "{c}/robot.urdf"], (),
              write_text("robot.urdf", GARBAGE), ("robot.urdf",)),

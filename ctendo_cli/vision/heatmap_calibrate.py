@@ -104,5 +104,8 @@ def labelled_frames(path: str | Path, *, pixel_mm: float | None, scope_diameter_
         mm = pixel_mm if pixel_mm is not None else (fr.pixel.mm if fr.pixel is not None else None)
         if mm is None:
             raise CtendoError("the frames file records no pixel size (pass --pixel-mm)", p)
-        yield (normalise_image(fr.image, invert=invert), tip if has else np.full(2, np.nan),
-               scope_diameter_mm / mm)
+        try:
+            img = normalise_image(fr.image, invert=invert)
+        except CtendoError as exc:
+            raise CtendoError(f"{fr.source}: {exc.message}", p) from None
+        yield img, tip if has else np.full(2, np.nan), scope_diameter_mm / mm

@@ -26,6 +26,16 @@ def test_peak_centroid_is_sub_pixel():
     assert np.allclose(uv, (21.3, 17.6), atol=0.05) and peak > 0.8
 
 
+def test_local_peaks_are_the_highest_separate_maxima():
+    from ctendo_cli.vision.heatmap import local_peaks
+
+    heat = 0.9 * _dot((60, 80), (10, 12)) + 0.6 * _dot((60, 80), (50, 40)) + 0.3 * _dot((60, 80), (70, 20))
+    assert local_peaks(heat, 4) == [(12, 10), (40, 50), (20, 70)]
+    assert local_peaks(heat, 2) == [(12, 10), (40, 50)]
+    assert local_peaks(heat, 4, floor=0.5) == [(12, 10), (40, 50)]
+    assert local_peaks(np.zeros((9, 9), np.float32), 3) == [(0, 0)]    # below the floor: the argmax
+
+
 def test_resample_and_patch_keep_the_pixel_centre_convention():
     img = 1.0 - _dot((200, 240), (101.0, 77.0), sigma=4.0)
     small = resample(img, 4.0)
@@ -177,3 +187,20 @@ def test_calibrate_command_stores_a_table_the_locator_uses(tmp_path):
     r = subprocess.run([sys.executable, "-m", "ctendo_cli.cli.main", "calibrate-tip-heatmap", "--weights",
                         str(tmp_path / "none.pt")], capture_output=True, text=True, timeout=60)
     assert r.returncode == 1 and "not found" in r.stderr
+
+
+def test_shipped_weights_find_the_tip_on_simulated_frames(sim):
+    from ctendo_cli.vision.detector import detect_tip
+    from ctendo_cli.vision.heatmap import DEFAULT_HEATMAP_WEIGHTS
+    from tests.vision.conftest import scope_frames
+
+    assert DEFAULT_HEATMAP_WEIGHTS.stat().st_size <= 5 * 2 ** 20           # the 5 MB
+    loc = HeatmapLocator.load()
+    assert loc.calibration is not None and loc.candidates == 4
+    errs = []
+    for fr, _ in scope_frames(sim, 8, seed=31):
+        d = detect_tip(fr.image, method="heatmap")
+        errs.append(np.linalg.norm(d.uv - fr.tip_uv) if d.found else np.inf)
+        assert d.found == (d.confidence >= 0.5)
+    errs = np.array(errs)
+    assert np.mean(errs <= 3.0) >= 0.75 and np.median(errs) < 1.0

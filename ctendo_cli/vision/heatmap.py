@@ -4,18 +4,20 @@ the scope's width in pixels (issue #20, items 2, 4 and 5).
 1. **Coarse**: the normalised frame, resampled so that the scope is :data:`COARSE_SCOPE_PX`
    pixels wide (its diameter, ``configs/endoscope.toml``, over the frame's pixel size), goes
    through the tiny U-Net of :mod:`ctendo_cli.vision.unet` (outputs: the scope mask and a tip
-   heat map). The heat map's peak is the tip's place and the confidence; under
-   ``heatmap_min_confidence`` the frame has no tip.
-   The confidence is the peak mapped through the weights' calibration table (the fraction of
-   tips found within :data:`~ctendo_cli.vision.heatmap_calibrate.TOLERANCE_PX` at that peak
-   on labelled frames, :mod:`ctendo_cli.vision.heatmap_calibrate`), so ``heatmap_min_confidence``
-   reads as a probability whatever the weights.
-2. **Fine**: a :data:`FINE_PATCH_PX` square patch around the coarse tip, resampled so that the
-   scope is :data:`FINE_SCOPE_PX` wide, goes through a second net of the same build; the
-   centroid of its heat map around the peak is the sub-pixel tip.
+   heat map). Its highest local peaks (``candidates`` of them, 4 for the shipped weights) are
+   the places a tip may be.
+2. **Fine**: around each, a :data:`FINE_PATCH_PX` square patch resampled so that the scope is
+   :data:`FINE_SCOPE_PX` wide goes through a second net of the same build, trained on the
+   coarse net's peaks (at tips and at the distractors it mistakes for one). The candidate
+   whose fine heat map peaks highest wins; the centroid around that peak is the sub-pixel tip,
+   and the peak, through the weights' calibration table (the fraction of tips found within
+   3 px at that peak on labelled frames, :mod:`ctendo_cli.vision.heatmap_calibrate`), the
+   confidence. Under ``heatmap_min_confidence`` (a probability whatever the weights) the frame
+   has no tip.
 
-Both nets run once per frame whatever the frame holds: the cost is bounded by the frame's
-area in scope widths, not by how hard the frame is (no fallback cascade). Pixel lengths all
+The coarse net runs once and the fine one ``candidates`` times per frame whatever the frame
+holds: the cost is bounded by the frame's area in scope widths, not by how hard the frame is
+(no fallback cascade). Pixel lengths all
 derive from the scope's width in pixels; the scales the weights were trained at are stored
 in them and used here. Training: :mod:`ctendo_cli.vision.heatmap_train`.
 
@@ -39,14 +41,18 @@ FINE_SCOPE_PX = 6.0       # ... at the fine net's input: its end cap spans sever
 FINE_PATCH_PX = 48        # the fine patch, px at the fine scale: 8 widths, the coarse tip's error is < 2 widths
 PEAK_WINDOW_PX = 2        # the centroid's half window around the heat map's peak, input px
 CANDIDATE_FLOOR = 0.05    # coarse peaks below this are no candidates
+CONTEXT_SCOPE_PX = 3.0    # the context net's scale: ...
+CONTEXT_PATCH_PX = 64     # ... and patch, 21 widths: the tube behind a tip, or none behind a bead or a screw's end
+CONTEXT_NEAR_WIDTHS = 1.0  # the context net's heat map counts this many scope widths around the candidate
+FINE_FLOOR = 0.05         # a fine peak below this places no tip: the coarse peak's place stands
 
 
 @dataclass
 class HeatmapTip:
-    """``tip_uv`` (2,) frame px, ``confidence`` (the calibrated coarse peak, [0, 1]), ``peak``
-    (the raw one),
-    ``coarse_uv`` (2,) frame px, the coarse net's ``mask`` (h, w) at its input scale and that
-    scale (frame px per input px)."""
+    """``tip_uv`` (2,) frame px, ``confidence`` (the calibrated score, [0, 1]), ``peak`` (the
+    raw score: the winning fine peak, or the coarse peak for one-candidate weights), the
+    winning candidate's ``coarse_uv`` (2,) frame px, the coarse net's ``mask`` (h, w) at its
+    input scale and that scale (frame px per input px)."""
 
     tip_uv: np.ndarray
     confidence: float
@@ -92,16 +98,23 @@ def resample(image: np.ndarray, scale: float) -> np.ndarray:
     return cv2.resize(image, size, interpolation=interp)
 
 
-def patch_at(image: np.ndarray, centre_uv: np.ndarray, scale: float, size: int) -> np.ndarray:
-    """A ``size`` square patch of the frame around ``centre_uv`` (frame px), ``scale`` frame px
-    per patch px (blurred first when shrinking, so the patch is area-like); patch pixel
-    ``(j, i)`` lies at ``centre + (i - (size - 1) / 2, j - (size - 1) / 2) scale``; outside the
-    frame: its border replicated."""
+def prefilter(image: np.ndarray, scale: float) -> np.ndarray:
+    """The frame blurred for sampling at ``scale`` frame px per sample where that shrinks it
+    (so a sampled patch is area-like), else the frame itself."""
     import cv2
 
-    src = image
-    if scale > 1.2:
-        src = cv2.GaussianBlur(image, (0, 0), 0.45 * scale)
+    return cv2.GaussianBlur(image, (0, 0), 0.45 * scale) if scale > 1.2 else image
+
+
+def patch_at(image: np.ndarray, centre_uv: np.ndarray, scale: float, size: int, *,
+             filtered: bool = False) -> np.ndarray:
+    """A ``size`` square patch of the frame around ``centre_uv`` (frame px), ``scale`` frame px
+    per patch px (the frame :func:`prefilter` ed first, unless ``filtered`` says it is); patch
+    pixel ``(j, i)`` lies at ``centre + (i - (size - 1) / 2, j - (size - 1) / 2) scale``;
+    outside the frame: its border replicated."""
+    import cv2
+
+    src = image if filtered else prefilter(image, scale)
     c = (size - 1) / 2.0
     m = np.array([[scale, 0.0, centre_uv[0] - c * scale], [0.0, scale, centre_uv[1] - c * scale]])
     return cv2.warpAffine(src, m, (size, size), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
@@ -113,8 +126,15 @@ class HeatmapLocator:
 
     def __init__(self, coarse, fine, *, coarse_scope_px: float = COARSE_SCOPE_PX,
                  fine_scope_px: float = FINE_SCOPE_PX, fine_patch_px: int = FINE_PATCH_PX,
-                 meta: dict | None = None, calibration: tuple | None = None, candidates: int = 1) -> None:
+                 meta: dict | None = None, calibration: tuple | None = None, candidates: int = 1,
+                 context=None, context_scope_px: float = CONTEXT_SCOPE_PX,
+                 context_patch_px: int = CONTEXT_PATCH_PX, context_near_widths: float = CONTEXT_NEAR_WIDTHS) -> None:
         self.coarse, self.fine = coarse, fine
+        # the context net (None: none): how tip-like a candidate is in ~20 scope widths around it
+        self.context = context
+        self.context_scope_px = float(context_scope_px)
+        self.context_patch_px = int(context_patch_px)
+        self.context_near_widths = float(context_near_widths)
         # coarse peaks the fine net judges (1: the highest only; more where it was trained on
         # the coarse net's other peaks as negatives)
         self.candidates = int(candidates)
@@ -131,17 +151,24 @@ class HeatmapLocator:
         from ctendo_cli.errors import CtendoError
 
         p = Path(path) if path else DEFAULT_HEATMAP_WEIGHTS
-        ck, coarse = load_checkpoint(p, HEATMAP_FORMAT, what="tip heat-map", train_hint="ctendo train-tip --heatmap",
+        ck, coarse = load_checkpoint(p, HEATMAP_FORMAT, what="tip heat-map", train_hint="ctendo train-tip-heatmap",
                                      key="coarse")
         try:
-            _, fine = load_checkpoint(p, HEATMAP_FORMAT, what="tip heat-map", train_hint="ctendo train-tip --heatmap",
+            _, fine = load_checkpoint(p, HEATMAP_FORMAT, what="tip heat-map", train_hint="ctendo train-tip-heatmap",
                                       key="fine")
             scales = ck["scales"]
+            context = None
+            if "context" in ck:
+                _, context = load_checkpoint(p, HEATMAP_FORMAT, what="tip heat-map",
+                                             train_hint="ctendo train-tip-heatmap", key="context")
             return cls(coarse, fine, coarse_scope_px=float(scales["coarse_scope_px"]),
                        fine_scope_px=float(scales["fine_scope_px"]),
                        fine_patch_px=int(scales["fine_patch_px"]), meta=ck.get("meta", {}),
                        calibration=_calibration(ck.get("calibration")),
-                       candidates=int(scales.get("candidates", 1)))
+                       candidates=int(scales.get("candidates", 1)), context=context,
+                       context_scope_px=float(scales.get("context_scope_px", CONTEXT_SCOPE_PX)),
+                       context_patch_px=int(scales.get("context_patch_px", CONTEXT_PATCH_PX)),
+                       context_near_widths=float(scales.get("context_near_widths", CONTEXT_NEAR_WIDTHS)))
         except (KeyError, TypeError, ValueError) as exc:
             raise CtendoError(f"cannot load tip heat-map weights ({exc})", p) from None
 
@@ -156,18 +183,35 @@ class HeatmapLocator:
         s = (image.shape[1] / small.shape[1], image.shape[0] / small.shape[0])
         return torch.sigmoid(out[0, 1]).numpy(), (out[0, 0] > 0).numpy(), s
 
-    def fine_tip(self, image: np.ndarray, centre_uv: np.ndarray, scope_width_px: float
-                 ) -> tuple[np.ndarray, float]:
-        """The fine net on the patch around ``centre_uv``: (tip (2,) frame px, its peak)."""
+    def fine_tip(self, image: np.ndarray, centre_uv: np.ndarray, scope_width_px: float, *,
+                 filtered: bool = False) -> tuple[np.ndarray, float]:
+        """The fine net on the patch around ``centre_uv``: (tip (2,) frame px, its peak);
+        ``filtered``: ``image`` is already :func:`prefilter` ed for the fine scale."""
         import torch
 
         f = float(scope_width_px) / self.fine_scope_px
-        patch = patch_at(image, centre_uv, f, self.fine_patch_px)
+        patch = patch_at(image, centre_uv, f, self.fine_patch_px, filtered=filtered)
         with torch.inference_mode():
             heat = torch.sigmoid(self.fine(torch.from_numpy(np.ascontiguousarray(patch, np.float32))
                                            [None, None])[0, 1]).numpy()
         uv, peak = peak_centroid(heat)
         return centre_uv + (uv - (self.fine_patch_px - 1) / 2.0) * f, peak
+
+    def context_score(self, image: np.ndarray, centre_uv: np.ndarray, scope_width_px: float, *,
+                      filtered: bool = False) -> float:
+        """The context net's heat-map maximum within ``context_near_widths`` scope widths of
+        ``centre_uv`` (frame px) on its patch there; ``filtered``: ``image`` is already
+        :func:`prefilter` ed for the context scale."""
+        import torch
+
+        f = float(scope_width_px) / self.context_scope_px
+        patch = patch_at(image, centre_uv, f, self.context_patch_px, filtered=filtered)
+        with torch.inference_mode():
+            heat = torch.sigmoid(self.context(torch.from_numpy(np.ascontiguousarray(patch, np.float32))
+                                              [None, None])[0, 1]).numpy()
+        c = (self.context_patch_px - 1) // 2
+        r = int(np.ceil(self.context_near_widths * self.context_scope_px))
+        return float(heat[max(c - r, 0):c + r + 2, max(c - r, 0):c + r + 2].max())
 
     def locate(self, image: np.ndarray, scope_width_px: float) -> HeatmapTip:
         """The tip in a normalised frame (H, W) float32 in [0, 1], scope dark, whose scope is
@@ -175,20 +219,24 @@ class HeatmapLocator:
         fine patch holds the highest fine peak; its score is that fine peak (the coarse one
         where the weights judge one candidate only)."""
         heat, mask, (s_u, s_v) = self.coarse_maps(image, scope_width_px)
+        src = prefilter(image, float(scope_width_px) / self.fine_scope_px)  # once for every patch
+        ctx = (prefilter(image, float(scope_width_px) / self.context_scope_px)
+               if self.context is not None else None)
         best = None
         for v, u in local_peaks(heat, self.candidates):
-            c_uv, c_peak = peak_centroid(heat, PEAK_WINDOW_PX) if self.candidates == 1 else \
-                _centroid_at(heat, v, u)
+            c_uv, c_peak = _centroid_at(heat, v, u)
             coarse_uv = np.array([(c_uv[0] + 0.5) * s_u - 0.5, (c_uv[1] + 0.5) * s_v - 0.5])
-            tip, f_peak = self.fine_tip(image, coarse_uv, scope_width_px)
+            tip, f_peak = self.fine_tip(src, coarse_uv, scope_width_px, filtered=True)
             score = c_peak if self.candidates == 1 else f_peak
+            if ctx is not None:
+                score *= self.context_score(ctx, coarse_uv, scope_width_px, filtered=True)
             if best is None or score > best[0]:
-                best = (score, tip if f_peak > 0.05 else coarse_uv, coarse_uv)
+                best = (score, tip if f_peak >= FINE_FLOOR else coarse_uv, coarse_uv)
         score, tip, coarse_uv = best
         return HeatmapTip(tip, self.confidence(score), score, coarse_uv, mask, 0.5 * (s_u + s_v))
 
     def confidence(self, peak: float) -> float:
-        """The calibrated confidence of a raw coarse peak (the peak itself without a table)."""
+        """The calibrated confidence of a raw score (the score itself without a table)."""
         if self.calibration is None:
             return float(peak)
         return float(np.interp(peak, *self.calibration))

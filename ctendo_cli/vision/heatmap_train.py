@@ -30,6 +30,7 @@ FINE_SHIFT_MAX_WIDTHS = 2.0  # ... at most this far (the coarse tip's error)
 FINE_CANDIDATES = 4                     # coarse peaks the fine net judges per frame (and is trained on)
 COARSE_CHANNELS = (8, 16, 32, 64, 64)   # five levels: a receptive field of ~70 scope widths (a tube from the border)
 FINE_CHANNELS = (8, 16, 32)             # the end cap's neighbourhood only
+CONTEXT_CHANNELS = (8, 16, 32, 32)      # the tube behind a candidate, ~20 widths
 
 
 @dataclass
@@ -221,9 +222,11 @@ def _net_state(m) -> dict:
 
 
 def _mine_job(args):
-    """Fine patches at the coarse net's ``candidates`` highest peaks in ``n`` generator frames:
-    ``(x, y, t)`` lists, ``t`` the tip in patch px where it lies in the patch, else NaN."""
-    coarse_state, n, seed, candidates, n_heads = args
+    """Patches at the coarse net's ``candidates`` highest peaks in ``n`` generator frames, at
+    ``scope_px`` and ``patch_px``: ``(x, y, t)`` lists, ``t`` the tip in patch px where it lies
+    in the patch (with ``near_widths``: only within that many scope widths of the patch's
+    centre, the candidate itself), else NaN."""
+    coarse_state, n, seed, candidates, n_heads, scope_px, patch_px, near_widths = args
     import cv2
     import torch
 
@@ -240,22 +243,81 @@ def _mine_job(args):
     rng = np.random.default_rng(seed)
     gen = RandomXray(BackgroundBank(default_volumes(rng, n_heads=n_heads), rng))
     rows = []
-    c = (FINE_PATCH_PX - 1) / 2.0
+    c = (patch_px - 1) / 2.0
     for _ in range(n):
         fr = gen.frame(rng)
         img = normalise_image(1.0 - fr.image if fr.inverted else fr.image)
         j = float(np.exp(rng.uniform(*np.log(SCALE_JITTER))))
         width = fr.width_px / j          # the width the detector assumes
         heat, _, (s_u, s_v) = loc.coarse_maps(img, width)
-        f = width / FINE_SCOPE_PX
+        f = width / scope_px
         for v, u in local_peaks(heat, candidates):
             centre = np.array([(u + 0.5) * s_u - 0.5, (v + 0.5) * s_v - 0.5])
             t = (fr.tip_uv - centre) / f + c
-            if not (np.all(np.isfinite(t)) and np.all((t >= 0) & (t <= FINE_PATCH_PX - 1))):
+            inside = np.all(np.isfinite(t)) and np.all((t >= 0) & (t <= patch_px - 1))
+            if not inside or (near_widths is not None
+                              and np.linalg.norm(fr.tip_uv - centre) > near_widths * fr.width_px):
                 t = np.full(2, np.nan)
-            rows.append((patch_at(img, centre, f, FINE_PATCH_PX),
-                         (patch_at(fr.mask.astype(np.float32), centre, f, FINE_PATCH_PX) > 0.25).astype(np.uint8), t))
+            rows.append((patch_at(img, centre, f, patch_px),
+                         (patch_at(fr.mask.astype(np.float32), centre, f, patch_px) > 0.25).astype(np.uint8), t))
     return rows
+
+
+def mine_patches(coarse, n_frames: int, seed: int, *, scope_px: float, patch_px: int, near_widths=None,
+                 candidates: int = FINE_CANDIDATES, jobs: int = 1, n_heads: int = 4
+                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(x, y, t)``: :func:`_mine_job`'s patches over ``n_frames`` fresh generator frames (its
+    own stream ``seed``), split over ``jobs`` processes."""
+    import multiprocessing as mp
+
+    state = _net_state(coarse)
+    seeds = [int(q.generate_state(1)[0]) for q in np.random.SeedSequence(seed).spawn(max(jobs, 1))]
+    sizes = [n_frames // len(seeds) + (k < n_frames % len(seeds)) for k in range(len(seeds))]
+    args = [(state, n, q, candidates, n_heads, scope_px, patch_px, near_widths) for n, q in zip(sizes, seeds) if n]
+    if len(args) == 1:
+        parts = [_mine_job(args[0])]
+    else:
+        with mp.get_context("spawn").Pool(len(args)) as pool:
+            parts = pool.map(_mine_job, args)
+    rows = [r for p in parts for r in p]
+    return (np.stack([r[0] for r in rows]).astype(np.float32), np.stack([r[1] for r in rows]),
+            np.stack([r[2] for r in rows]))
+
+
+def train_context(weights: str | Path, n_frames: int, seed: int, *, epochs: int, jobs: int = 1, threads: int = 1,
+                  max_steps: int | None = None, log=None):
+    """Add the context net to a heat-map weights file: trained on patches of
+    :data:`~ctendo_cli.vision.heatmap.CONTEXT_PATCH_PX` at
+    :data:`~ctendo_cli.vision.heatmap.CONTEXT_SCOPE_PX` around the coarse net's peaks on
+    ``n_frames`` fresh generator frames, a tip heat map only where the peak is the tip (within
+    :data:`~ctendo_cli.vision.heatmap.CONTEXT_NEAR_WIDTHS` scope widths). The file's
+    calibration is dropped (the score changes): calibrate again. Returns the report."""
+    import torch
+
+    from ctendo_cli.io.artifacts import atomic_path
+    from ctendo_cli.vision.heatmap import CONTEXT_NEAR_WIDTHS, CONTEXT_PATCH_PX, CONTEXT_SCOPE_PX
+    from ctendo_cli.vision.unet import load_checkpoint
+    from ctendo_cli.vision.unet_train import train_unet
+
+    p = Path(weights)
+    ck, coarse = load_checkpoint(p, HEATMAP_FORMAT, what="tip heat-map", train_hint="ctendo train-tip-heatmap",
+                                 key="coarse", fold=False)
+    candidates = int(ck["scales"].get("candidates", 1))
+    x, y, t = mine_patches(coarse, n_frames, seed, scope_px=CONTEXT_SCOPE_PX, patch_px=CONTEXT_PATCH_PX,
+                           near_widths=CONTEXT_NEAR_WIDTHS, candidates=candidates, jobs=jobs)
+    if log is not None:
+        log(f"{len(x)} context patches on {n_frames} frames ({int(np.isfinite(t[:, 0]).sum())} at the tip)")
+    net, rep = train_unet(x, y, t, epochs=epochs, seed=seed, threads=threads, channels=CONTEXT_CHANNELS,
+                          crop_px=None, max_steps=max_steps, log=log)
+    ck["context"] = _net_state(net)
+    ck["scales"].update(context_scope_px=CONTEXT_SCOPE_PX, context_patch_px=CONTEXT_PATCH_PX,
+                        context_near_widths=CONTEXT_NEAR_WIDTHS)
+    ck["meta"] = dict(ck.get("meta", {}), context_frames=n_frames, context_seed=seed, context_epochs=epochs,
+                      context_loss=rep.losses)
+    ck.pop("calibration", None)
+    with atomic_path(p) as tmp:
+        torch.save(ck, tmp)
+    return rep
 
 
 def mine_fine_samples(coarse, n_frames: int, seed: int, *, candidates: int = FINE_CANDIDATES, jobs: int = 1,
@@ -263,23 +325,12 @@ def mine_fine_samples(coarse, n_frames: int, seed: int, *, candidates: int = FIN
     """``(x, y, t)`` fine patches where the trained ``coarse`` net peaks on ``n_frames`` fresh
     generator frames (its own stream ``seed``): the distractors it mistakes for a tip become
     the fine net's negatives (no tip in the patch: an empty heat map), a peak at the tip a
-    positive. Split over ``jobs`` processes."""
-    import multiprocessing as mp
-
-    state = _net_state(coarse)
-    seeds = [int(q.generate_state(1)[0]) for q in np.random.SeedSequence(seed).spawn(max(jobs, 1))]
-    sizes = [n_frames // len(seeds) + (k < n_frames % len(seeds)) for k in range(len(seeds))]
-    args = [(state, n, q, candidates, n_heads) for n, q in zip(sizes, seeds) if n]
-    if len(args) == 1:
-        parts = [_mine_job(args[0])]
-    else:
-        with mp.get_context("spawn").Pool(len(args)) as pool:
-            parts = pool.map(_mine_job, args)
-    rows = [r for p in parts for r in p]
-    t = np.stack([r[2] for r in rows])
+    positive."""
+    x, y, t = mine_patches(coarse, n_frames, seed, scope_px=FINE_SCOPE_PX, patch_px=FINE_PATCH_PX,
+                           candidates=candidates, jobs=jobs, n_heads=n_heads)
     if log is not None:
-        log(f"mined {len(rows)} fine patches on {n_frames} frames ({int(np.isfinite(t[:, 0]).sum())} hold the tip)")
-    return (np.stack([r[0] for r in rows]).astype(np.float32), np.stack([r[1] for r in rows]), t)
+        log(f"mined {len(x)} fine patches on {n_frames} frames ({int(np.isfinite(t[:, 0]).sum())} hold the tip)")
+    return x, y, t
 
 
 def _generator_job(args) -> HeatmapSamples:

@@ -437,34 +437,6 @@ def train_tip_heatmap_cmd(
     console.result(str(out))
 
 
-@app.command("train-tip-heatmap-context", help=(
-    "Add the context net to heat-map weights: it judges each of the coarse net's candidate "
-    "peaks on a patch ~20 scope widths wide (a tube behind a tip, none behind a bead or a "
-    "screw's end), trained on the candidates on fresh generator frames. Calibrate again "
-    "afterwards.\n\nExample: ctendo train-tip-heatmap-context --weights tip_heatmap.pt "
-    "--generator-frames 8000 --epochs 8 --seed 31 --jobs 2 --threads 2"))
-def train_tip_heatmap_context_cmd(
-    weights: Annotated[Path, typer.Option("--weights", help="Weights file of train-tip-heatmap (updated in place).")],
-    generator_frames: Annotated[int, typer.Option("--generator-frames", min=1, max=limits.MAX_TRAIN_FRAMES)] = 2000,
-    epochs: _Epochs = 4,
-    seed: Annotated[int, typer.Option("--seed", help="The generator's seed (keep apart from training and eval-detect).")] = 31,
-    jobs: Annotated[int, typer.Option("--jobs", min=1, max=64, help="Processes drawing generator frames.")] = 1,
-    threads: _Threads = 1,
-    max_steps: _MaxSteps = None,
-) -> None:
-    require_suffix(weights, (".pt",), "--weights")
-    from ctendo_cli.vision import heatmap_train
-    from ctendo_cli.vision.heatmap import HeatmapLocator
-
-    HeatmapLocator.load(weights)  # a missing or broken file fails here, before any frame is drawn
-    with console.status(f"training the context net on {generator_frames} generator frames"):
-        rep = heatmap_train.train_context(weights, generator_frames, seed, epochs=epochs, jobs=jobs,
-                                          threads=threads, max_steps=max_steps, log=console.note)
-    console.note(f"context net: {rep.params} parameters, loss {rep.losses[0]:.3f} -> {rep.losses[-1]:.3f}, "
-                 f"{rep.time_s:.0f} s; calibrate again (ctendo calibrate-tip-heatmap)")
-    console.result(str(weights))
-
-
 @app.command("calibrate-tip-heatmap", help=(
     "Calibrate the heat-map detector's confidence: map its raw heat-map peak to the fraction of "
     "labelled frames whose tip it finds within 3 px (isotonic regression), stored in the "

@@ -41,9 +41,6 @@ FINE_SCOPE_PX = 6.0       # ... at the fine net's input: its end cap spans sever
 FINE_PATCH_PX = 48        # the fine patch, px at the fine scale: 8 widths, the coarse tip's error is < 2 widths
 PEAK_WINDOW_PX = 2        # the centroid's half window around the heat map's peak, input px
 CANDIDATE_FLOOR = 0.05    # coarse peaks below this are no candidates
-CONTEXT_SCOPE_PX = 3.0    # the context net's scale: ...
-CONTEXT_PATCH_PX = 64     # ... and patch, 21 widths: the tube behind a tip, or none behind a bead or a screw's end
-CONTEXT_NEAR_WIDTHS = 1.0  # the context net's heat map counts this many scope widths around the candidate
 FINE_FLOOR = 0.05         # a fine peak below this places no tip: the coarse peak's place stands
 
 
@@ -126,15 +123,8 @@ class HeatmapLocator:
 
     def __init__(self, coarse, fine, *, coarse_scope_px: float = COARSE_SCOPE_PX,
                  fine_scope_px: float = FINE_SCOPE_PX, fine_patch_px: int = FINE_PATCH_PX,
-                 meta: dict | None = None, calibration: tuple | None = None, candidates: int = 1,
-                 context=None, context_scope_px: float = CONTEXT_SCOPE_PX,
-                 context_patch_px: int = CONTEXT_PATCH_PX, context_near_widths: float = CONTEXT_NEAR_WIDTHS) -> None:
+                 meta: dict | None = None, calibration: tuple | None = None, candidates: int = 1) -> None:
         self.coarse, self.fine = coarse, fine
-        # the context net (None: none): how tip-like a candidate is in ~20 scope widths around it
-        self.context = context
-        self.context_scope_px = float(context_scope_px)
-        self.context_patch_px = int(context_patch_px)
-        self.context_near_widths = float(context_near_widths)
         # coarse peaks the fine net judges (1: the highest only; more where it was trained on
         # the coarse net's other peaks as negatives)
         self.candidates = int(candidates)
@@ -157,18 +147,11 @@ class HeatmapLocator:
             _, fine = load_checkpoint(p, HEATMAP_FORMAT, what="tip heat-map", train_hint="ctendo train-tip-heatmap",
                                       key="fine")
             scales = ck["scales"]
-            context = None
-            if "context" in ck:
-                _, context = load_checkpoint(p, HEATMAP_FORMAT, what="tip heat-map",
-                                             train_hint="ctendo train-tip-heatmap", key="context")
             return cls(coarse, fine, coarse_scope_px=float(scales["coarse_scope_px"]),
                        fine_scope_px=float(scales["fine_scope_px"]),
                        fine_patch_px=int(scales["fine_patch_px"]), meta=ck.get("meta", {}),
                        calibration=_calibration(ck.get("calibration")),
-                       candidates=int(scales.get("candidates", 1)), context=context,
-                       context_scope_px=float(scales.get("context_scope_px", CONTEXT_SCOPE_PX)),
-                       context_patch_px=int(scales.get("context_patch_px", CONTEXT_PATCH_PX)),
-                       context_near_widths=float(scales.get("context_near_widths", CONTEXT_NEAR_WIDTHS)))
+                       candidates=int(scales.get("candidates", 1)))
         except (KeyError, TypeError, ValueError) as exc:
             raise CtendoError(f"cannot load tip heat-map weights ({exc})", p) from None
 
@@ -197,22 +180,6 @@ class HeatmapLocator:
         uv, peak = peak_centroid(heat)
         return centre_uv + (uv - (self.fine_patch_px - 1) / 2.0) * f, peak
 
-    def context_score(self, image: np.ndarray, centre_uv: np.ndarray, scope_width_px: float, *,
-                      filtered: bool = False) -> float:
-        """The context net's heat-map maximum within ``context_near_widths`` scope widths of
-        ``centre_uv`` (frame px) on its patch there; ``filtered``: ``image`` is already
-        :func:`prefilter` ed for the context scale."""
-        import torch
-
-        f = float(scope_width_px) / self.context_scope_px
-        patch = patch_at(image, centre_uv, f, self.context_patch_px, filtered=filtered)
-        with torch.inference_mode():
-            heat = torch.sigmoid(self.context(torch.from_numpy(np.ascontiguousarray(patch, np.float32))
-                                              [None, None])[0, 1]).numpy()
-        c = (self.context_patch_px - 1) // 2
-        r = int(np.ceil(self.context_near_widths * self.context_scope_px))
-        return float(heat[max(c - r, 0):c + r + 2, max(c - r, 0):c + r + 2].max())
-
     def locate(self, image: np.ndarray, scope_width_px: float) -> HeatmapTip:
         """The tip in a normalised frame (H, W) float32 in [0, 1], scope dark, whose scope is
         ``scope_width_px`` frame px wide: the coarse peak (of the ``candidates`` highest) whose
@@ -220,16 +187,12 @@ class HeatmapLocator:
         where the weights judge one candidate only)."""
         heat, mask, (s_u, s_v) = self.coarse_maps(image, scope_width_px)
         src = prefilter(image, float(scope_width_px) / self.fine_scope_px)  # once for every patch
-        ctx = (prefilter(image, float(scope_width_px) / self.context_scope_px)
-               if self.context is not None else None)
         best = None
         for v, u in local_peaks(heat, self.candidates):
             c_uv, c_peak = _centroid_at(heat, v, u)
             coarse_uv = np.array([(c_uv[0] + 0.5) * s_u - 0.5, (c_uv[1] + 0.5) * s_v - 0.5])
             tip, f_peak = self.fine_tip(src, coarse_uv, scope_width_px, filtered=True)
             score = c_peak if self.candidates == 1 else f_peak
-            if ctx is not None:
-                score *= self.context_score(ctx, coarse_uv, scope_width_px, filtered=True)
             if best is None or score > best[0]:
                 best = (score, tip if f_peak >= FINE_FLOOR else coarse_uv, coarse_uv)
         score, tip, coarse_uv = best

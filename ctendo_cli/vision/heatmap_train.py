@@ -30,7 +30,6 @@ FINE_SHIFT_MAX_WIDTHS = 2.0  # ... at most this far (the coarse tip's error)
 FINE_CANDIDATES = 4                     # coarse peaks the fine net judges per frame (and is trained on)
 COARSE_CHANNELS = (8, 16, 32, 64, 64)   # five levels: a receptive field of ~70 scope widths (a tube from the border)
 FINE_CHANNELS = (8, 16, 32)             # the end cap's neighbourhood only
-CONTEXT_CHANNELS = (8, 16, 32, 32)      # the tube behind a candidate, ~20 widths
 
 
 @dataclass
@@ -224,9 +223,8 @@ def _net_state(m) -> dict:
 def _mine_job(args):
     """Patches at the coarse net's ``candidates`` highest peaks in ``n`` generator frames, at
     ``scope_px`` and ``patch_px``: ``(x, y, t)`` lists, ``t`` the tip in patch px where it lies
-    in the patch (with ``near_widths``: only within that many scope widths of the patch's
-    centre, the candidate itself), else NaN."""
-    coarse_state, n, seed, candidates, n_heads, scope_px, patch_px, near_widths = args
+    in the patch, else NaN."""
+    coarse_state, n, seed, candidates, n_heads, scope_px, patch_px = args
     import cv2
     import torch
 
@@ -254,16 +252,14 @@ def _mine_job(args):
         for v, u in local_peaks(heat, candidates):
             centre = np.array([(u + 0.5) * s_u - 0.5, (v + 0.5) * s_v - 0.5])
             t = (fr.tip_uv - centre) / f + c
-            inside = np.all(np.isfinite(t)) and np.all((t >= 0) & (t <= patch_px - 1))
-            if not inside or (near_widths is not None
-                              and np.linalg.norm(fr.tip_uv - centre) > near_widths * fr.width_px):
+            if not (np.all(np.isfinite(t)) and np.all((t >= 0) & (t <= patch_px - 1))):
                 t = np.full(2, np.nan)
             rows.append((patch_at(img, centre, f, patch_px),
                          (patch_at(fr.mask.astype(np.float32), centre, f, patch_px) > 0.25).astype(np.uint8), t))
     return rows
 
 
-def mine_patches(coarse, n_frames: int, seed: int, *, scope_px: float, patch_px: int, near_widths=None,
+def mine_patches(coarse, n_frames: int, seed: int, *, scope_px: float, patch_px: int,
                  candidates: int = FINE_CANDIDATES, jobs: int = 1, n_heads: int = 4
                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """``(x, y, t)``: :func:`_mine_job`'s patches over ``n_frames`` fresh generator frames (its
@@ -273,7 +269,7 @@ def mine_patches(coarse, n_frames: int, seed: int, *, scope_px: float, patch_px:
     state = _net_state(coarse)
     seeds = [int(q.generate_state(1)[0]) for q in np.random.SeedSequence(seed).spawn(max(jobs, 1))]
     sizes = [n_frames // len(seeds) + (k < n_frames % len(seeds)) for k in range(len(seeds))]
-    args = [(state, n, q, candidates, n_heads, scope_px, patch_px, near_widths) for n, q in zip(sizes, seeds) if n]
+    args = [(state, n, q, candidates, n_heads, scope_px, patch_px) for n, q in zip(sizes, seeds) if n]
     if len(args) == 1:
         parts = [_mine_job(args[0])]
     else:
@@ -282,42 +278,6 @@ def mine_patches(coarse, n_frames: int, seed: int, *, scope_px: float, patch_px:
     rows = [r for p in parts for r in p]
     return (np.stack([r[0] for r in rows]).astype(np.float32), np.stack([r[1] for r in rows]),
             np.stack([r[2] for r in rows]))
-
-
-def train_context(weights: str | Path, n_frames: int, seed: int, *, epochs: int, jobs: int = 1, threads: int = 1,
-                  max_steps: int | None = None, log=None):
-    """Add the context net to a heat-map weights file: trained on patches of
-    :data:`~ctendo_cli.vision.heatmap.CONTEXT_PATCH_PX` at
-    :data:`~ctendo_cli.vision.heatmap.CONTEXT_SCOPE_PX` around the coarse net's peaks on
-    ``n_frames`` fresh generator frames, a tip heat map only where the peak is the tip (within
-    :data:`~ctendo_cli.vision.heatmap.CONTEXT_NEAR_WIDTHS` scope widths). The file's
-    calibration is dropped (the score changes): calibrate again. Returns the report."""
-    import torch
-
-    from ctendo_cli.io.artifacts import atomic_path
-    from ctendo_cli.vision.heatmap import CONTEXT_NEAR_WIDTHS, CONTEXT_PATCH_PX, CONTEXT_SCOPE_PX
-    from ctendo_cli.vision.unet import load_checkpoint
-    from ctendo_cli.vision.unet_train import train_unet
-
-    p = Path(weights)
-    ck, coarse = load_checkpoint(p, HEATMAP_FORMAT, what="tip heat-map", train_hint="ctendo train-tip-heatmap",
-                                 key="coarse", fold=False)
-    candidates = int(ck["scales"].get("candidates", 1))
-    x, y, t = mine_patches(coarse, n_frames, seed, scope_px=CONTEXT_SCOPE_PX, patch_px=CONTEXT_PATCH_PX,
-                           near_widths=CONTEXT_NEAR_WIDTHS, candidates=candidates, jobs=jobs)
-    if log is not None:
-        log(f"{len(x)} context patches on {n_frames} frames ({int(np.isfinite(t[:, 0]).sum())} at the tip)")
-    net, rep = train_unet(x, y, t, epochs=epochs, seed=seed, threads=threads, channels=CONTEXT_CHANNELS,
-                          crop_px=None, max_steps=max_steps, log=log)
-    ck["context"] = _net_state(net)
-    ck["scales"].update(context_scope_px=CONTEXT_SCOPE_PX, context_patch_px=CONTEXT_PATCH_PX,
-                        context_near_widths=CONTEXT_NEAR_WIDTHS)
-    ck["meta"] = dict(ck.get("meta", {}), context_frames=n_frames, context_seed=seed, context_epochs=epochs,
-                      context_loss=rep.losses)
-    ck.pop("calibration", None)
-    with atomic_path(p) as tmp:
-        torch.save(ck, tmp)
-    return rep
 
 
 def mine_fine_samples(coarse, n_frames: int, seed: int, *, candidates: int = FINE_CANDIDATES, jobs: int = 1,

@@ -4,7 +4,9 @@
    (``segment(image) -> mask``): ``classic`` (a Hessian dark-line filter with hysteresis at
    reduced scale, :mod:`ctendo_cli.vision.classic`), ``learned`` (a tiny U-Net,
    :mod:`ctendo_cli.vision.learned`) or a plug-in (e.g. a prompt-driven foundation model such
-   as the paper's LISA, see :mod:`ctendo_cli.vision.plugins`). The shape prior of the paper's
+   as the paper's LISA, see :mod:`ctendo_cli.vision.plugins`). A segmenter with a
+   ``find_tip(image) -> TipDetection`` finds the tip itself and skips steps 2-3 (``heatmap``,
+   :mod:`ctendo_cli.vision.heatmap`: the tip from two nets' heat maps). The shape prior of the paper's
    prompt ("a thin, long catheter going from the border to the centre") picks the connected
    component: long, line-like, entering from the image border
    (:mod:`ctendo_cli.vision.candidates`).
@@ -108,14 +110,14 @@ def _plugin_factory(config: DetectConfig) -> Segmenter:
     return load_plugin(config.plugin, config.plugin_weights or None)
 
 
-register_segmenter("classic", ClassicSegmenter)
-register_segmenter("learned", _learned_factory)
 def _heatmap_factory(config: DetectConfig) -> Segmenter:
     from ctendo_cli.vision.heatmap import HeatmapSegmenter
 
     return HeatmapSegmenter.from_config(config)
 
 
+register_segmenter("classic", ClassicSegmenter)
+register_segmenter("learned", _learned_factory)
 register_segmenter("plugin", _plugin_factory)
 register_segmenter("heatmap", _heatmap_factory)
 

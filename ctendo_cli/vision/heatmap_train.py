@@ -1,5 +1,6 @@
 """Training the ``heatmap`` method's two nets (:mod:`ctendo_cli.vision.heatmap`) on the
-randomised generator (:mod:`ctendo_cli.phantom.xray_random`); ``ctendo train-tip --heatmap``.
+randomised generator (:mod:`ctendo_cli.phantom.xray_random`) and the C-arm simulator;
+``ctendo train-tip-heatmap``.
 
 Each generator frame is normalised as the detector normalises it, then resampled so that the
 scope is the nets' width in pixels times a random factor: the factor stands for a pixel size
@@ -7,7 +8,9 @@ the user states wrongly (a frame of unknown magnification read at ``detect.toml`
 ``pixel_mm``), so the nets see the scope from ``COARSE_SCOPE_PX / max`` to ``/ min`` of
 :data:`SCALE_JITTER` wide. From each frame: :data:`COARSE_CROPS` crops of the coarse input
 (one around the tip, one anywhere), and around the tip one fine patch displaced as the coarse
-tip's error displaces it.
+tip's error displaces it. Once the coarse net is trained, its highest peaks on fresh generator
+frames give the fine net more patches (:func:`mine_fine_samples`): at the tip, and at the
+distractors it mistakes for one, with an empty heat map there.
 """
 
 from __future__ import annotations

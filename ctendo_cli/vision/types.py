@@ -44,7 +44,9 @@ class Segmenter(Protocol):
     :meth:`TipDetector.detect` tries in turn where this one finds no tip or an unsure one
     (``from_min``: the frame normalised with ``normalise_image(..., from_min=True)``), with
     ``second_look_below``, the confidence below which a tip is unsure (default: the config's
-    ``second_look_below``; 0: only where no tip is found).
+    ``second_look_below``; 0: only where no tip is found); and
+    ``find_tip(image) -> TipDetection``, for a segmenter that finds the tip itself (the
+    ``heatmap`` method): the detector then takes its answer and runs none of its own steps.
     """
 
     name: str

@@ -1,7 +1,7 @@
 """Tip detection per family of frames (issue #20), beside the acceptance figures.
 
     .venv/bin/python benchmarks/eval_detect.py [--families all] [--methods learned,classic]
-        [--n 300] [--seed 0] [--json out/eval/detect.json] [--config my.toml]
+        [--n 300] [--seed 0] [--json out/eval/detect.json] [--config my.toml] [--thresholds 0.5,0.75]
 
 ``--config`` takes a TOML file with a ``[detect]`` table, as every ``ctendo`` command's
 ``--config`` does (e.g. ``learned_weights = "unet.pt"`` to evaluate weights of your own).
@@ -44,6 +44,8 @@ def main() -> None:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--json", default=None)
     ap.add_argument("--config", default=None, help="TOML with a [detect] table (overrides configs/detect.toml)")
+    ap.add_argument("--thresholds", default="", help="comma-separated confidences: also print each family's "
+                    "success and false found as if found were confidence >= each (a method's trade-off)")
     a = ap.parse_args()
     if a.config:
         from ctendo_cli.config import set_user_config
@@ -60,6 +62,16 @@ def main() -> None:
     print(f"one CPU core; {a.n} frames per family; load average {os.getloadavg()[0]:.1f}")
     res = evaluate_detection(fams, a.methods.split(","), n=a.n, seed=a.seed, log=print)
     print(f"done in {time.perf_counter() - t0:.0f} s; paper (LISA): 1.16 s per frame")
+    if a.thresholds:
+        from ctendo_cli.evaluation.detect_eval import at_threshold
+
+        for m in a.methods.split(","):
+            for thr in (float(x) for x in a.thresholds.split(",") if x):
+                cells = []
+                for fam, by in res.items():
+                    ok, ff, n_empty = at_threshold(by[m]["rows"], thr)
+                    cells.append(f"{fam} {'-' if math.isnan(ok) else f'{100 * ok:.1f} %'}, ff {ff}/{n_empty}")
+                print(f"{m} confidence >= {thr:g}: " + "; ".join(cells))
     if a.json:
         os.makedirs(os.path.dirname(a.json) or ".", exist_ok=True)
         with open(a.json, "w") as fh:

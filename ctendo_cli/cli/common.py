@@ -32,3 +32,13 @@ def require_detect_method(method: str | None, option: str) -> None:
     if method not in SEGMENTERS:
         raise typer.BadParameter(f"{method!r} is not one of {', '.join(SEGMENTERS)}",
                                  param_hint=option)
+
+
+def int_list(text: str | None, option: str) -> list[int]:
+    """Comma-separated integers of a flag (``"1,2, 3"``); empty or None: none."""
+    if not text:
+        return []
+    try:
+        return [int(x) for x in text.replace(" ", "").split(",") if x]
+    except ValueError:
+        raise typer.BadParameter("must be comma-separated integers, e.g. 1,2,3", param_hint=option)

@@ -22,6 +22,7 @@ from ctendo_cli.cli import plan as _plan  # noqa: F401,E402
 from ctendo_cli.cli import register as _register  # noqa: F401,E402
 from ctendo_cli.cli import calibrate as _calibrate  # noqa: F401,E402
 from ctendo_cli.cli import detect as _detect  # noqa: F401,E402
+from ctendo_cli.cli import train_tip as _train_tip  # noqa: F401,E402
 from ctendo_cli.cli import control as _control  # noqa: F401,E402
 from ctendo_cli.cli import evaluate as _evaluate  # noqa: F401,E402
 from ctendo_cli.cli import sweep as _sweep  # noqa: F401,E402

@@ -157,6 +157,15 @@ def evaluate_detection(families: list[str], methods: list[str], *, n: int, seed:
     return out
 
 
+def at_threshold(rows: list[dict], threshold: float) -> tuple[float, int, int]:
+    """:func:`run_family`'s rows re-judged as if ``found`` were ``confidence >= threshold``:
+    (success over frames with a scope, false found, frames without a scope)."""
+    scope = [r for r in rows if r["has_scope"]]
+    ok = sum(r["confidence"] >= threshold and r["error_px"] <= TOLERANCE_PX for r in scope)
+    ff = sum(r["confidence"] >= threshold for r in rows if not r["has_scope"])
+    return (ok / len(scope) if scope else math.nan), int(ff), len(rows) - len(scope)
+
+
 def format_row(family: str, method: str, f: dict) -> str:
     lo, hi = f["success_interval"]
     return (f"{family:<13} {method:<8} success {100 * f['success']:6.2f} % ({f['n_success']}/{f['n_scope']}, "

@@ -32,6 +32,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ctendo_cli.vision.numeric import peak_centroid
 from ctendo_cli.vision.unet import WEIGHTS_DIR, load_checkpoint
 
 HEATMAP_FORMAT = "ctendo.tip_heatmap/1"
@@ -57,18 +58,6 @@ class HeatmapTip:
     coarse_uv: np.ndarray
     mask: np.ndarray
     coarse_px: float
-
-
-def peak_centroid(heat: np.ndarray, half: int = PEAK_WINDOW_PX) -> tuple[np.ndarray, float]:
-    """``((u, v) input px, peak value)``: the heat map's (h, w) argmax refined by the centroid
-    of a ``2 half + 1`` window around it."""
-    v, u = np.unravel_index(int(np.argmax(heat)), heat.shape)
-    v0, v1 = max(v - half, 0), min(v + half + 1, heat.shape[0])
-    u0, u1 = max(u - half, 0), min(u + half + 1, heat.shape[1])
-    win = heat[v0:v1, u0:u1].astype(np.float64)
-    yy, xx = np.mgrid[v0:v1, u0:u1]
-    s = win.sum()
-    return np.array([(win * xx).sum() / s, (win * yy).sum() / s]), float(heat[v, u])
 
 
 def local_peaks(heat: np.ndarray, k: int, *, floor: float = CANDIDATE_FLOOR, sep_px: int = 3) -> list[tuple[int, int]]:
@@ -177,7 +166,7 @@ class HeatmapLocator:
         with torch.inference_mode():
             heat = torch.sigmoid(self.fine(torch.from_numpy(np.ascontiguousarray(patch, np.float32))
                                            [None, None])[0, 1]).numpy()
-        uv, peak = peak_centroid(heat)
+        uv, peak = peak_centroid(heat, PEAK_WINDOW_PX)
         return centre_uv + (uv - (self.fine_patch_px - 1) / 2.0) * f, peak
 
     def locate(self, image: np.ndarray, scope_width_px: float) -> HeatmapTip:
@@ -189,7 +178,7 @@ class HeatmapLocator:
         src = prefilter(image, float(scope_width_px) / self.fine_scope_px)  # once for every patch
         best = None
         for v, u in local_peaks(heat, self.candidates):
-            c_uv, c_peak = _centroid_at(heat, v, u)
+            c_uv, c_peak = peak_centroid(heat, PEAK_WINDOW_PX, at=(v, u))
             coarse_uv = np.array([(c_uv[0] + 0.5) * s_u - 0.5, (c_uv[1] + 0.5) * s_v - 0.5])
             tip, f_peak = self.fine_tip(src, coarse_uv, scope_width_px, filtered=True)
             score = c_peak if self.candidates == 1 else f_peak
@@ -203,14 +192,6 @@ class HeatmapLocator:
         if self.calibration is None:
             return float(peak)
         return float(np.interp(peak, *self.calibration))
-
-
-def _centroid_at(heat: np.ndarray, v: int, u: int, half: int = PEAK_WINDOW_PX) -> tuple[np.ndarray, float]:
-    """:func:`peak_centroid` around the given maximum ``(v, u)`` instead of the global one."""
-    v0, v1 = max(v - half, 0), min(v + half + 1, heat.shape[0])
-    u0, u1 = max(u - half, 0), min(u + half + 1, heat.shape[1])
-    uv, _ = peak_centroid(heat[v0:v1, u0:u1], half)
-    return uv + [u0, v0], float(heat[v, u])
 
 
 def _calibration(table) -> tuple | None:

@@ -227,7 +227,7 @@ def _mine_job(args):
     """Patches at the coarse net's ``candidates`` highest peaks in ``n`` generator frames, at
     ``scope_px`` and ``patch_px``: ``(x, y, t)`` lists, ``t`` the tip in patch px where it lies
     in the patch, else NaN."""
-    coarse_state, n, seed, candidates, n_heads, scope_px, patch_px = args
+    n, seed, coarse_state, candidates, n_heads, scope_px, patch_px = args
     import cv2
     import torch
 
@@ -267,17 +267,8 @@ def mine_patches(coarse, n_frames: int, seed: int, *, scope_px: float, patch_px:
                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """``(x, y, t)``: :func:`_mine_job`'s patches over ``n_frames`` fresh generator frames (its
     own stream ``seed``), split over ``jobs`` processes."""
-    import multiprocessing as mp
-
-    state = _net_state(coarse)
-    seeds = [int(q.generate_state(1)[0]) for q in np.random.SeedSequence(seed).spawn(max(jobs, 1))]
-    sizes = [n_frames // len(seeds) + (k < n_frames % len(seeds)) for k in range(len(seeds))]
-    args = [(state, n, q, candidates, n_heads, scope_px, patch_px) for n, q in zip(sizes, seeds) if n]
-    if len(args) == 1:
-        parts = [_mine_job(args[0])]
-    else:
-        with mp.get_context("spawn").Pool(len(args)) as pool:
-            parts = pool.map(_mine_job, args)
+    parts = _in_processes(_mine_job, n_frames, seed, jobs,
+                          (_net_state(coarse), candidates, n_heads, scope_px, patch_px))
     rows = [r for p in parts for r in p]
     return (np.stack([r[0] for r in rows]).astype(np.float32), np.stack([r[1] for r in rows]),
             np.stack([r[2] for r in rows]))
@@ -310,13 +301,22 @@ def generator_samples_parallel(n_frames: int, seed: int, *, jobs: int = 1, n_hea
     (child seeds of ``seed``) and its own background bank; the same for the same ``jobs``."""
     if jobs <= 1:
         return generator_samples(n_frames, seed, n_heads=n_heads, ct_paths=tuple(ct_paths), log=log)
+    parts = _in_processes(_generator_job, n_frames, seed, jobs, (n_heads, tuple(ct_paths)))
+    if log is not None:
+        log(f"generator: {n_frames} frames in {len(parts)} processes")
+    return concat_samples(parts)
+
+
+def _in_processes(job, n_frames: int, seed: int, jobs: int, extra: tuple) -> list:
+    """``job((n, seed_k, *extra))`` over ``jobs`` shares of ``n_frames``, each with its own
+    child seed of ``seed`` (the same results for the same ``jobs``), in spawned processes
+    where there is more than one share."""
     import multiprocessing as mp
 
-    seeds = [int(s.generate_state(1)[0]) for s in np.random.SeedSequence(seed).spawn(jobs)]
-    sizes = [n_frames // jobs + (k < n_frames % jobs) for k in range(jobs)]
-    args = [(n, s, n_heads, tuple(ct_paths)) for n, s in zip(sizes, seeds) if n]
+    seeds = [int(q.generate_state(1)[0]) for q in np.random.SeedSequence(seed).spawn(max(jobs, 1))]
+    sizes = [n_frames // len(seeds) + (k < n_frames % len(seeds)) for k in range(len(seeds))]
+    args = [(n, q, *extra) for n, q in zip(sizes, seeds) if n]
+    if len(args) == 1:
+        return [job(args[0])]
     with mp.get_context("spawn").Pool(len(args)) as pool:
-        parts = pool.map(_generator_job, args)
-    if log is not None:
-        log(f"generator: {n_frames} frames in {len(args)} processes")
-    return concat_samples(parts)
+        return pool.map(job, args)

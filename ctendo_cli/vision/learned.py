@@ -8,6 +8,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from ctendo_cli.vision.numeric import peak_centroid
 from ctendo_cli.vision.unet import DEFAULT_WEIGHTS, UNET_FORMAT, load_checkpoint
 
 if TYPE_CHECKING:
@@ -72,14 +73,8 @@ class LearnedSegmenter:
         prob = torch.sigmoid(out[0, 0]).numpy()
         self.last_tip_uv = None
         if out.shape[1] > 1:
-            hm = torch.sigmoid(out[0, 1]).numpy()
-            v, u = np.unravel_index(int(np.argmax(hm)), hm.shape)
-            if hm[v, u] >= self.heat_threshold:
-                v0, v1 = max(v - 2, 0), min(v + 3, hm.shape[0])
-                u0, u1 = max(u - 2, 0), min(u + 3, hm.shape[1])
-                win = hm[v0:v1, u0:u1]
-                yy, xx = np.mgrid[v0:v1, u0:u1]
-                cu, cv = float((win * xx).sum() / win.sum()), float((win * yy).sum() / win.sum())
+            (cu, cv), peak = peak_centroid(torch.sigmoid(out[0, 1]).numpy())
+            if peak >= self.heat_threshold:
                 self.last_tip_uv = np.array([(cu + 0.5) * s - 0.5, (cv + 0.5) * s - 0.5])
         return prob
 

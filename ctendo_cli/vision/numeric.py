@@ -106,3 +106,17 @@ def _median(x) -> float:
 def _unit(v: np.ndarray) -> np.ndarray:
     """``v`` (2,) scaled to length 1 (a zero vector stays zero)."""
     return v / max(_norm2(v), 1e-9)
+
+
+def peak_centroid(heat: np.ndarray, half: int = 2, at: tuple[int, int] | None = None
+                  ) -> tuple[np.ndarray, float]:
+    """``((u, v) px of ``heat``, peak value)``: the heat map's (h, w) maximum (``at``: the one
+    at ``(v, u)``, e.g. a local one) refined by the heat-weighted centre of the ``2 half + 1``
+    square window around it (cut at the map's border)."""
+    v, u = at if at is not None else np.unravel_index(int(np.argmax(heat)), heat.shape)
+    v0, v1 = max(v - half, 0), min(v + half + 1, heat.shape[0])
+    u0, u1 = max(u - half, 0), min(u + half + 1, heat.shape[1])
+    win = heat[v0:v1, u0:u1].astype(np.float64)
+    yy, xx = np.mgrid[v0:v1, u0:u1]
+    s = max(float(win.sum()), 1e-12)
+    return np.array([(win * xx).sum() / s, (win * yy).sum() / s]), float(heat[v, u])

@@ -22,6 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ctendo_cli.vision.numeric import peak_centroid
 from ctendo_cli.vision.unet import WEIGHTS_DIR
 
 DEFAULT_REFINER_WEIGHTS = WEIGHTS_DIR / "tip_refiner.pt"
@@ -85,11 +86,6 @@ class TipRefiner:
         5 x 5 pixels around the maximum) and its height in [0, 1] (low: no tip in the patch).
         """
         patch, origin = crop_patch(image, center_uv, self.patch_px)
-        hm = self.heat(patch)
-        v, u = np.unravel_index(int(np.argmax(hm)), hm.shape)
-        v0, v1, u0, u1 = max(v - 2, 0), min(v + 3, hm.shape[0]), max(u - 2, 0), min(u + 3, hm.shape[1])
-        win = hm[v0:v1, u0:u1].astype(float)
-        vv, uu = np.mgrid[v0:v1, u0:u1]
-        peak = np.array([(win * uu).sum(), (win * vv).sum()]) / max(win.sum(), 1e-12)
-        return peak + origin, float(hm[v, u])
+        uv, peak = peak_centroid(self.heat(patch))
+        return uv + origin, peak
 

@@ -29,6 +29,17 @@ def test_figures_count_successes_misses_and_false_finds():
     assert f["median_ms"] == pytest.approx(10.0)
 
 
+def test_rows_rejudged_at_a_confidence_threshold():
+    rows = [{"has_scope": True, "found": True, "error_px": 0.5, "confidence": 0.9},
+            {"has_scope": True, "found": True, "error_px": 0.5, "confidence": 0.4},
+            {"has_scope": True, "found": False, "error_px": 9.0, "confidence": 0.95},
+            {"has_scope": False, "found": True, "error_px": math.inf, "confidence": 0.8},
+            {"has_scope": False, "found": False, "error_px": math.inf, "confidence": 0.2}]
+    assert de.at_threshold(rows, 0.3) == (2 / 3, 1, 2)
+    assert de.at_threshold(rows, 0.85) == (1 / 3, 0, 2)
+    assert de.at_threshold(rows, 0.99) == (0.0, 0, 2)
+
+
 def test_every_family_is_named_and_an_unknown_one_is_refused():
     names = de.family_names()
     assert {"own-renderer", "generator", "rings", "ct-drr", "head-drr", "no-scope"} <= set(names)

@@ -11,8 +11,8 @@ import pytest
 import torch
 
 from ctendo_cli.errors import CtendoError
-from ctendo_cli.vision.heatmap import (HeatmapLocator, axis_from_mask, patch_at, peak_centroid,
-                                       resample)
+from ctendo_cli.vision.heatmap import HeatmapLocator, axis_from_mask, patch_at, resample
+from ctendo_cli.vision.numeric import peak_centroid
 from ctendo_cli.vision.heatmap_train import frame_samples, samples_from, train_heatmap
 
 
@@ -24,6 +24,9 @@ def _dot(shape, uv, sigma=1.0):
 def test_peak_centroid_is_sub_pixel():
     uv, peak = peak_centroid(_dot((40, 50), (21.3, 17.6)))
     assert np.allclose(uv, (21.3, 17.6), atol=0.05) and peak > 0.8
+    heat = _dot((40, 50), (21.3, 17.6)) + 0.5 * _dot((40, 50), (40.0, 30.0))
+    uv, peak = peak_centroid(heat, at=(30, 40))             # a local maximum, not the global one
+    assert np.allclose(uv, (40.0, 30.0), atol=0.05) and 0.45 < peak < 0.55
 
 
 def test_local_peaks_are_the_highest_separate_maxima():

@@ -272,9 +272,11 @@ def train_tip_heatmap_cmd(
 
 @app.command("calibrate-tip-heatmap", help=(
     "Calibrate the heat-map detector's confidence: map its raw heat-map peak to the fraction of "
-    "labelled frames whose tip it finds within 3 px (isotonic regression), stored in the "
-    "weights file. Frames: an X-ray frames .npz with truth (ctendo simulate xray), else the "
-    "randomised generator's own stream.\n\nExample (the shipped weights): ctendo "
+    "labelled frames whose tip it finds within 3 px (isotonic regression), then fit a logistic "
+    "model of the same over that and the measures of the tube path from the border to the tip "
+    "(gaps, shape, cross-sections, mask cover), both stored in the weights file. Frames: an "
+    "X-ray frames .npz with truth (ctendo simulate xray), else the randomised generator's own "
+    "stream.\n\nExample (the shipped weights): ctendo "
     "calibrate-tip-heatmap --weights ctendo_cli/vision/weights/tip_heatmap.pt "
     "--generator-frames 2000 --seed 21"))
 def calibrate_tip_heatmap_cmd(
@@ -286,6 +288,9 @@ def calibrate_tip_heatmap_cmd(
     pixel_mm: Annotated[Optional[float], typer.Option(
         "--pixel-mm", min=PIXEL_MM_RANGE[0], max=PIXEL_MM_RANGE[1],
         help="Pixel size of --frames (default: the file's recorded one).")] = None,
+    path_model: Annotated[bool, typer.Option(
+        "--path-model/--no-path-model",
+        help="Also fit the tube-path model (slower to run; without it the peak's table alone is the confidence).")] = True,
 ) -> None:
     require_suffix(weights, (".pt",), "--weights")
     import numpy as np
@@ -297,15 +302,21 @@ def calibrate_tip_heatmap_cmd(
 
     torch.set_num_threads(1)
     locator = HeatmapLocator.load(weights)
+    cfg = load_detect_config()
     if frames is not None:
-        cfg = load_detect_config()
         source = heatmap_calibrate.labelled_frames(frames, pixel_mm=pixel_mm, invert=cfg.invert,
                                                    scope_diameter_mm=2 * cfg.scope_radius_mm)
     else:
         source = heatmap_calibrate.generator_frames(generator_frames, seed)
     with console.status("calibrating"):
-        table = heatmap_calibrate.calibrate(locator, source, log=console.note)
+        table = heatmap_calibrate.calibrate(locator, source, path_model=path_model, config=cfg, log=console.note)
     heatmap_calibrate.write_calibration(weights, table)
     p = np.asarray(table["p"])
     console.note(f"{table['n']} frames; {len(p)} knots, confidence {p[0]:.2f} (lowest peak) to {p[-1]:.2f} (highest)")
+    if "path_model" in table:
+        from ctendo_cli.vision.tube_path import FEATURES
+
+        w = table["path_model"]["weights"]
+        console.note("path model: " + ", ".join(f"{k} {v:+.2f}" for k, v in
+                                                 zip(("confidence", *FEATURES, "bias"), w)))
     console.result(str(weights))

@@ -28,7 +28,7 @@ def _distal_end() -> str:
 class DetectConfig(StrictModel):
     """Tip detection settings (``configs/detect.toml``)."""
 
-    method: str = "learned"
+    method: str = "heatmap"
     scope_radius_mm: float = Field(default_factory=_scope_radius_mm, gt=0.0)
     distal_end: Literal["hemisphere", "flat"] = Field(default_factory=_distal_end)
     pixel_mm: float = 0.42
@@ -63,7 +63,7 @@ class DetectConfig(StrictModel):
     refiner_min_peak: float = 0.5
     refiner_sure_peak: float = 0.95
     heatmap_weights: str = ""
-    heatmap_min_confidence: float = Field(default=0.5, ge=0.0, le=1.0)
+    heatmap_min_confidence: float = Field(default=0.7, ge=0.0, le=1.0)
     plugin: str = ""
     plugin_weights: str = ""
     track_accel_px_s2: float = 400.0

@@ -14,6 +14,12 @@ the scope's width in pixels (issue #20, items 2, 4 and 5).
    3 px at that peak on labelled frames, :mod:`ctendo_cli.vision.heatmap_calibrate`), the
    confidence. Under ``heatmap_min_confidence`` (a probability whatever the weights) the frame
    has no tip.
+3. **Tube behind the tip** (weights calibrated with a path model): the cheapest path through
+   a dark-tube map from the tip to the frame's border (:mod:`ctendo_cli.vision.tube_path`) is
+   measured (gaps, shape, cross-sections, the coarse mask's cover), and a logistic model of
+   those measures and the heat map's confidence, fitted on labelled frames, gives the
+   confidence instead: the ends of arcs, screws and plates have no tube to the border behind
+   them, a scope does.
 
 The coarse net runs once and the fine one ``candidates`` times per frame whatever the frame
 holds: the cost is bounded by the frame's area in scope widths, not by how hard the frame is
@@ -50,7 +56,10 @@ class HeatmapTip:
     """``tip_uv`` (2,) frame px, ``confidence`` (the calibrated score, [0, 1]), ``peak`` (the
     raw score: the winning fine peak, or the coarse peak for one-candidate weights), the
     winning candidate's ``coarse_uv`` (2,) frame px, the coarse net's ``mask`` (h, w) at its
-    input scale and that scale (frame px per input px)."""
+    input scale and that scale (frame px per input px); with a path model, the ``path``
+    (M, 2) frame px from the border to the tip
+    (:func:`~ctendo_cli.vision.tube_path.border_path`) and its ``features``
+    (:data:`~ctendo_cli.vision.tube_path.FEATURES`)."""
 
     tip_uv: np.ndarray
     confidence: float
@@ -58,6 +67,8 @@ class HeatmapTip:
     coarse_uv: np.ndarray
     mask: np.ndarray
     coarse_px: float
+    path: np.ndarray | None = None
+    features: dict | None = None
 
 
 def local_peaks(heat: np.ndarray, k: int, *, floor: float = CANDIDATE_FLOOR, sep_px: int = 3) -> list[tuple[int, int]]:
@@ -112,13 +123,16 @@ class HeatmapLocator:
 
     def __init__(self, coarse, fine, *, coarse_scope_px: float = COARSE_SCOPE_PX,
                  fine_scope_px: float = FINE_SCOPE_PX, fine_patch_px: int = FINE_PATCH_PX,
-                 meta: dict | None = None, calibration: tuple | None = None, candidates: int = 1) -> None:
+                 meta: dict | None = None, calibration: tuple | None = None, candidates: int = 1,
+                 path_model: np.ndarray | None = None) -> None:
         self.coarse, self.fine = coarse, fine
         # coarse peaks the fine net judges (1: the highest only; more where it was trained on
         # the coarse net's other peaks as negatives)
         self.candidates = int(candidates)
         # (peaks (K,), P(within tolerance) (K,)), increasing; None: the raw peak is the confidence
         self.calibration = calibration
+        # logistic weights over tube_path.feature_vector; None: the table's confidence stands
+        self.path_model = path_model
         self.coarse_scope_px = float(coarse_scope_px)
         self.fine_scope_px = float(fine_scope_px)
         self.fine_patch_px = int(fine_patch_px)
@@ -140,7 +154,8 @@ class HeatmapLocator:
                        fine_scope_px=float(scales["fine_scope_px"]),
                        fine_patch_px=int(scales["fine_patch_px"]), meta=ck.get("meta", {}),
                        calibration=_calibration(ck.get("calibration")),
-                       candidates=int(scales.get("candidates", 1)))
+                       candidates=int(scales.get("candidates", 1)),
+                       path_model=_path_model(ck.get("calibration")))
         except (KeyError, TypeError, ValueError) as exc:
             raise CtendoError(f"cannot load tip heat-map weights ({exc})", p) from None
 
@@ -169,11 +184,15 @@ class HeatmapLocator:
         uv, peak = peak_centroid(heat, PEAK_WINDOW_PX)
         return centre_uv + (uv - (self.fine_patch_px - 1) / 2.0) * f, peak
 
-    def locate(self, image: np.ndarray, scope_width_px: float) -> HeatmapTip:
+    def locate(self, image: np.ndarray, scope_width_px: float, *, config=None,
+               path_model: bool = True) -> HeatmapTip:
         """The tip in a normalised frame (H, W) float32 in [0, 1], scope dark, whose scope is
         ``scope_width_px`` frame px wide: the coarse peak (of the ``candidates`` highest) whose
         fine patch holds the highest fine peak; its score is that fine peak (the coarse one
-        where the weights judge one candidate only)."""
+        where the weights judge one candidate only). Where the weights hold a path model (and
+        ``path_model``), the tube behind the tip is measured and the model gives the confidence;
+        ``config``: the :class:`~ctendo_cli.vision.config.DetectConfig` whose scope and bending
+        length it uses (default: the shipped one), at this frame's pixel size."""
         heat, mask, (s_u, s_v) = self.coarse_maps(image, scope_width_px)
         src = prefilter(image, float(scope_width_px) / self.fine_scope_px)  # once for every patch
         best = None
@@ -185,13 +204,41 @@ class HeatmapLocator:
             if best is None or score > best[0]:
                 best = (score, tip if f_peak >= FINE_FLOOR else coarse_uv, coarse_uv)
         score, tip, coarse_uv = best
-        return HeatmapTip(tip, self.confidence(score), score, coarse_uv, mask, 0.5 * (s_u + s_v))
+        out = HeatmapTip(tip, self.confidence(score), score, coarse_uv, mask, 0.5 * (s_u + s_v))
+        if self.path_model is not None and path_model:
+            self._judge_path(image, scope_width_px, out, config)
+        return out
+
+    def _judge_path(self, image: np.ndarray, scope_width_px: float, tip: HeatmapTip, config) -> None:
+        """Fill ``tip``'s path and features and replace its confidence by the path model's."""
+        from ctendo_cli.vision.tube_path import feature_vector, logistic
+
+        tip.path, tip.features = measure_path(image, scope_width_px, tip, config)
+        tip.confidence = logistic(self.path_model, feature_vector(tip.confidence, tip.features))
 
     def confidence(self, peak: float) -> float:
         """The calibrated confidence of a raw score (the score itself without a table)."""
         if self.calibration is None:
             return float(peak)
         return float(np.interp(peak, *self.calibration))
+
+
+def measure_path(image: np.ndarray, scope_width_px: float, tip: HeatmapTip, config=None
+                 ) -> tuple[np.ndarray, dict]:
+    """The tube path from the border to ``tip`` in the normalised frame ``image`` and its
+    :func:`~ctendo_cli.vision.tube_path.path_features` (with the coarse mask's cover), the
+    scope and bending length from ``config`` (default: the shipped one) at the pixel size
+    that makes the scope ``scope_width_px`` wide."""
+    from ctendo_cli.vision.config import load_detect_config
+    from ctendo_cli.vision.preprocess import smooth_frame
+    from ctendo_cli.vision.tube_path import border_path, path_features, tube_map
+
+    cfg = config if config is not None else load_detect_config()
+    mm = 2.0 * cfg.scope_radius_mm / float(scope_width_px)
+    if abs(mm - cfg.pixel_mm) > 1e-9 * mm:
+        cfg = cfg.model_copy(update={"pixel_mm": mm})
+    path, belief = border_path(tube_map(image, scope_width_px, tip.tip_uv), tip.tip_uv)
+    return path, path_features(smooth_frame(image), path, belief, cfg, mask=tip.mask, mask_px=tip.coarse_px)
 
 
 def _calibration(table) -> tuple | None:
@@ -202,6 +249,23 @@ def _calibration(table) -> tuple | None:
     if x.ndim != 1 or x.shape != y.shape or len(x) < 1 or np.any(np.diff(x) < 0) or np.any((y < 0) | (y > 1)):
         raise ValueError("calibration table is not increasing peaks with probabilities in [0, 1]")
     return x, y
+
+
+def _path_model(table) -> np.ndarray | None:
+    """A stored path model ``{"features": [...], "weights": [...]}`` as weights, checked
+    against :data:`~ctendo_cli.vision.tube_path.FEATURES` (None where the table has none)."""
+    from ctendo_cli.vision.tube_path import FEATURES
+
+    model = (table or {}).get("path_model")
+    if model is None:
+        return None
+    if tuple(model["features"]) != FEATURES:
+        raise ValueError(f"path model over features {model['features']}, this version measures {list(FEATURES)}: "
+                         "recalibrate with ctendo calibrate-tip-heatmap")
+    w = np.asarray(model["weights"], float)
+    if w.shape != (len(FEATURES) + 2,) or not np.all(np.isfinite(w)):
+        raise ValueError("path model weights are not finite or not one per feature (+ confidence, bias)")
+    return w
 
 
 def axis_from_mask(mask: np.ndarray, tip_rc: np.ndarray, reach_px: float) -> np.ndarray:
@@ -224,8 +288,10 @@ class HeatmapSegmenter:
 
     name = "heatmap"
 
-    def __init__(self, locator: HeatmapLocator, *, scope_width_px: float, min_confidence: float) -> None:
+    def __init__(self, locator: HeatmapLocator, *, scope_width_px: float, min_confidence: float,
+                 config=None) -> None:
         self.locator = locator
+        self.config = config  # the DetectConfig of the tube path's scope and bending length
         self.scope_width_px = float(scope_width_px)
         self.min_confidence = float(min_confidence)
 
@@ -235,17 +301,17 @@ class HeatmapSegmenter:
         and the scope's diameter (the scope's width in px), its peak threshold."""
         return cls(HeatmapLocator.load(config.heatmap_weights or None),
                    scope_width_px=2.0 * config.scope_radius_mm / config.pixel_mm,
-                   min_confidence=config.heatmap_min_confidence)
+                   min_confidence=config.heatmap_min_confidence, config=config)
 
     def segment(self, image: np.ndarray) -> np.ndarray:
-        return self.locator.locate(image, self.scope_width_px).mask
+        return self.locator.locate(image, self.scope_width_px, path_model=False).mask
 
     def find_tip(self, image: np.ndarray):
         """The :class:`~ctendo_cli.vision.types.TipDetection` in a normalised frame (time 0:
         the detector times it)."""
         from ctendo_cli.vision.types import TipDetection
 
-        t = self.locator.locate(image, self.scope_width_px)
+        t = self.locator.locate(image, self.scope_width_px, config=self.config)
         found = bool(t.confidence >= self.min_confidence)
         tip_small = (t.tip_uv + 0.5) / t.coarse_px - 0.5
         axis = axis_from_mask(t.mask, tip_small, 3.0 * self.locator.coarse_scope_px)

@@ -1,9 +1,14 @@
 """Calibrating the ``heatmap`` method's confidence on labelled frames
-(``ctendo calibrate-tip-heatmap``): the coarse heat map's raw peak is mapped to the fraction of
-frames at that peak whose tip the method finds within :data:`TOLERANCE_PX` of the truth
-(frames without a scope count as misses), by isotonic regression (pool-adjacent-violators), and
-the table is stored in the weights file (:class:`~ctendo_cli.vision.heatmap.HeatmapLocator`
-interpolates it).
+(``ctendo calibrate-tip-heatmap``), in two stages, both stored in the weights file:
+
+1. the raw heat-map peak is mapped to the fraction of frames at that peak whose tip the
+   method finds within :data:`TOLERANCE_PX` of the truth (frames without a scope count as
+   misses), by isotonic regression (pool-adjacent-violators): the table
+   :class:`~ctendo_cli.vision.heatmap.HeatmapLocator` interpolates;
+2. (``path_model``) a logistic model of the same outcome over that confidence and the
+   measures of the tube path behind the tip (:mod:`ctendo_cli.vision.tube_path`), fitted by
+   L2-regularised maximum likelihood (:func:`fit_logistic`): the weight of each measure comes
+   from the labelled frames, not from hand-set thresholds.
 """
 
 from __future__ import annotations
@@ -17,6 +22,7 @@ from ctendo_cli.errors import CtendoError
 TOLERANCE_PX = 3.0        # a tip this close to the truth is correct (eval-detect's tolerance)
 MIN_FRAMES = 50           # fewer labelled frames give no usable table
 MAX_KNOTS = 64            # the stored table's length at most (blocks merged evenly beyond it)
+L2_PENALTY = 0.01         # the logistic fit's ridge penalty per weight (the bias is free): keeps it finite on separable sets
 
 
 def isotonic(x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -49,17 +55,53 @@ def calibration_table(peaks: np.ndarray, correct: np.ndarray) -> dict:
             "tolerance_px": TOLERANCE_PX}
 
 
-def calibrate(locator, frames, *, log=None) -> dict:
+def fit_logistic(x: np.ndarray, y: np.ndarray, *, l2: float = L2_PENALTY) -> np.ndarray:
+    """Weights (F + 1,) (the last the bias) of P(y) = sigmoid(w . x + b) over inputs ``x``
+    (N, F) and outcomes ``y`` (N,) bool: L2-penalised maximum likelihood (L-BFGS)."""
+    from scipy.optimize import minimize
+
+    xb = np.column_stack([np.asarray(x, float), np.ones(len(x))])
+    yf = np.asarray(y, float)
+    pen = np.r_[np.full(xb.shape[1] - 1, l2), 0.0]
+
+    def loss(w):
+        z = xb @ w
+        p = 0.5 * (1.0 + np.tanh(0.5 * z))
+        return (float(np.sum(np.logaddexp(0.0, z) - yf * z) + np.sum(pen * w * w)),
+                xb.T @ (p - yf) + 2.0 * pen * w)
+
+    res = minimize(loss, np.zeros(xb.shape[1]), jac=True, method="L-BFGS-B")
+    if not np.all(np.isfinite(res.x)):
+        raise CtendoError("the path model's fit did not converge")
+    return res.x
+
+
+def calibrate(locator, frames, *, path_model: bool = True, config=None, log=None) -> dict:
     """The table of ``locator`` (:class:`~ctendo_cli.vision.heatmap.HeatmapLocator`) over
-    ``frames``: ``(normalised image (H, W), tip_uv (2,) px or NaN, scope width px)`` each."""
-    peaks, correct = [], []
+    ``frames``: ``(normalised image (H, W), tip_uv (2,) px or NaN, scope width px)`` each; with
+    ``path_model``, also the logistic path model (``table["path_model"]``), its tube
+    measures taken with ``config``'s scope and bending length (default: the shipped one)."""
+    from ctendo_cli.vision.heatmap import measure_path
+    from ctendo_cli.vision.tube_path import FEATURES
+
+    peaks, correct, feats = [], [], []
     for k, (img, tip, width) in enumerate(frames):
-        t = locator.locate(img, width)
+        t = locator.locate(img, width, path_model=False)
         peaks.append(t.peak)
         correct.append(bool(np.all(np.isfinite(tip))) and float(np.linalg.norm(t.tip_uv - tip)) <= TOLERANCE_PX)
+        if path_model:
+            feats.append(measure_path(img, width, t, config)[1])
         if log is not None and (k + 1) % 500 == 0:
             log(f"calibration: {k + 1} frames")
-    return calibration_table(np.array(peaks), np.array(correct))
+    table = calibration_table(np.array(peaks), np.array(correct))
+    if path_model:
+        from ctendo_cli.vision.tube_path import feature_vector
+
+        iso = np.interp(peaks, table["peak"], table["p"])
+        x = np.array([feature_vector(c, f) for c, f in zip(iso, feats)])
+        table["path_model"] = {"features": list(FEATURES),
+                               "weights": [float(v) for v in fit_logistic(x, np.array(correct))]}
+    return table
 
 
 def generator_frames(n: int, seed: int, *, n_heads: int = 2):

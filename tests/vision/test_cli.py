@@ -48,7 +48,7 @@ def test_detect_tip_on_frames(xray_dir, tmp_path):
     doc = read_json(out, TIPS)
     art = read_npz(xray_dir / "frames.npz", XRAY_FRAMES)
     rows = doc["frames"]
-    assert len(rows) == 5 and doc["method"] == "learned"
+    assert len(rows) == 5 and doc["method"] == "heatmap"
     for row, tip, has in zip(rows, art["tip_uv"], art["has_scope"]):
         assert row["found"] == bool(has)
         if has:

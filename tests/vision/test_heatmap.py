@@ -11,6 +11,7 @@ import pytest
 import torch
 
 from ctendo_cli.errors import CtendoError
+from ctendo_cli.vision.config import load_detect_config
 from ctendo_cli.vision.heatmap import HeatmapLocator, axis_from_mask, patch_at, resample
 from ctendo_cli.vision.numeric import peak_centroid
 from ctendo_cli.vision.heatmap_train import frame_samples, samples_from, train_heatmap
@@ -105,12 +106,11 @@ def test_trained_weights_round_trip_and_detect(tmp_path):
     t = loc.locate(frames[0][0], 7.0)
     assert t.tip_uv.shape == (2,) and 0.0 <= t.confidence <= 1.0 and t.mask.ndim == 2
 
-    from ctendo_cli.vision.config import load_detect_config
     from ctendo_cli.vision.detector import TipDetector
 
     det = TipDetector("heatmap", config=load_detect_config({"heatmap_weights": str(out)}))
     r = det.detect(frames[0][0])
-    assert r.time_s > 0 and r.uv.shape == (2,) and r.found == (r.confidence >= 0.5)
+    assert r.time_s > 0 and r.uv.shape == (2,) and r.found == (r.confidence >= load_detect_config().heatmap_min_confidence)
 
 
 def test_bad_weights_are_a_clear_error(tmp_path):
@@ -187,6 +187,18 @@ def test_calibrate_command_stores_a_table_the_locator_uses(tmp_path):
     x, p = loc.calibration
     assert np.all(np.diff(p) >= 0) and 0.0 <= p.min() and p.max() <= 1.0
     assert loc.confidence(float(x[0]) - 1.0) == p[0]
+    # the tube-path model is fitted and used: the located tip carries its path and measures
+    from ctendo_cli.vision.tube_path import FEATURES
+
+    assert loc.path_model is not None and loc.path_model.shape == (len(FEATURES) + 2,)
+    t = loc.locate(frames[0][0], 7.0)
+    assert t.path is not None and t.path.shape[1] == 2 and set(t.features) == set(FEATURES)
+    assert 0.0 <= t.confidence <= 1.0
+    assert loc.locate(frames[0][0], 7.0, path_model=False).path is None
+    r = subprocess.run([sys.executable, "-m", "ctendo_cli.cli.main", "calibrate-tip-heatmap", "--weights", str(out),
+                        "--frames", str(npz), "--no-path-model"], capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr
+    assert HeatmapLocator.load(out).path_model is None
     r = subprocess.run([sys.executable, "-m", "ctendo_cli.cli.main", "calibrate-tip-heatmap", "--weights",
                         str(tmp_path / "none.pt")], capture_output=True, text=True, timeout=60)
     assert r.returncode == 1 and "not found" in r.stderr
@@ -204,6 +216,6 @@ def test_shipped_weights_find_the_tip_on_simulated_frames(sim):
     for fr, _ in scope_frames(sim, 8, seed=31):
         d = detect_tip(fr.image, method="heatmap")
         errs.append(np.linalg.norm(d.uv - fr.tip_uv) if d.found else np.inf)
-        assert d.found == (d.confidence >= 0.5)
+        assert d.found == (d.confidence >= load_detect_config().heatmap_min_confidence)
     errs = np.array(errs)
     assert np.mean(errs <= 3.0) >= 0.75 and np.median(errs) < 1.0

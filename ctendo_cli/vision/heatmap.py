@@ -15,8 +15,8 @@ the scope's width in pixels (issue #20, items 2, 4 and 5).
    confidence. Under ``heatmap_min_confidence`` (a probability whatever the weights) the frame
    has no tip.
 3. **Tube behind the tip** (weights calibrated with a path model): the cheapest path through
-   a dark-tube map from the tip to the frame's border (:mod:`ctendo_cli.vision.tube_path`) is
-   measured (gaps, shape, cross-sections, the coarse mask's cover), and a logistic model of
+   a dark-tube map from the tip to the edge of a window around it, the frame's border where
+   the window reaches it (:mod:`ctendo_cli.vision.tube_path`), is measured (gaps, shape, cross-sections, the coarse mask's cover), and a logistic model of
    those measures and the heat map's confidence, fitted on labelled frames, gives the
    confidence instead: the ends of arcs, screws and plates have no tube to the border behind
    them, a scope does.
@@ -57,7 +57,7 @@ class HeatmapTip:
     raw score: the winning fine peak, or the coarse peak for one-candidate weights), the
     winning candidate's ``coarse_uv`` (2,) frame px, the coarse net's ``mask`` (h, w) at its
     input scale and that scale (frame px per input px); with a path model, the ``path``
-    (M, 2) frame px from the border to the tip
+    (M, 2) frame px from the window's edge to the tip
     (:func:`~ctendo_cli.vision.tube_path.border_path`) and its ``features``
     (:data:`~ctendo_cli.vision.tube_path.FEATURES`)."""
 
@@ -225,7 +225,7 @@ class HeatmapLocator:
 
 def measure_path(image: np.ndarray, scope_width_px: float, tip: HeatmapTip, config=None
                  ) -> tuple[np.ndarray, dict]:
-    """The tube path from the border to ``tip`` in the normalised frame ``image`` and its
+    """The tube path from the window's edge to ``tip`` in the normalised frame ``image`` and its
     :func:`~ctendo_cli.vision.tube_path.path_features` (with the coarse mask's cover), the
     scope and bending length from ``config`` (default: the shipped one) at the pixel size
     that makes the scope ``scope_width_px`` wide."""

@@ -276,15 +276,22 @@ def train_tip_heatmap_cmd(
     "model of the same over that and the measures of the tube path from the border to the tip "
     "(gaps, shape, cross-sections, mask cover), both stored in the weights file. Frames: an "
     "X-ray frames .npz with truth (ctendo simulate xray), else the randomised generator's own "
-    "stream.\n\nExample (the shipped weights): ctendo "
-    "calibrate-tip-heatmap --weights ctendo_cli/vision/weights/tip_heatmap.pt "
-    "--generator-frames 2000 --seed 21"))
+    "stream; --n-frames adds C-arm simulator frames of the training phantoms to either.\n\n"
+    "Example (the shipped weights): ctendo calibrate-tip-heatmap --weights "
+    "ctendo_cli/vision/weights/tip_heatmap.pt --generator-frames 2000 --n-frames 500 --seed 21"))
 def calibrate_tip_heatmap_cmd(
     weights: Annotated[Path, typer.Option("--weights", help="Weights file of train-tip-heatmap (updated in place).")],
     frames: Annotated[Optional[Path], typer.Option(
         "--frames", help="X-ray frames .npz with tip_uv and has_scope (default: generator frames).")] = None,
     generator_frames: Annotated[int, typer.Option("--generator-frames", min=1, max=limits.MAX_TRAIN_FRAMES)] = 1000,
-    seed: Annotated[int, typer.Option("--seed", help="The generator's seed (keep apart from training and eval-detect).")] = 21,
+    n_frames: Annotated[int, typer.Option(
+        "--n-frames", min=0, max=limits.MAX_TRAIN_FRAMES,
+        help="Also this many C-arm simulator frames (the closed loop's renderer) of --phantom-seeds "
+        "and --synthetic-seeds.")] = 0,
+    phantom_seeds: _PhantomSeeds = TRAIN_PHANTOM_SEEDS,
+    synthetic_seeds: _SyntheticSeeds = TRAIN_SYNTHETIC_SEEDS,
+    seed: Annotated[int, typer.Option("--seed", help="The generator's and the simulator's seed (keep apart from "
+                                      "training and eval-detect).")] = 21,
     pixel_mm: Annotated[Optional[float], typer.Option(
         "--pixel-mm", min=PIXEL_MM_RANGE[0], max=PIXEL_MM_RANGE[1],
         help="Pixel size of --frames (default: the file's recorded one).")] = None,
@@ -293,6 +300,8 @@ def calibrate_tip_heatmap_cmd(
         help="Also fit the tube-path model (slower to run; without it the peak's table alone is the confidence).")] = True,
 ) -> None:
     require_suffix(weights, (".pt",), "--weights")
+    import itertools
+
     import numpy as np
     import torch
 
@@ -308,6 +317,10 @@ def calibrate_tip_heatmap_cmd(
                                                    scope_diameter_mm=2 * cfg.scope_radius_mm)
     else:
         source = heatmap_calibrate.generator_frames(generator_frames, seed)
+    if n_frames:
+        pool, _, _ = _training_pool(phantom_seeds, synthetic_seeds)
+        source = itertools.chain(source, heatmap_calibrate.simulator_frames(pool, n_frames, seed,
+                                                                            radius_mm=cfg.scope_radius_mm))
     with console.status("calibrating"):
         table = heatmap_calibrate.calibrate(locator, source, path_model=path_model, config=cfg, log=console.note)
     heatmap_calibrate.write_calibration(weights, table)

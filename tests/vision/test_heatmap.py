@@ -219,3 +219,15 @@ def test_shipped_weights_find_the_tip_on_simulated_frames(sim):
         assert d.found == (d.confidence >= load_detect_config().heatmap_min_confidence)
     errs = np.array(errs)
     assert np.mean(errs <= 3.0) >= 0.75 and np.median(errs) < 1.0
+
+
+def test_simulator_calibration_frames_carry_truth_and_width(sim):
+    from ctendo_cli.vision.heatmap_calibrate import simulator_frames
+
+    out = list(simulator_frames([("head", sim)], 12, seed=3, radius_mm=1.5))
+    assert len(out) == 12
+    for img, tip, width in out:
+        assert img.dtype == np.float32 and 0.0 <= img.min() and img.max() <= 1.0
+        assert tip.shape == (2,) and (np.all(np.isfinite(tip)) or np.all(np.isnan(tip)))
+        assert width == pytest.approx(3.0 / sim.carm.pixel_mm_at_iso)
+    assert sum(np.all(np.isfinite(t)) for _, t, _ in out) >= 8          # a tenth without a scope, on average

@@ -315,5 +315,11 @@ class HeatmapSegmenter:
         found = bool(t.confidence >= self.min_confidence)
         tip_small = (t.tip_uv + 0.5) / t.coarse_px - 0.5
         axis = axis_from_mask(t.mask, tip_small, 3.0 * self.locator.coarse_scope_px)
-        return TipDetection(found, t.tip_uv.copy(), t.confidence, 0.0, self.scope_width_px, axis,
-                            "" if found else f"heat-map confidence {t.confidence:.2f} below heatmap_min_confidence")
+        reason = ""
+        if not found:
+            reason = f"heat-map confidence {t.confidence:.2f} below heatmap_min_confidence"
+            if t.features is not None:  # what the tube behind the candidate looked like
+                f = t.features
+                reason += (f" (tube behind it: {f['gap']:.1f} scope widths of gap, mask cover "
+                           f"{f['mask_cover']:.2f}, heat map alone {self.locator.confidence(t.peak):.2f})")
+        return TipDetection(found, t.tip_uv.copy(), t.confidence, 0.0, self.scope_width_px, axis, reason)

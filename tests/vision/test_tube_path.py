@@ -127,3 +127,12 @@ def test_a_path_model_over_other_features_is_refused(tmp_path):
     torch.save(ck, tmp_path / "nan.pt")
     with pytest.raises(CtendoError, match="not finite"):
         HeatmapLocator.load(tmp_path / "nan.pt")
+
+
+def test_a_frame_without_a_scope_says_what_the_tube_looked_like():
+    from ctendo_cli.vision.detector import detect_tip
+
+    rng = np.random.default_rng(6)
+    img = _frame(rng, tube_width=0.0, blob=(128.0, 100.0), shape=(256, 256))
+    d = detect_tip(img, method="heatmap")
+    assert not d.found and "tube behind it" in d.reason and "below heatmap_min_confidence" in d.reason

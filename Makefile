@@ -12,7 +12,7 @@ STAMP := $(VENV)/.stamp-install
 CTENDO := $(BIN)/ctendo
 SEED ?= 0
 
-.PHONY: help install demo test bench badinput eval-detect eval-landmarks sweep sweep-cohort experiment clean
+.PHONY: help install demo test bench badinput eval-detect eval-landmarks sweep sweep-detectors sweep-cohort experiment clean
 
 help:
 	@echo "make demo        install, run the pipeline on the default phantom into out/demo/"
@@ -24,6 +24,7 @@ help:
 	@echo "                 LANDMARK_SEEDS=0-19, into out/eval/landmarks.json"
 	@echo "make sweep       the closed-loop study (seeds 0-19 x calibrated, faults) on Dask into"
 	@echo "                 out/sweep/closed-loop/ (resumable; SWEEP_ARGS=\"--workers 1\")"
+	@echo "make sweep-detectors  the same once per tip detector (classic, heatmap)"
 	@echo "make sweep-cohort  segment-ct + landmarks + plan over a folder of CTs (phantoms as a"
 	@echo "                 stand-in cohort, one with a blocked ostium) into out/cohort/sweep/"
 	@echo "make badinput    every command against the bad-input corpus (about 400 cases, one"
@@ -83,6 +84,10 @@ eval-detect: $(STAMP)
 SWEEP_ARGS ?=
 sweep: $(STAMP)
 	$(CTENDO) sweep configs/sweeps/closed-loop.toml --out-dir out/sweep/closed-loop $(SWEEP_ARGS)
+
+# The same study once per tip detector (the loop's classic and detect-tip's default heatmap).
+sweep-detectors: $(STAMP)
+	$(CTENDO) sweep configs/sweeps/closed-loop-detectors.toml --out-dir out/sweep/closed-loop-detectors $(SWEEP_ARGS)
 
 # A cohort sweep (segment-ct + landmarks + plan per CT) over phantom series standing in for
 # patients' scans: seeds 0-3 (seed 3 without landmarks: proposed) and seed 4 with its ostium

@@ -167,3 +167,15 @@ def test_own_named_configs_and_a_detector_axis(tmp_path):
     assert len(runs) == 2 * 2 * 2
     slow = next(c for c in runs if c.id == "phantom-1/run-slow-camera-learned-seed-1")
     assert slow.params["flags"] == ["--fps", "2"] and slow.params["detector"] == "learned"
+
+
+def test_the_closed_loop_sweep_files_load():
+    from pathlib import Path
+
+    # (the cohort sweep names a folder `make sweep-cohort` makes first: checked by its target)
+    files = sorted(p for p in (Path(__file__).resolve().parents[2] / "configs" / "sweeps").glob("*.toml")
+                   if p.stem != "cohort-phantoms")
+    assert len(files) >= 2
+    specs = {p.stem: load_sweep(p) for p in files}
+    assert specs["closed-loop-detectors"].detectors == ["classic", "heatmap"]
+    assert len(parse_seeds(specs["closed-loop-detectors"].phantom_seeds, "seeds")) == 20

@@ -319,8 +319,9 @@ def calibrate_tip_heatmap_cmd(
         source = heatmap_calibrate.generator_frames(generator_frames, seed)
     if n_frames:
         pool, _, _ = _training_pool(phantom_seeds, synthetic_seeds)
-        source = itertools.chain(source, heatmap_calibrate.simulator_frames(pool, n_frames, seed,
-                                                                            radius_mm=cfg.scope_radius_mm))
+        from ctendo_cli.vision.heatmap_train import simulator_frames
+
+        source = itertools.chain(source, simulator_frames(pool, n_frames, seed, radius_mm=cfg.scope_radius_mm))
     with console.status("calibrating"):
         table = heatmap_calibrate.calibrate(locator, source, path_model=path_model, config=cfg, log=console.note)
     heatmap_calibrate.write_calibration(weights, table)

@@ -116,18 +116,6 @@ def generator_frames(n: int, seed: int, *, n_heads: int = 2):
         yield normalise_image(1.0 - fr.image if fr.inverted else fr.image), fr.tip_uv, fr.width_px
 
 
-def simulator_frames(pool, n: int, seed: int, *, radius_mm: float):
-    """``n`` calibration frames of the project's C-arm simulator over ``pool``
-    (:func:`ctendo_cli.vision.training.simulator_pool`; a tenth without a scope)."""
-    from ctendo_cli.vision.heatmap_train import pool_pixel_mm
-    from ctendo_cli.vision.preprocess import normalise_image
-    from ctendo_cli.vision.training import simulated_frames
-
-    width = 2.0 * radius_mm / pool_pixel_mm(pool)
-    for f in simulated_frames(pool, n, seed, radius_mm=radius_mm):
-        yield normalise_image(f.image), (f.tip_uv if f.has_scope else np.full(2, np.nan)), width
-
-
 def write_calibration(path: str | Path, table: dict) -> None:
     """Store ``table`` in the weights file ``path`` (replacing any earlier one)."""
     import torch

@@ -156,6 +156,19 @@ def simulator_samples(pool, n_frames: int, seed: int, *, radius_mm: float, log=N
     return samples_from(frames(), np.random.default_rng(seed + 1), log=log)
 
 
+def simulator_frames(pool, n: int, seed: int, *, radius_mm: float):
+    """``n`` labelled frames of the project's C-arm simulator over ``pool``
+    (:func:`ctendo_cli.vision.training.simulator_pool`; a tenth without a scope), as
+    :func:`ctendo_cli.vision.heatmap_calibrate.calibrate` takes them: ``(normalised image,
+    tip_uv (2,) px or NaN, scope width px)``."""
+    from ctendo_cli.vision.preprocess import normalise_image
+    from ctendo_cli.vision.training import simulated_frames
+
+    width = 2.0 * radius_mm / pool_pixel_mm(pool)
+    for f in simulated_frames(pool, n, seed, radius_mm=radius_mm):
+        yield normalise_image(f.image), (f.tip_uv if f.has_scope else np.full(2, np.nan)), width
+
+
 def pool_pixel_mm(pool) -> float:
     """The simulators' pixel size at the isocentre, mm (one C-arm for the whole pool)."""
     return float(pool[0][1].carm.pixel_mm_at_iso)

@@ -46,8 +46,8 @@ FEATURES = ("gap", "max_gap", "backtrack", "imbalance", "width_error", "length",
 @dataclass
 class TubeMap:
     """``belief`` (h, w) in [0, 1] on the analysis grid, ``scale`` (2,) grid px per frame px
-    along u and v, ``origin`` (2,) the frame px (u, v) where the window starts (the corner of
-    its first pixel, at -0.5 in the pixel-centre convention)."""
+    along u and v, ``origin`` (2,) the frame pixel (u, v) the window starts at (its first
+    column and row)."""
 
     belief: np.ndarray
     scale: np.ndarray

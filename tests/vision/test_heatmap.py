@@ -222,7 +222,7 @@ def test_shipped_weights_find_the_tip_on_simulated_frames(sim):
 
 
 def test_simulator_calibration_frames_carry_truth_and_width(sim):
-    from ctendo_cli.vision.heatmap_calibrate import simulator_frames
+    from ctendo_cli.vision.heatmap_train import simulator_frames
 
     out = list(simulator_frames([("head", sim)], 12, seed=3, radius_mm=1.5))
     assert len(out) == 12

@@ -46,8 +46,7 @@ class ClassicSegmenter:
         resp = bar_response(g, self.bar_offset_px)
         # Noise per 32 x 32 block (quantum noise varies with attenuation): MAD of the
         # high-pass of the unsmoothed image, scaled to the smoothed response.
-        noise = _block_noise(cv2.absdiff(small, blur1), 32)
-        noise = cv2.resize(noise, (small.shape[1], small.shape[0]), interpolation=cv2.INTER_LINEAR)
+        noise = local_noise(small, blur1, 32)
         noise *= 0.6 / max(cfg.ridge_sigma_px, 0.5)
         floor = 0.015
         thr = np.multiply(noise, cfg.ridge_low)
@@ -154,6 +153,16 @@ def _label_medians(lab: np.ndarray, val: np.ndarray, n: int) -> np.ndarray:
     out = np.zeros(n, dtype=np.float32)
     out[has] = (key[starts[has] + counts[has] // 2] & 0x7FFFFFFF).astype(np.int32).view(np.float32)
     return out
+
+
+def local_noise(image: np.ndarray, blurred: np.ndarray, block: int) -> np.ndarray:
+    """Noise std (H, W) of ``image`` (H, W) from its high-pass against ``blurred`` (its
+    sigma-1 blur), per ``block`` x ``block`` tile (:func:`_block_noise`), interpolated back to
+    full size."""
+    import cv2
+
+    noise = _block_noise(cv2.absdiff(image, blurred), block)
+    return cv2.resize(noise, (image.shape[1], image.shape[0]), interpolation=cv2.INTER_LINEAR)
 
 
 def _block_noise(abs_hp: np.ndarray, block: int) -> np.ndarray:

@@ -15,11 +15,11 @@ the scope's width in pixels (issue #20, items 2, 4 and 5).
    confidence. Under ``heatmap_min_confidence`` (a probability whatever the weights) the frame
    has no tip.
 3. **Tube behind the tip** (weights calibrated with a path model): the cheapest path through
-   a dark-tube map from the tip to the edge of a window around it, the frame's border where
-   the window reaches it (:mod:`ctendo_cli.vision.tube_path`), is measured (gaps, shape, cross-sections, the coarse mask's cover), and a logistic model of
-   those measures and the heat map's confidence, fitted on labelled frames, gives the
-   confidence instead: the ends of arcs, screws and plates have no tube to the border behind
-   them, a scope does.
+   a dark-tube map from the tip to the edge of a window around it (the frame's border where
+   the window reaches it; :mod:`ctendo_cli.vision.tube_path`) is measured (gaps, shape,
+   cross-sections, the coarse mask's cover), and a logistic model of those measures and the
+   heat map's confidence, fitted on labelled frames, gives the confidence instead: the ends of
+   arcs, screws and plates have no tube to the border behind them, a scope does.
 
 The coarse net runs once and the fine one ``candidates`` times per frame whatever the frame
 holds: the cost is bounded by the frame's area in scope widths, not by how hard the frame is
@@ -137,6 +137,7 @@ class HeatmapLocator:
         self.fine_scope_px = float(fine_scope_px)
         self.fine_patch_px = int(fine_patch_px)
         self.meta = meta or {}
+        self._shipped_config = None  # the DetectConfig read once where locate gets none
 
     @classmethod
     def load(cls, path: str | Path | None = None) -> "HeatmapLocator":
@@ -213,6 +214,12 @@ class HeatmapLocator:
         """Fill ``tip``'s path and features and replace its confidence by the path model's."""
         from ctendo_cli.vision.tube_path import feature_vector, logistic
 
+        if config is None:
+            if self._shipped_config is None:
+                from ctendo_cli.vision.config import load_detect_config
+
+                self._shipped_config = load_detect_config()
+            config = self._shipped_config
         tip.path, tip.features = measure_path(image, scope_width_px, tip, config)
         tip.confidence = logistic(self.path_model, feature_vector(tip.confidence, tip.features))
 
@@ -223,20 +230,18 @@ class HeatmapLocator:
         return float(np.interp(peak, *self.calibration))
 
 
-def measure_path(image: np.ndarray, scope_width_px: float, tip: HeatmapTip, config=None
+def measure_path(image: np.ndarray, scope_width_px: float, tip: HeatmapTip, config
                  ) -> tuple[np.ndarray, dict]:
     """The tube path from the window's edge to ``tip`` in the normalised frame ``image`` and its
     :func:`~ctendo_cli.vision.tube_path.path_features` (with the coarse mask's cover), the
-    scope and bending length from ``config`` (default: the shipped one) at the pixel size
-    that makes the scope ``scope_width_px`` wide."""
-    from ctendo_cli.vision.config import load_detect_config
+    scope and bending length from ``config`` (a
+    :class:`~ctendo_cli.vision.config.DetectConfig`) at the pixel size that makes the scope
+    ``scope_width_px`` wide."""
     from ctendo_cli.vision.preprocess import smooth_frame
     from ctendo_cli.vision.tube_path import border_path, path_features, tube_map
 
-    cfg = config if config is not None else load_detect_config()
-    mm = 2.0 * cfg.scope_radius_mm / float(scope_width_px)
-    if abs(mm - cfg.pixel_mm) > 1e-9 * mm:
-        cfg = cfg.model_copy(update={"pixel_mm": mm})
+    mm = 2.0 * config.scope_radius_mm / float(scope_width_px)
+    cfg = config if abs(mm - config.pixel_mm) <= 1e-9 * mm else config.model_copy(update={"pixel_mm": mm})
     path, belief = border_path(tube_map(image, scope_width_px, tip.tip_uv), tip.tip_uv)
     return path, path_features(smooth_frame(image), path, belief, cfg, mask=tip.mask, mask_px=tip.coarse_px)
 

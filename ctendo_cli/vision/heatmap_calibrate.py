@@ -81,16 +81,18 @@ def calibrate(locator, frames, *, path_model: bool = True, config=None, log=None
     ``frames``: ``(normalised image (H, W), tip_uv (2,) px or NaN, scope width px)`` each; with
     ``path_model``, also the logistic path model (``table["path_model"]``), its tube
     measures taken with ``config``'s scope and bending length (default: the shipped one)."""
+    from ctendo_cli.vision.config import load_detect_config
     from ctendo_cli.vision.heatmap import measure_path
     from ctendo_cli.vision.tube_path import FEATURES
 
+    cfg = config if config is not None else load_detect_config()  # once, not per frame
     peaks, correct, feats = [], [], []
     for k, (img, tip, width) in enumerate(frames):
         t = locator.locate(img, width, path_model=False)
         peaks.append(t.peak)
         correct.append(bool(np.all(np.isfinite(tip))) and float(np.linalg.norm(t.tip_uv - tip)) <= TOLERANCE_PX)
         if path_model:
-            feats.append(measure_path(img, width, t, config)[1])
+            feats.append(measure_path(img, width, t, cfg)[1])
         if log is not None and (k + 1) % 500 == 0:
             log(f"calibration: {k + 1} frames")
     table = calibration_table(np.array(peaks), np.array(correct))

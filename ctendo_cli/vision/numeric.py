@@ -108,6 +108,12 @@ def _unit(v: np.ndarray) -> np.ndarray:
     return v / max(_norm2(v), 1e-9)
 
 
+def tube_fwhm_px(r_px: float) -> float:
+    """The projected width at half thickness of an unblurred tube of radius ``r_px`` (its chord
+    is half the diameter at sqrt(3)/2 r from the axis): the width a cross-section measures."""
+    return 2.0 * 0.866 * r_px
+
+
 def peak_centroid(heat: np.ndarray, half: int = 2, at: tuple[int, int] | None = None
                   ) -> tuple[np.ndarray, float]:
     """``((u, v) px of ``heat``, peak value)``: the heat map's (h, w) maximum (``at``: the one

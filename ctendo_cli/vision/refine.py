@@ -14,7 +14,7 @@ from __future__ import annotations
 import numpy as np
 
 from ctendo_cli.vision.config import DetectConfig
-from ctendo_cli.vision.numeric import _bilinear, _median, _norm2, _segment_lengths
+from ctendo_cli.vision.numeric import _bilinear, _median, _norm2, _segment_lengths, tube_fwhm_px
 
 
 def _first_rise(prof: np.ndarray, xs: np.ndarray, i0: np.ndarray, level: np.ndarray, step: int
@@ -196,7 +196,7 @@ def refine_tip(image: np.ndarray, branch: np.ndarray, config: DetectConfig
     org = np.array([u0, v0], dtype=float)
     tip = tip0 - org  # patch coordinates from here on
     br = branch - org
-    exp_w = 2.0 * 0.866 * r_px  # FWHM of an unblurred tube
+    exp_w = tube_fwhm_px(r_px)
     ts = np.array([-13.0, -10.5, -8.0, -5.5, -3.0]) * k_r
     ta = np.arange(-13.0 * k_r, 4.0 * r_px + 8.0, 0.25)
     width, conf, reason = np.nan, 0.0, ""

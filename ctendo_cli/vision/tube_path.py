@@ -1,6 +1,6 @@
 """Tube evidence behind a tip: the cheapest path through a dark-tube map from the tip to the
-frame's border (or of a window around the tip), and what it looks like (the ``heatmap`` method's presence evidence,
-:meth:`~ctendo_cli.vision.heatmap.HeatmapLocator.locate`).
+border of the frame (or of a window around the tip), and what it looks like (the ``heatmap``
+method's presence evidence, :meth:`~ctendo_cli.vision.heatmap.HeatmapLocator.locate`).
 
 The scope is a tube of known width that reaches into the frame from outside it (the robot
 holds it), so a real tip has a tube behind it that runs to the border; the ends of arcs,
@@ -23,8 +23,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ctendo_cli.vision.classic import _block_noise, bar_response
-from ctendo_cli.vision.numeric import _median, _segment_lengths
+from ctendo_cli.vision.classic import bar_response, local_noise
+from ctendo_cli.vision.numeric import _median, _segment_lengths, tube_fwhm_px
 
 TUBE_SCOPE_PX = 4.0       # analysis px per scope width (3 was worse and 2 much worse on the dev sets)
 SIDE_OFFSET = 1.1         # the bar filter's side samples, scope widths out: tubes up to ~2 widths respond
@@ -86,8 +86,7 @@ def tube_map(image: np.ndarray, scope_width_px: float, centre_uv: np.ndarray | N
     inner = int(round(INNER_OFFSET * TUBE_SCOPE_PX))
     if inner >= 1:
         resp = np.maximum(resp - bar_response(g, inner), 0.0)
-    noise = _block_noise(cv2.absdiff(small, cv2.GaussianBlur(small, (0, 0), 1.0)), NOISE_BLOCK_PX)
-    noise = cv2.resize(noise, size, interpolation=cv2.INTER_LINEAR)
+    noise = local_noise(small, cv2.GaussianBlur(small, (0, 0), 1.0), NOISE_BLOCK_PX)
     belief = np.clip((resp / noise - SNR_LOW) / (SNR_HIGH - SNR_LOW), 0.0, 1.0)
     # the grid's own scale each way (rounding the size changes it slightly)
     return TubeMap(belief.astype(np.float32), np.array([size[0] / (u1 - u0), size[1] / (v1 - v0)]),
@@ -159,7 +158,7 @@ def path_features(smoothed: np.ndarray, path: np.ndarray, belief: np.ndarray, co
             d_l, d_r = sec["left"] - sec["dip"], sec["right"] - sec["dip"]
             ratio = np.minimum(d_l, d_r) / np.maximum(np.maximum(d_l, d_r), 1e-6)
             f["imbalance"] = 1.0 - _median(ratio)
-            f["width_error"] = abs(float(np.log(max(_median(sec["width"]) / (2 * 0.866 * r_px), 1e-3))))
+            f["width_error"] = abs(float(np.log(max(_median(sec["width"]) / tube_fwhm_px(r_px), 1e-3))))
     if mask is not None and len(path):
         import cv2
 

@@ -11,7 +11,7 @@ import numpy as np
 from ctendo_cli.vision.config import DetectConfig
 from ctendo_cli.vision.numeric import (
     _bilinear, _median, _norm2, _percentile, _resample_polyline, _row_norms, _segment_lengths,
-    _tangents, _unit)
+    _tangents, _unit, tube_fwhm_px)
 
 
 def path_sections(sm: np.ndarray, path: np.ndarray, r_px: float, *, step: float = 3.0,
@@ -99,12 +99,12 @@ def verify_scope_path(sm: np.ndarray, path: np.ndarray, config: DetectConfig, *,
     bal_end = _median(ratio[sec["t"] >= sec["t"][-1] - END_STRETCH_PX])
     if end_balance and bal_end < END_BALANCE_FRACTION * config.min_side_balance:
         return f"one-sided dark line at the path's end (side balance {bal_end:.2f}), not a tube"
-    w90 = _percentile(sec["width"], 90.0) / (2.0 * 0.866 * r_px)
+    w90 = _percentile(sec["width"], 90.0) / tube_fwhm_px(r_px)
     if w90 < config.min_path_width_ratio:
         return f"thinner than the scope along its path (width ratio {w90:.2f})"
     # A wire that runs onto a wider rim: the rim's sections make the widest tenth, its own the
     # median.
-    w50 = _median(sec["width"]) / (2.0 * 0.866 * r_px)
+    w50 = _median(sec["width"]) / tube_fwhm_px(r_px)
     if w50 < MEDIAN_WIDTH_RATIO[0]:
         return f"thinner than the scope along most of its path (median width ratio {w50:.2f})"
     if w50 > MEDIAN_WIDTH_RATIO[1]:

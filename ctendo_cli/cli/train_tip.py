@@ -15,6 +15,7 @@ from ctendo_cli.cli import limits
 from ctendo_cli.cli.app import app
 from ctendo_cli.cli.common import int_list, require_suffix
 from ctendo_cli.errors import CtendoError
+from ctendo_cli.vision.heatmap_train import FINE_CANDIDATES
 from ctendo_cli.vision.pixel_size import PIXEL_MM_RANGE
 
 
@@ -232,6 +233,10 @@ def train_tip_heatmap_cmd(
     coarse_from: Annotated[Optional[Path], typer.Option(
         "--coarse-from", help="Take the coarse net from these weights (made by this command with "
         "the same samples) and train the fine net only.")] = None,
+    candidates: Annotated[int, typer.Option(
+        "--candidates", min=1, max=32,
+        help="Coarse peaks per frame that --mine-frames turns into fine patches, and that the "
+        "detector then judges per frame (its fine net runs on all of them in one batch).")] = FINE_CANDIDATES,
 ) -> None:
     require_suffix(out, (".pt",), "--out")
     if coarse_from is not None and not coarse_from.is_file():
@@ -264,6 +269,7 @@ def train_tip_heatmap_cmd(
             "coarse_from": str(coarse_from) if coarse_from else None}
     rep_c, rep_f = heatmap_train.train_heatmap(samples, out, epochs=epochs, seed=seed, threads=threads,
                                                max_steps=max_steps, mine_frames=mine_frames, jobs=jobs,
+                                               candidates=candidates,
                                                coarse_from=coarse_from, meta=meta, log=console.note)
     coarse = f"coarse net {_report(rep_c)}" if rep_c else f"coarse net from {coarse_from}"
     console.note(f"trained: {coarse}; fine net {_report(rep_f)}")

@@ -171,19 +171,23 @@ class HeatmapLocator:
         s = (image.shape[1] / small.shape[1], image.shape[0] / small.shape[0])
         return torch.sigmoid(out[0, 1]).numpy(), (out[0, 0] > 0).numpy(), s
 
-    def fine_tip(self, image: np.ndarray, centre_uv: np.ndarray, scope_width_px: float, *,
-                 filtered: bool = False) -> tuple[np.ndarray, float]:
-        """The fine net on the patch around ``centre_uv``: (tip (2,) frame px, its peak);
+    def fine_tips(self, image: np.ndarray, centres_uv: list[np.ndarray], scope_width_px: float, *,
+                  filtered: bool = False) -> list[tuple[np.ndarray, float]]:
+        """The fine net on the patch around each of ``centres_uv`` (2,) frame px, in one batch
+        (one call's overhead for all: the net itself is tiny): [(tip (2,) frame px, its peak)];
         ``filtered``: ``image`` is already :func:`prefilter` ed for the fine scale."""
         import torch
 
         f = float(scope_width_px) / self.fine_scope_px
-        patch = patch_at(image, centre_uv, f, self.fine_patch_px, filtered=filtered)
+        patches = np.stack([patch_at(image, c, f, self.fine_patch_px, filtered=filtered) for c in centres_uv])
         with torch.inference_mode():
-            heat = torch.sigmoid(self.fine(torch.from_numpy(np.ascontiguousarray(patch, np.float32))
-                                           [None, None])[0, 1]).numpy()
-        uv, peak = peak_centroid(heat, PEAK_WINDOW_PX)
-        return centre_uv + (uv - (self.fine_patch_px - 1) / 2.0) * f, peak
+            heats = torch.sigmoid(self.fine(torch.from_numpy(np.ascontiguousarray(patches, np.float32))
+                                            [:, None])[:, 1]).numpy()
+        out = []
+        for c, heat in zip(centres_uv, heats):
+            uv, peak = peak_centroid(heat, PEAK_WINDOW_PX)
+            out.append((c + (uv - (self.fine_patch_px - 1) / 2.0) * f, peak))
+        return out
 
     def locate(self, image: np.ndarray, scope_width_px: float, *, config=None,
                path_model: bool = True) -> HeatmapTip:
@@ -196,11 +200,13 @@ class HeatmapLocator:
         length it uses (default: the shipped one), at this frame's pixel size."""
         heat, mask, (s_u, s_v) = self.coarse_maps(image, scope_width_px)
         src = prefilter(image, float(scope_width_px) / self.fine_scope_px)  # once for every patch
-        best = None
+        coarse = []
         for v, u in local_peaks(heat, self.candidates):
             c_uv, c_peak = peak_centroid(heat, PEAK_WINDOW_PX, at=(v, u))
-            coarse_uv = np.array([(c_uv[0] + 0.5) * s_u - 0.5, (c_uv[1] + 0.5) * s_v - 0.5])
-            tip, f_peak = self.fine_tip(src, coarse_uv, scope_width_px, filtered=True)
+            coarse.append((np.array([(c_uv[0] + 0.5) * s_u - 0.5, (c_uv[1] + 0.5) * s_v - 0.5]), c_peak))
+        fine = self.fine_tips(src, [c for c, _ in coarse], scope_width_px, filtered=True)
+        best = None
+        for (coarse_uv, c_peak), (tip, f_peak) in zip(coarse, fine):
             score = c_peak if self.candidates == 1 else f_peak
             if best is None or score > best[0]:
                 best = (score, tip if f_peak >= FINE_FLOOR else coarse_uv, coarse_uv)

@@ -2,7 +2,8 @@
 
     .venv/bin/python benchmarks/bench_detect.py [--n 100] [--stages] [--against DIR]
 
-The learned method is also timed without its tip refiner, and the refiner per call.
+The learned method is also timed without its tip refiner, and the refiner per call; the
+heat-map method also with its nets on torch (its default runs them on ONNX Runtime).
 ``--against DIR`` also times the classic detector of another checkout (e.g. a ``git worktree``
 of an earlier commit) frame by frame, alternating with this one, and prints the paired ratio:
 this VM's speed drifts by +-30 % over minutes, which separate runs cannot tell from a change.
@@ -70,6 +71,9 @@ def main() -> None:
         if method == "classic":
             _print_second_looks(det, imgs)
         _time_method(det, f"{method}, frames without a scope", None, empty)
+    # The heat-map nets on torch, beside ONNX Runtime (heatmap_engine "auto" above).
+    _time_method(detector.TipDetector("heatmap", config=load_detect_config({"heatmap_engine": "torch"})),
+                 "heatmap on torch", None, imgs)
     # The learned method's tip refiner: its share, side by side with the method without it.
     _time_method(detector.TipDetector("learned", config=load_detect_config({"learned_refiner": False})),
                  "learned without the refiner", None, imgs)
@@ -97,7 +101,7 @@ def _time_method(det, label: str, target: float | None, imgs: list) -> None:
     verdict = ("" if target is None else f"(target <= {target:.0f} ms: "
                f"{'PASS' if 1e3 * min(med, med_cpu) <= target else 'FAIL'})  ")
     print(f"{label:8s} wall median {1e3 * med:6.2f} ms (mean {1e3 * np.mean(ts):6.2f}, "
-          f"p95 {1e3 * np.percentile(ts, 95):6.2f})  cpu median {1e3 * med_cpu:6.2f} ms  {verdict}"
+          f"p95 {1e3 * np.percentile(ts, 95):6.2f}, p99 {1e3 * np.percentile(ts, 99):6.2f})  cpu median {1e3 * med_cpu:6.2f} ms  {verdict}"
           f"paper 1.16 s -> {PAPER_S / med:.0f}x faster (wall)")
 
 

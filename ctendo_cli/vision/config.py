@@ -7,6 +7,7 @@ from typing import Literal
 from pydantic import Field
 
 from ctendo_cli.config import StrictModel, load_section
+from ctendo_cli.vision.net_runtime import Engine
 
 
 def _endoscope():
@@ -64,6 +65,7 @@ class DetectConfig(StrictModel):
     refiner_sure_peak: float = 0.95
     heatmap_weights: str = ""
     heatmap_min_confidence: float = Field(default=0.7, ge=0.0, le=1.0)
+    heatmap_engine: Engine = "auto"
     plugin: str = ""
     plugin_weights: str = ""
     track_accel_px_s2: float = 400.0

@@ -42,6 +42,7 @@ from ctendo_cli.vision.numeric import peak_centroid
 from ctendo_cli.vision.unet import WEIGHTS_DIR, load_checkpoint
 
 HEATMAP_FORMAT = "ctendo.tip_heatmap/1"
+NET_KEYS = ("coarse", "fine")  # the weights file's nets (their ONNX graphs under "onnx", same keys)
 DEFAULT_HEATMAP_WEIGHTS = WEIGHTS_DIR / "tip_heatmap.pt"
 COARSE_SCOPE_PX = 2.0     # the scope's width at the coarse net's input: enough to see a tube, small enough for ~10 ms
 FINE_SCOPE_PX = 6.0       # ... at the fine net's input: its end cap spans several pixels
@@ -125,7 +126,10 @@ class HeatmapLocator:
                  fine_scope_px: float = FINE_SCOPE_PX, fine_patch_px: int = FINE_PATCH_PX,
                  meta: dict | None = None, calibration: tuple | None = None, candidates: int = 1,
                  path_model: np.ndarray | None = None) -> None:
-        self.coarse, self.fine = coarse, fine
+        from ctendo_cli.vision.net_runtime import TorchNet
+
+        # the nets as numpy functions (net_runtime): a torch module given here runs in torch
+        self.coarse, self.fine = (TorchNet(n) if hasattr(n, "state_dict") else n for n in (coarse, fine))
         # coarse peaks the fine net judges (1: the highest only; more where it was trained on
         # the coarse net's other peaks as negatives)
         self.candidates = int(candidates)
@@ -140,17 +144,20 @@ class HeatmapLocator:
         self._shipped_config = None  # the DetectConfig read once where locate gets none
 
     @classmethod
-    def load(cls, path: str | Path | None = None) -> "HeatmapLocator":
-        """Both nets from one weights file (default: the shipped ``tip_heatmap.pt``)."""
+    def load(cls, path: str | Path | None = None, *, engine: str = "auto") -> "HeatmapLocator":
+        """Both nets from one weights file (default: the shipped ``tip_heatmap.pt``), run on
+        ``engine`` (:func:`~ctendo_cli.vision.net_runtime.runtime_net`: ONNX Runtime where the
+        file carries the nets' graphs)."""
         from ctendo_cli.errors import CtendoError
+        from ctendo_cli.vision.net_runtime import runtime_net
 
         p = Path(path) if path else DEFAULT_HEATMAP_WEIGHTS
-        ck, coarse = load_checkpoint(p, HEATMAP_FORMAT, what="tip heat-map", train_hint="ctendo train-tip-heatmap",
-                                     key="coarse")
+        ck, nets = load_checkpoint(p, HEATMAP_FORMAT, what="tip heat-map", train_hint="ctendo train-tip-heatmap",
+                                   key=NET_KEYS)
         try:
-            _, fine = load_checkpoint(p, HEATMAP_FORMAT, what="tip heat-map", train_hint="ctendo train-tip-heatmap",
-                                      key="fine")
             scales = ck["scales"]
+            graphs = ck.get("onnx") or {}
+            coarse, fine = (runtime_net(net, graphs.get(k), engine) for k, net in zip(NET_KEYS, nets))
             return cls(coarse, fine, coarse_scope_px=float(scales["coarse_scope_px"]),
                        fine_scope_px=float(scales["fine_scope_px"]),
                        fine_patch_px=int(scales["fine_patch_px"]), meta=ck.get("meta", {}),
@@ -163,26 +170,19 @@ class HeatmapLocator:
     def coarse_maps(self, image: np.ndarray, scope_width_px: float):
         """The coarse net on the frame: ``(heat (h, w), mask logits > 0 (h, w), (s_u, s_v)
         frame px per input px)``."""
-        import torch
-
         small = resample(image, float(scope_width_px) / self.coarse_scope_px)
-        with torch.inference_mode():
-            out = self.coarse(torch.from_numpy(np.ascontiguousarray(small, np.float32))[None, None])
+        out = self.coarse(small[None, None])
         s = (image.shape[1] / small.shape[1], image.shape[0] / small.shape[0])
-        return torch.sigmoid(out[0, 1]).numpy(), (out[0, 0] > 0).numpy(), s
+        return _sigmoid(out[0, 1]), out[0, 0] > 0, s
 
     def fine_tips(self, image: np.ndarray, centres_uv: list[np.ndarray], scope_width_px: float, *,
                   filtered: bool = False) -> list[tuple[np.ndarray, float]]:
         """The fine net on the patch around each of ``centres_uv`` (2,) frame px, in one batch
         (one call's overhead for all: the net itself is tiny): [(tip (2,) frame px, its peak)];
         ``filtered``: ``image`` is already :func:`prefilter` ed for the fine scale."""
-        import torch
-
         f = float(scope_width_px) / self.fine_scope_px
         patches = np.stack([patch_at(image, c, f, self.fine_patch_px, filtered=filtered) for c in centres_uv])
-        with torch.inference_mode():
-            heats = torch.sigmoid(self.fine(torch.from_numpy(np.ascontiguousarray(patches, np.float32))
-                                            [:, None])[:, 1]).numpy()
+        heats = _sigmoid(self.fine(patches[:, None])[:, 1])
         out = []
         for c, heat in zip(centres_uv, heats):
             uv, peak = peak_centroid(heat, PEAK_WINDOW_PX)
@@ -252,6 +252,22 @@ def measure_path(image: np.ndarray, scope_width_px: float, tip: HeatmapTip, conf
     return path, path_features(smooth_frame(image), path, belief, cfg, mask=tip.mask, mask_px=tip.coarse_px)
 
 
+def onnx_graphs(path: str | Path) -> dict[str, bytes]:
+    """The ONNX graphs of the two nets of the weights file ``path`` (batch norms folded, as
+    :meth:`HeatmapLocator.load` runs them; :func:`~ctendo_cli.vision.net_runtime.onnx_graph`),
+    to store in it under ``"onnx"``."""
+    from ctendo_cli.vision.net_runtime import onnx_graph
+
+    _, nets = load_checkpoint(path, HEATMAP_FORMAT, what="tip heat-map", train_hint="ctendo train-tip-heatmap",
+                              key=NET_KEYS)
+    return {k: onnx_graph(net) for k, net in zip(NET_KEYS, nets)}
+
+
+def _sigmoid(x: np.ndarray) -> np.ndarray:
+    """The logistic function of logits, float32, without overflow."""
+    return (0.5 * (1.0 + np.tanh(0.5 * np.asarray(x, np.float32)))).astype(np.float32)
+
+
 def _calibration(table) -> tuple | None:
     """A stored calibration table ``{"peak": [...], "p": [...]}`` as arrays, checked."""
     if table is None:
@@ -310,7 +326,7 @@ class HeatmapSegmenter:
     def from_config(cls, config) -> "HeatmapSegmenter":
         """From a :class:`~ctendo_cli.vision.config.DetectConfig`: its weights, its pixel size
         and the scope's diameter (the scope's width in px), its peak threshold."""
-        return cls(HeatmapLocator.load(config.heatmap_weights or None),
+        return cls(HeatmapLocator.load(config.heatmap_weights or None, engine=config.heatmap_engine),
                    scope_width_px=2.0 * config.scope_radius_mm / config.pixel_mm,
                    min_confidence=config.heatmap_min_confidence, config=config)
 

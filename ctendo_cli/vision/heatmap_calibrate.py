@@ -119,14 +119,18 @@ def generator_frames(n: int, seed: int, *, n_heads: int = 2):
 
 
 def write_calibration(path: str | Path, table: dict) -> None:
-    """Store ``table`` in the weights file ``path`` (replacing any earlier one)."""
+    """Store ``table`` in the weights file ``path`` (replacing any earlier one), and the ONNX
+    graphs of its nets (:func:`~ctendo_cli.vision.heatmap.onnx_graphs`: weights calibrated here
+    run on ONNX Runtime, whatever wrote them)."""
     import torch
 
     from ctendo_cli.io.artifacts import atomic_path
+    from ctendo_cli.vision.heatmap import onnx_graphs
 
     p = Path(path)
     ck = torch.load(p, map_location="cpu", weights_only=True)
     ck["calibration"] = table
+    ck["onnx"] = onnx_graphs(p)
     with atomic_path(p) as tmp:
         torch.save(ck, tmp)
 

@@ -22,7 +22,7 @@ from pathlib import Path
 import numpy as np
 
 from ctendo_cli.vision.heatmap import (COARSE_SCOPE_PX, FINE_PATCH_PX, FINE_SCOPE_PX, HEATMAP_FORMAT,
-                                       patch_at, resample)
+                                       onnx_graphs, patch_at, resample)
 
 SCALE_JITTER = (0.65, 1.5)   # true over assumed scope width, log-uniform (0.42 mm/px assumed, 0.28-0.63 true)
 COARSE_CROP_PX = 64          # coarse training crop, input px (32 scope widths)
@@ -229,6 +229,10 @@ def train_heatmap(samples: HeatmapSamples, out: str | Path, *, epochs: int, seed
                     "meta": dict(meta or {}, coarse_loss=rep_c.losses if rep_c else None, fine_loss=rep_f.losses,
                                  train_s=(rep_c.time_s if rep_c else 0.0) + rep_f.time_s,
                                  mine_frames=mine_frames, fine_patches=len(xf))}, tmp)
+    with atomic_path(out) as tmp:  # the graphs of the nets as the detector loads them
+        ck = torch.load(out, map_location="cpu", weights_only=True)
+        ck["onnx"] = onnx_graphs(out)
+        torch.save(ck, tmp)
     return rep_c, rep_f
 
 

@@ -59,28 +59,33 @@ def build_unet(channels: tuple[int, ...] = (8, 16, 32, 32), out_channels: int = 
     return TinyUNet()
 
 
-def load_checkpoint(path: str | Path, fmt: str, *, what: str, train_hint: str, key: str | None = None,
-                    fold: bool = True):
+def load_checkpoint(path: str | Path, fmt: str, *, what: str, train_hint: str,
+                    key: str | tuple[str, ...] | None = None, fold: bool = True):
     """``(checkpoint dict, model in eval mode)`` from a :func:`save_weights` file of format
     ``fmt``; with ``key``, the net stored under that key of a file holding several (its
-    ``channels``, ``out_channels`` and ``state_dict``). :class:`CtendoError` naming ``what``
-    for a missing or unreadable file. ``fold=False``: the model as trained (batch norms kept,
-    to train on)."""
+    ``channels``, ``out_channels`` and ``state_dict``), with a tuple of keys a tuple of those
+    nets (the file read once). :class:`CtendoError` naming ``what`` for a missing or
+    unreadable file. ``fold=False``: the model as trained (batch norms kept, to train on)."""
     import torch
 
     p = Path(path)
     if not p.is_file():
         raise CtendoError(f"{what} weights not found (train them with `{train_hint}`)", p)
+
+    def model_of(net):
+        model = build_unet(tuple(net["channels"]), out_channels=int(net.get("out_channels", 1)))
+        model.load_state_dict(net["state_dict"])
+        return fold_batchnorm(model.eval()) if fold else model.eval()
+
     try:
         ck = torch.load(p, map_location="cpu", weights_only=True)
         if ck.get("format") != fmt:
             raise ValueError(f"not a {fmt} file")
-        net = ck if key is None else ck[key]
-        model = build_unet(tuple(net["channels"]), out_channels=int(net.get("out_channels", 1)))
-        model.load_state_dict(net["state_dict"])
+        if isinstance(key, tuple):
+            return ck, tuple(model_of(ck[k]) for k in key)
+        return ck, model_of(ck if key is None else ck[key])
     except Exception as exc:  # torch raises many kinds for a bad file
         raise CtendoError(f"cannot load {what} weights ({exc})", p) from None
-    return ck, fold_batchnorm(model.eval()) if fold else model.eval()
 
 
 def fold_batchnorm(model):

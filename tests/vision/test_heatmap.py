@@ -142,7 +142,9 @@ def test_train_tip_heatmap_command(tmp_path):
     assert r.returncode == 0, r.stderr
     loc2 = HeatmapLocator.load(fine)
     assert loc2.candidates == 4 and loc2.meta["mine_frames"] == 3
-    assert all(torch.equal(a, b) for a, b in zip(loc.coarse.state_dict().values(), loc2.coarse.state_dict().values()))
+    coarse = [torch.load(p, weights_only=True)["coarse"]["state_dict"] for p in (out, fine)]
+    assert all(torch.equal(a, b) for a, b in zip(coarse[0].values(), coarse[1].values()))
+    assert set(torch.load(fine, weights_only=True)["onnx"]) == {"coarse", "fine"}
     r = subprocess.run([sys.executable, "-m", "ctendo_cli.cli.main", "train-tip-heatmap", "--out", str(out),
                         "--background-ct", str(tmp_path / "nope")], capture_output=True, text=True, timeout=60)
     assert r.returncode == 1 and "CT not found" in r.stderr

@@ -157,7 +157,7 @@ class HeatmapLocator:
         try:
             scales = ck["scales"]
             graphs = ck.get("onnx") or {}
-            coarse, fine = (runtime_net(net, graphs.get(k), engine) for k, net in zip(NET_KEYS, nets))
+            coarse, fine = (runtime_net(net, _stored_graph(graphs, k), engine) for k, net in zip(NET_KEYS, nets))
             return cls(coarse, fine, coarse_scope_px=float(scales["coarse_scope_px"]),
                        fine_scope_px=float(scales["fine_scope_px"]),
                        fine_patch_px=int(scales["fine_patch_px"]), meta=ck.get("meta", {}),
@@ -252,15 +252,24 @@ def measure_path(image: np.ndarray, scope_width_px: float, tip: HeatmapTip, conf
     return path, path_features(smooth_frame(image), path, belief, cfg, mask=tip.mask, mask_px=tip.coarse_px)
 
 
-def onnx_graphs(path: str | Path) -> dict[str, bytes]:
+def onnx_graphs(path: str | Path) -> dict:
     """The ONNX graphs of the two nets of the weights file ``path`` (batch norms folded, as
     :meth:`HeatmapLocator.load` runs them; :func:`~ctendo_cli.vision.net_runtime.onnx_graph`),
-    to store in it under ``"onnx"``."""
+    to store in it under ``"onnx"``: uint8 tensors (torch's pickle would store bytes as text,
+    half as large again)."""
+    import torch
+
     from ctendo_cli.vision.net_runtime import onnx_graph
 
     _, nets = load_checkpoint(path, HEATMAP_FORMAT, what="tip heat-map", train_hint="ctendo train-tip-heatmap",
                               key=NET_KEYS)
-    return {k: onnx_graph(net) for k, net in zip(NET_KEYS, nets)}
+    return {k: torch.frombuffer(bytearray(onnx_graph(net)), dtype=torch.uint8) for k, net in zip(NET_KEYS, nets)}
+
+
+def _stored_graph(graphs: dict, key: str) -> bytes | None:
+    """The serialised ONNX graph stored under ``key`` by :func:`onnx_graphs`, or None."""
+    g = graphs.get(key)
+    return None if g is None else g.numpy().tobytes()
 
 
 def _sigmoid(x: np.ndarray) -> np.ndarray:

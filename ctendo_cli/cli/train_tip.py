@@ -316,7 +316,7 @@ def calibrate_tip_heatmap_cmd(
     from ctendo_cli.vision.heatmap import HeatmapLocator
 
     torch.set_num_threads(1)
-    locator = HeatmapLocator.load(weights)
+    locator = HeatmapLocator.load(weights, calibrated=False)  # a stale calibration is what this replaces
     cfg = load_detect_config()
     if frames is not None:
         source = heatmap_calibrate.labelled_frames(frames, pixel_mm=pixel_mm, invert=cfg.invert,

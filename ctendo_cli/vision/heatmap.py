@@ -144,10 +144,12 @@ class HeatmapLocator:
         self._shipped_config = None  # the DetectConfig read once where locate gets none
 
     @classmethod
-    def load(cls, path: str | Path | None = None, *, engine: str = "auto") -> "HeatmapLocator":
+    def load(cls, path: str | Path | None = None, *, engine: str = "auto",
+             calibrated: bool = True) -> "HeatmapLocator":
         """Both nets from one weights file (default: the shipped ``tip_heatmap.pt``), run on
         ``engine`` (:func:`~ctendo_cli.vision.net_runtime.runtime_net`: ONNX Runtime where the
-        file carries the nets' graphs)."""
+        file carries the nets' graphs); ``calibrated=False`` leaves the file's calibration out
+        (to calibrate again, also where it was fitted over other measures)."""
         from ctendo_cli.errors import CtendoError
         from ctendo_cli.vision.net_runtime import runtime_net
 
@@ -161,9 +163,9 @@ class HeatmapLocator:
             return cls(coarse, fine, coarse_scope_px=float(scales["coarse_scope_px"]),
                        fine_scope_px=float(scales["fine_scope_px"]),
                        fine_patch_px=int(scales["fine_patch_px"]), meta=ck.get("meta", {}),
-                       calibration=_calibration(ck.get("calibration")),
+                       calibration=_calibration(ck.get("calibration")) if calibrated else None,
                        candidates=int(scales.get("candidates", 1)),
-                       path_model=_path_model(ck.get("calibration")))
+                       path_model=_path_model(ck.get("calibration")) if calibrated else None)
         except (KeyError, TypeError, ValueError) as exc:
             raise CtendoError(f"cannot load tip heat-map weights ({exc})", p) from None
 

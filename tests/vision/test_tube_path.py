@@ -123,6 +123,8 @@ def test_a_path_model_over_other_features_is_refused(tmp_path):
     torch.save(ck, tmp_path / "old.pt")
     with pytest.raises(CtendoError, match="recalibrate"):
         HeatmapLocator.load(tmp_path / "old.pt")
+    stale = HeatmapLocator.load(tmp_path / "old.pt", calibrated=False)  # what calibrate-tip-heatmap loads
+    assert stale.path_model is None and stale.calibration is None
     ck["calibration"]["path_model"] = {"features": list(FEATURES), "weights": [float("nan")] * (len(FEATURES) + 2)}
     torch.save(ck, tmp_path / "nan.pt")
     with pytest.raises(CtendoError, match="not finite"):

@@ -202,9 +202,11 @@ def _cached_samples(cache_dir: Path | None, key: str, what: str, make):
     "Train the heat-map tip detector (`detect-tip --method heatmap`: a coarse and a fine tiny "
     "U-Net, each predicting the scope mask and a tip heat map at a scale set by the scope's "
     "width in pixels) on frames of the randomised generator and of the C-arm simulator.\n\n"
-    "Example (the shipped weights, then calibrate-tip-heatmap): ctendo train-tip-heatmap "
-    "--generator-frames 24000 --n-frames 3000 --epochs 8 --seed 11 --jobs 2 --threads 2 "
-    "--mine-frames 8000 --out ctendo_cli/vision/weights/tip_heatmap.pt"))
+    "Example (the shipped weights: configs/detect.toml lists the three steps): ctendo "
+    "train-tip-heatmap --generator-frames 24000 --n-frames 3000 --epochs 8 --seed 11 --jobs 2 "
+    "--threads 2 --out coarse.pt; then --coarse-from coarse.pt --generator-frames 12000 "
+    "--n-frames 1500 --epochs 10 --mine-frames 8000 --candidates 8 for the fine net; then "
+    "calibrate-tip-heatmap"))
 def train_tip_heatmap_cmd(
     out: _WeightsOut,
     generator_frames: Annotated[int, typer.Option(
@@ -284,7 +286,7 @@ def train_tip_heatmap_cmd(
     "X-ray frames .npz with truth (ctendo simulate xray), else the randomised generator's own "
     "stream; --n-frames adds C-arm simulator frames of the training phantoms to either.\n\n"
     "Example (the shipped weights): ctendo calibrate-tip-heatmap --weights "
-    "ctendo_cli/vision/weights/tip_heatmap.pt --generator-frames 2000 --n-frames 500 --seed 21"))
+    "ctendo_cli/vision/weights/tip_heatmap.pt --generator-frames 2000 --seed 21 --candidates 4"))
 def calibrate_tip_heatmap_cmd(
     weights: Annotated[Path, typer.Option("--weights", help="Weights file of train-tip-heatmap (updated in place).")],
     frames: Annotated[Optional[Path], typer.Option(
@@ -304,6 +306,10 @@ def calibrate_tip_heatmap_cmd(
     path_model: Annotated[bool, typer.Option(
         "--path-model/--no-path-model",
         help="Also fit the tube-path model (slower to run; without it the peak's table alone is the confidence).")] = True,
+    candidates: Annotated[Optional[int], typer.Option(
+        "--candidates", min=1, max=32,
+        help="Coarse peaks the detector's fine net judges per frame from now on (default: the "
+        "weights' own; the calibration holds for this number).")] = None,
 ) -> None:
     require_suffix(weights, (".pt",), "--weights")
     import itertools
@@ -317,6 +323,8 @@ def calibrate_tip_heatmap_cmd(
 
     torch.set_num_threads(1)
     locator = HeatmapLocator.load(weights, calibrated=False)  # a stale calibration is what this replaces
+    if candidates is not None:
+        locator.candidates = candidates
     cfg = load_detect_config()
     if frames is not None:
         source = heatmap_calibrate.labelled_frames(frames, pixel_mm=pixel_mm, invert=cfg.invert,
@@ -330,7 +338,7 @@ def calibrate_tip_heatmap_cmd(
         source = itertools.chain(source, simulator_frames(pool, n_frames, seed, radius_mm=cfg.scope_radius_mm))
     with console.status("calibrating"):
         table = heatmap_calibrate.calibrate(locator, source, path_model=path_model, config=cfg, log=console.note)
-    heatmap_calibrate.write_calibration(weights, table)
+    heatmap_calibrate.write_calibration(weights, table, candidates=locator.candidates)
     p = np.asarray(table["p"])
     console.note(f"{table['n']} frames; {len(p)} knots, confidence {p[0]:.2f} (lowest peak) to {p[-1]:.2f} (highest)")
     if "path_model" in table:

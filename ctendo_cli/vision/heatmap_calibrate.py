@@ -118,10 +118,11 @@ def generator_frames(n: int, seed: int, *, n_heads: int = 2):
         yield normalise_image(1.0 - fr.image if fr.inverted else fr.image), fr.tip_uv, fr.width_px
 
 
-def write_calibration(path: str | Path, table: dict) -> None:
-    """Store ``table`` in the weights file ``path`` (replacing any earlier one), and the ONNX
-    graphs of its nets (:func:`~ctendo_cli.vision.heatmap.onnx_graphs`: weights calibrated here
-    run on ONNX Runtime, whatever wrote them)."""
+def write_calibration(path: str | Path, table: dict, *, candidates: int | None = None) -> None:
+    """Store ``table`` in the weights file ``path`` (replacing any earlier one), the number of
+    ``candidates`` it was fitted with (where given), and the ONNX graphs of its nets
+    (:func:`~ctendo_cli.vision.heatmap.onnx_graphs`: weights calibrated here run on ONNX
+    Runtime, whatever wrote them)."""
     import torch
 
     from ctendo_cli.io.artifacts import atomic_path
@@ -130,6 +131,8 @@ def write_calibration(path: str | Path, table: dict) -> None:
     p = Path(path)
     ck = torch.load(p, map_location="cpu", weights_only=True)
     ck["calibration"] = table
+    if candidates is not None:
+        ck["scales"]["candidates"] = int(candidates)
     ck["onnx"] = onnx_graphs(p)
     with atomic_path(p) as tmp:
         torch.save(ck, tmp)

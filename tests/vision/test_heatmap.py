@@ -198,9 +198,12 @@ def test_calibrate_command_stores_a_table_the_locator_uses(tmp_path):
     assert 0.0 <= t.confidence <= 1.0
     assert loc.locate(frames[0][0], 7.0, path_model=False).path is None
     r = subprocess.run([sys.executable, "-m", "ctendo_cli.cli.main", "calibrate-tip-heatmap", "--weights", str(out),
-                        "--frames", str(npz), "--no-path-model"], capture_output=True, text=True, timeout=300)
+                        "--frames", str(npz), "--no-path-model", "--candidates", "3"],
+                       capture_output=True, text=True, timeout=300)
     assert r.returncode == 0, r.stderr
-    assert HeatmapLocator.load(out).path_model is None
+    again = HeatmapLocator.load(out)
+    assert again.path_model is None and again.candidates == 3       # the number the table was fitted with
+    assert again.coarse.engine == "onnxruntime"                      # the graphs written beside the table
     r = subprocess.run([sys.executable, "-m", "ctendo_cli.cli.main", "calibrate-tip-heatmap", "--weights",
                         str(tmp_path / "none.pt")], capture_output=True, text=True, timeout=60)
     assert r.returncode == 1 and "not found" in r.stderr

@@ -53,14 +53,14 @@ class DetectConfig(StrictModel):
     min_confidence: float = 0.3
     min_side_balance: float = 0.6
     min_path_width_ratio: float = 0.9
-    second_look_below: float = 0.7
+    second_look_below: float = 0.0
     second_look_sigmas_px: tuple[float, ...] = (1.4,)
     second_look_min_clip: float = 0.1
     learned_weights: str = ""
     learned_threshold: float = 0.2
     learned_refiner: bool = True
     learned_refiner_weights: str = ""
-    learned_fallback: bool = True
+    learned_fallback: bool = False
     refiner_min_peak: float = 0.5
     refiner_sure_peak: float = 0.95
     heatmap_weights: str = ""

@@ -604,14 +604,19 @@ class _CountingSegmenter(classic.ClassicSegmenter):
         return self.looks
 
 
+SECOND_LOOKS = {"second_look_below": 0.7}  # the classic second looks switched on (opt-in)
+
+
 def test_second_looks_run_only_for_a_missing_or_unsure_tip():
     frame = _band_frame(0.6, 0.6, 7)
     later = _CountingSegmenter()
     sure = _CountingSegmenter([(later, True)])
-    first = detector.TipDetector(sure).detect(frame)
+    looks = config.load_detect_config(SECOND_LOOKS)
+    assert config.load_detect_config().second_look_below == 0.0             # off by default (no cascade)
+    first = detector.TipDetector(sure, config=looks).detect(frame)
     assert first.found and first.confidence >= 0.7 and later.calls == 0  # a sure tip: one look
     blind = _CountingSegmenter([(later, True)], blind=1)  # the first look finds nothing
-    d = detector.TipDetector(blind).detect(frame)
+    d = detector.TipDetector(blind, config=looks).detect(frame)
     assert later.calls == 1 and d.found and np.linalg.norm(d.uv - first.uv) < 0.5
     always = detector.TipDetector(_CountingSegmenter([(later, True)]),
                                   config=config.load_detect_config({"second_look_below": 1.1}))
@@ -624,7 +629,7 @@ def test_second_looks_run_only_for_a_missing_or_unsure_tip():
     assert classic.ClassicSegmenter(config.load_detect_config({"second_look_below": 0.0})
                                     ).second_looks(frame) == []
     # The look from the minimum only where the percentile stretch clips a part of the range.
-    seg = classic.ClassicSegmenter()
+    seg = classic.ClassicSegmenter(looks)
     assert [m for _, m in seg.second_looks(frame)] == [False]
     dark = frame.copy()
     dark[10:20, 10:20] = -0.5  # 100 px below 0.1 % of the frame: clipped by the stretch
@@ -634,7 +639,8 @@ def test_second_looks_run_only_for_a_missing_or_unsure_tip():
 
 def test_learned_falls_back_to_classic_where_the_net_finds_no_tip(sim, monkeypatch):
     fr, _ = scope_frames(sim, 1, 21)[0]
-    det = detector.TipDetector("learned")
+    assert detector.TipDetector("learned").segmenter.fallback is None      # off by default (no cascade)
+    det = detector.TipDetector("learned", config=config.load_detect_config({"learned_fallback": True}))
     seg = det.segmenter
     assert isinstance(seg.fallback, classic.ClassicSegmenter) and seg.second_look_below == 0.0
     sure = det.detect(fr.image)
@@ -664,6 +670,6 @@ def test_second_looks_find_a_tip_the_first_look_missed(sim, seed, occlusion, loo
     fr, _ = scope_frames(sim, 1, seed, occlusion=occlusion)[0]
     one = detector.TipDetector("classic", config=config.load_detect_config({"second_look_below": 0.0}))
     assert not one.detect(fr.image).found
-    for cfg in ({}, look):
+    for cfg in (SECOND_LOOKS, {**SECOND_LOOKS, **look}):
         d = detector.TipDetector("classic", config=config.load_detect_config(cfg)).detect(fr.image)
         assert d.found and np.linalg.norm(d.uv - fr.tip_uv) <= 3.0

@@ -25,7 +25,9 @@ The coarse net runs once and the fine one ``candidates`` times per frame whateve
 holds: the cost is bounded by the frame's area in scope widths, not by how hard the frame is
 (no fallback cascade). Pixel lengths all
 derive from the scope's width in pixels; the scales the weights were trained at are stored
-in them and used here. Training: :mod:`ctendo_cli.vision.heatmap_train`.
+in them and used here. The nets run on ONNX Runtime where the weights file carries their
+graphs (:mod:`ctendo_cli.vision.net_runtime`, ``detect.toml: heatmap_engine``), else in torch.
+Training: :mod:`ctendo_cli.vision.heatmap_train`.
 
 Coordinates: (u column, v row) pixels of the frame, pixel centres at integers; the tip is the
 centre of the scope's distal end as :mod:`ctendo_cli.phantom.xray` documents.

@@ -49,7 +49,10 @@ DEFAULT_HEATMAP_WEIGHTS = WEIGHTS_DIR / "tip_heatmap.pt"
 COARSE_SCOPE_PX = 2.0     # the scope's width at the coarse net's input: enough to see a tube, small enough for ~10 ms
 FINE_SCOPE_PX = 6.0       # ... at the fine net's input: its end cap spans several pixels
 FINE_PATCH_PX = 48        # the fine patch, px at the fine scale: 8 widths, the coarse tip's error is < 2 widths
-PEAK_WINDOW_PX = 2        # the centroid's half window around the heat map's peak, input px
+# the centroid's half window around the heat map's peak, input px; on the dev sets (eval seed 1)
+# 2 -> 3 took the median error from 0.40-0.60 to 0.30-0.41 px on own-renderer, rings, ct-drr,
+# head-drr and scale-0.25 (with the fine net of this stop); 4 and 5: no better
+PEAK_WINDOW_PX = 3
 CANDIDATE_FLOOR = 0.05    # coarse peaks below this are no candidates
 FINE_FLOOR = 0.05         # a fine peak below this places no tip: the coarse peak's place stands
 

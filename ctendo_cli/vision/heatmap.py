@@ -40,7 +40,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ctendo_cli.vision.numeric import peak_centroid
+from ctendo_cli.vision.numeric import peak_centroid, sigmoid
 from ctendo_cli.vision.unet import WEIGHTS_DIR, load_checkpoint
 
 HEATMAP_FORMAT = "ctendo.tip_heatmap/1"
@@ -180,7 +180,7 @@ class HeatmapLocator:
         small = resample(image, float(scope_width_px) / self.coarse_scope_px)
         out = self.coarse(small[None, None])
         s = (image.shape[1] / small.shape[1], image.shape[0] / small.shape[0])
-        return _sigmoid(out[0, 1]), out[0, 0] > 0, s
+        return sigmoid(out[0, 1]), out[0, 0] > 0, s
 
     def fine_tips(self, image: np.ndarray, centres_uv: list[np.ndarray], scope_width_px: float, *,
                   filtered: bool = False) -> list[tuple[np.ndarray, float]]:
@@ -189,7 +189,7 @@ class HeatmapLocator:
         ``filtered``: ``image`` is already :func:`prefilter` ed for the fine scale."""
         f = float(scope_width_px) / self.fine_scope_px
         patches = np.stack([patch_at(image, c, f, self.fine_patch_px, filtered=filtered) for c in centres_uv])
-        heats = _sigmoid(self.fine(patches[:, None])[:, 1])
+        heats = sigmoid(self.fine(patches[:, None])[:, 1])
         out = []
         for c, heat in zip(centres_uv, heats):
             uv, peak = peak_centroid(heat, PEAK_WINDOW_PX)
@@ -259,29 +259,24 @@ def measure_path(image: np.ndarray, scope_width_px: float, tip: HeatmapTip, conf
     return path, path_features(smooth_frame(image), path, belief, cfg, mask=tip.mask, mask_px=tip.coarse_px)
 
 
-def onnx_graphs(path: str | Path) -> dict:
-    """The ONNX graphs of the two nets of the weights file ``path`` (batch norms folded, as
-    :meth:`HeatmapLocator.load` runs them; :func:`~ctendo_cli.vision.net_runtime.onnx_graph`),
-    to store in it under ``"onnx"``: uint8 tensors (torch's pickle would store bytes as text,
-    half as large again)."""
+def onnx_graphs(checkpoint: dict) -> dict:
+    """The ONNX graphs of the two nets of a weights file's ``checkpoint`` dict (batch norms
+    folded, as :meth:`HeatmapLocator.load` runs them;
+    :func:`~ctendo_cli.vision.net_runtime.onnx_graph`), to store in it under ``"onnx"``: uint8
+    tensors (torch's pickle would store bytes as text, half as large again)."""
     import torch
 
     from ctendo_cli.vision.net_runtime import onnx_graph
+    from ctendo_cli.vision.unet import model_from_state
 
-    _, nets = load_checkpoint(path, HEATMAP_FORMAT, what="tip heat-map", train_hint="ctendo train-tip-heatmap",
-                              key=NET_KEYS)
-    return {k: torch.frombuffer(bytearray(onnx_graph(net)), dtype=torch.uint8) for k, net in zip(NET_KEYS, nets)}
+    return {k: torch.frombuffer(bytearray(onnx_graph(model_from_state(checkpoint[k]))), dtype=torch.uint8)
+            for k in NET_KEYS}
 
 
 def _stored_graph(graphs: dict, key: str) -> bytes | None:
     """The serialised ONNX graph stored under ``key`` by :func:`onnx_graphs`, or None."""
     g = graphs.get(key)
     return None if g is None else g.numpy().tobytes()
-
-
-def _sigmoid(x: np.ndarray) -> np.ndarray:
-    """The logistic function of logits, float32, without overflow."""
-    return (0.5 * (1.0 + np.tanh(0.5 * np.asarray(x, np.float32)))).astype(np.float32)
 
 
 def _calibration(table) -> tuple | None:

@@ -60,13 +60,15 @@ def fit_logistic(x: np.ndarray, y: np.ndarray, *, l2: float = L2_PENALTY) -> np.
     (N, F) and outcomes ``y`` (N,) bool: L2-penalised maximum likelihood (L-BFGS)."""
     from scipy.optimize import minimize
 
+    from ctendo_cli.vision.numeric import sigmoid
+
     xb = np.column_stack([np.asarray(x, float), np.ones(len(x))])
     yf = np.asarray(y, float)
     pen = np.r_[np.full(xb.shape[1] - 1, l2), 0.0]
 
     def loss(w):
         z = xb @ w
-        p = 0.5 * (1.0 + np.tanh(0.5 * z))
+        p = sigmoid(z)
         return (float(np.sum(np.logaddexp(0.0, z) - yf * z) + np.sum(pen * w * w)),
                 xb.T @ (p - yf) + 2.0 * pen * w)
 
@@ -133,7 +135,7 @@ def write_calibration(path: str | Path, table: dict, *, candidates: int | None =
     ck["calibration"] = table
     if candidates is not None:
         ck["scales"]["candidates"] = int(candidates)
-    ck["onnx"] = onnx_graphs(p)
+    ck["onnx"] = onnx_graphs(ck)
     with atomic_path(p) as tmp:
         torch.save(ck, tmp)
 

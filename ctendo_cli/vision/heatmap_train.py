@@ -222,16 +222,14 @@ def train_heatmap(samples: HeatmapSamples, out: str | Path, *, epochs: int, seed
                              channels=fine_channels, crop_px=None, max_steps=max_steps, log=log)
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
+    ck = {"format": HEATMAP_FORMAT, "coarse": _net_state(coarse), "fine": _net_state(fine),
+          "scales": {"coarse_scope_px": COARSE_SCOPE_PX, "fine_scope_px": FINE_SCOPE_PX,
+                     "fine_patch_px": FINE_PATCH_PX, "candidates": candidates if mine_frames else 1},
+          "meta": dict(meta or {}, coarse_loss=rep_c.losses if rep_c else None, fine_loss=rep_f.losses,
+                       train_s=(rep_c.time_s if rep_c else 0.0) + rep_f.time_s,
+                       mine_frames=mine_frames, fine_patches=len(xf))}
+    ck["onnx"] = onnx_graphs(ck)  # the graphs of the nets as the detector loads them
     with atomic_path(out) as tmp:
-        torch.save({"format": HEATMAP_FORMAT, "coarse": _net_state(coarse), "fine": _net_state(fine),
-                    "scales": {"coarse_scope_px": COARSE_SCOPE_PX, "fine_scope_px": FINE_SCOPE_PX,
-                               "fine_patch_px": FINE_PATCH_PX, "candidates": candidates if mine_frames else 1},
-                    "meta": dict(meta or {}, coarse_loss=rep_c.losses if rep_c else None, fine_loss=rep_f.losses,
-                                 train_s=(rep_c.time_s if rep_c else 0.0) + rep_f.time_s,
-                                 mine_frames=mine_frames, fine_patches=len(xf))}, tmp)
-    with atomic_path(out) as tmp:  # the graphs of the nets as the detector loads them
-        ck = torch.load(out, map_location="cpu", weights_only=True)
-        ck["onnx"] = onnx_graphs(out)
         torch.save(ck, tmp)
     return rep_c, rep_f
 

@@ -1,8 +1,8 @@
 """Running the tiny U-Nets of :mod:`ctendo_cli.vision.unet` on the CPU, in torch or in ONNX
 Runtime (issue #20, item 2: "ONNX Runtime for inference is welcome if it is faster").
 
-For nets this small, a torch call is mostly per-layer overhead; ONNX Runtime runs the same
-graph about 2x faster on one core (``benchmarks/bench_detect.py`` prints both). A weights
+ONNX Runtime runs the same graph faster on one core: the whole heat-map detector took 0.55-0.75
+of its time on torch in ``benchmarks/bench_detect.py``, which prints both. A weights
 file carries the ONNX graph of each of its nets beside the torch state (:func:`onnx_graph`,
 written by the training and calibration commands), so inference needs ``onnxruntime`` only,
 not the exporter. Both engines take and give numpy: input (N, 1, H, W) float32, any N, H, W the

@@ -108,6 +108,11 @@ def _unit(v: np.ndarray) -> np.ndarray:
     return v / max(_norm2(v), 1e-9)
 
 
+def sigmoid(x):
+    """The logistic function of logits (a float or an array), without overflow."""
+    return 0.5 * (1.0 + np.tanh(0.5 * x))
+
+
 def tube_fwhm_px(r_px: float) -> float:
     """The projected width at half thickness of an unblurred tube of radius ``r_px`` (its chord
     is half the diameter at sqrt(3)/2 r from the axis): the width a cross-section measures."""

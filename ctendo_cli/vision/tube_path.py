@@ -24,7 +24,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ctendo_cli.vision.classic import bar_response, local_noise
-from ctendo_cli.vision.numeric import _median, _segment_lengths, tube_fwhm_px
+from ctendo_cli.vision.numeric import _median, _segment_lengths, sigmoid, tube_fwhm_px
 
 TUBE_SCOPE_PX = 4.0       # analysis px per scope width (3 was worse and 2 much worse on the dev sets)
 SIDE_OFFSET = 1.1         # the bar filter's side samples, scope widths out: tubes up to ~2 widths respond
@@ -181,5 +181,4 @@ def feature_vector(confidence: float, feats: dict[str, float]) -> np.ndarray:
 
 def logistic(weights: np.ndarray, x: np.ndarray) -> float:
     """sigmoid(weights[:-1] . x + weights[-1]), computed without overflow."""
-    z = float(np.dot(weights[:-1], x) + weights[-1])
-    return 0.5 * (1.0 + float(np.tanh(0.5 * z)))
+    return float(sigmoid(float(np.dot(weights[:-1], x) + weights[-1])))

@@ -73,9 +73,7 @@ def load_checkpoint(path: str | Path, fmt: str, *, what: str, train_hint: str,
         raise CtendoError(f"{what} weights not found (train them with `{train_hint}`)", p)
 
     def model_of(net):
-        model = build_unet(tuple(net["channels"]), out_channels=int(net.get("out_channels", 1)))
-        model.load_state_dict(net["state_dict"])
-        return fold_batchnorm(model.eval()) if fold else model.eval()
+        return model_from_state(net, fold=fold)
 
     try:
         ck = torch.load(p, map_location="cpu", weights_only=True)
@@ -86,6 +84,14 @@ def load_checkpoint(path: str | Path, fmt: str, *, what: str, train_hint: str,
         return ck, model_of(ck if key is None else ck[key])
     except Exception as exc:  # torch raises many kinds for a bad file
         raise CtendoError(f"cannot load {what} weights ({exc})", p) from None
+
+
+def model_from_state(net: dict, *, fold: bool = True):
+    """The net (eval mode) of a stored ``{"channels", "out_channels", "state_dict"}``; ``fold``:
+    batch norms folded into the convolutions (:func:`fold_batchnorm`)."""
+    model = build_unet(tuple(net["channels"]), out_channels=int(net.get("out_channels", 1)))
+    model.load_state_dict(net["state_dict"])
+    return fold_batchnorm(model.eval()) if fold else model.eval()
 
 
 def fold_batchnorm(model):

@@ -51,6 +51,15 @@ VISIBLE_CONTRAST = 0.04            # the tip's darkness below its surroundings, 
 VISIBLE_SNR = 3.0                  # ... and in units of the pixel noise, for a visible tip
 VISIBILITY_BOOST = 1.6             # the scope's integral is raised by this factor ...
 VISIBILITY_BOOSTS = 4              # ... at most this many times until the tip is visible
+# Clutter: the mean number of distractors, log-uniform per frame, so some frames are nearly
+# clean and some crowded with the ends of wires, arcs, leads and screws (the distractors a
+# local look takes for a tip); at a fixed mean of 1.6 the heat-map nets, trained on these
+# frames, were most sure of exactly such ends on renderers they had not seen (issue #20).
+DISTRACTOR_RATE = (0.8, 6.0)
+ARC_FRACTION = 0.5                 # rings drawn as open arcs (two ends each) ...
+ARC_SPAN_RAD = (1.0, 5.0)          # ... over this much of the ellipse
+LEAD_BEAD_STEP = (3.0, 10.0)       # bead spacing of an ECG lead, beads along its whole length
+SCREW_HEAD_FRACTION = 0.5          # screws with a head (a disc at one end)
 
 
 @dataclass
@@ -292,7 +301,8 @@ def distractors(rng: np.random.Generator, shape: tuple[int, int], pixel_mm: floa
             return scope_px[k] + rng.normal(0, 3.0 / pixel_mm, 2)
         return np.array([rng.uniform(0, w), rng.uniform(0, h)])
 
-    for _ in range(int(rng.poisson(1.6))):
+    rate = float(np.exp(rng.uniform(*np.log(DISTRACTOR_RATE))))
+    for _ in range(int(rng.poisson(rate))):
         kind = rng.choice(["wire", "ring", "lead", "screw", "plate", "tube"],
                           p=[0.3, 0.25, 0.12, 0.13, 0.08, 0.12])
         dark = level * rng.uniform(0.7, 2.5)
@@ -305,25 +315,33 @@ def distractors(rng: np.random.Generator, shape: tuple[int, int], pixel_mm: floa
             p += dark * _polyline_canvas(shape, [px], rng.uniform(0.2, 1.0) / pixel_mm)
         elif kind == "ring":
             ax = rng.uniform(2, 30, 2) / pixel_mm
-            t = np.linspace(0, 2 * np.pi, 120)
+            arc = rng.random() < ARC_FRACTION
+            t0 = rng.uniform(0, 2 * np.pi)
+            t = t0 + np.linspace(0, rng.uniform(*ARC_SPAN_RAD) if arc else 2 * np.pi, 120)
             a = rng.uniform(0, np.pi)
             e = np.column_stack([ax[0] * np.cos(t), ax[1] * np.sin(t)])
             R = np.array([[np.cos(a), -np.sin(a)], [np.sin(a), np.cos(a)]])
-            p += dark * _polyline_canvas(shape, [e @ R.T + c], rng.uniform(0.2, 1.2) / pixel_mm, True)
+            p += dark * _polyline_canvas(shape, [e @ R.T + c], rng.uniform(0.2, 1.2) / pixel_mm, not arc)
         elif kind == "lead":
             curve = random_curve_2d(rng, rng.uniform(40, 200))
             px = (curve - curve[0]) / pixel_mm + c
-            p += dark * 0.6 * _polyline_canvas(shape, [px], 0.5 / pixel_mm)
-            for b in px[:: max(int(8 / pixel_mm / 2), 1)][: int(rng.integers(2, 8))]:
-                blob = np.zeros(shape, np.float32)
-                cv2.circle(blob, tuple(int(x) for x in b), max(int(rng.uniform(0.6, 2.0) / pixel_mm), 1), 1.0, -1)
-                p += dark * blob
+            p += dark * 0.6 * _polyline_canvas(shape, [px], rng.uniform(0.3, 0.8) / pixel_mm)
+            step = max(int(rng.uniform(*LEAD_BEAD_STEP) / 0.5), 1)  # the curve's points are 0.5 mm apart
+            r_bead = rng.uniform(0.6, 2.0) / pixel_mm
+            beads = np.zeros(shape, np.float32)
+            for b in px[int(rng.integers(step)):: step]:
+                cv2.circle(beads, tuple(int(x) for x in b), max(int(r_bead), 1), 1.0, -1)
+            p += dark * cv2.GaussianBlur(beads, (0, 0), 0.6)
         elif kind in ("screw", "plate"):
             size = (rng.uniform(2, 5), rng.uniform(8, 25)) if kind == "screw" else \
                 (rng.uniform(5, 12), rng.uniform(20, 60))
             box = ((float(c[0]), float(c[1])), (size[0] / pixel_mm, size[1] / pixel_mm), rng.uniform(0, 180))
             blob = np.zeros(shape, np.float32)
             cv2.fillPoly(blob, [cv2.boxPoints(box).astype(np.int32)], 1.0)
+            if kind == "screw" and rng.random() < SCREW_HEAD_FRACTION:
+                a = np.deg2rad(box[2])
+                end = c + 0.5 * size[1] / pixel_mm * np.array([-np.sin(a), np.cos(a)]) * rng.choice([-1, 1])
+                cv2.circle(blob, tuple(int(x) for x in end), max(int(size[0] * rng.uniform(0.7, 1.2) / pixel_mm), 1), 1.0, -1)
             if kind == "plate":  # holes along the plate
                 for t in np.linspace(-0.35, 0.35, int(rng.integers(2, 6))):
                     a = np.deg2rad(box[2])

@@ -246,12 +246,13 @@ def train_tip_heatmap_cmd(
     if generator_frames + n_frames < 8:
         raise typer.BadParameter("give at least 8 frames in all", param_hint="--generator-frames")
     ct_paths = _background_cts(background_ct)
+    from ctendo_cli.phantom.xray_random import GENERATOR_VERSION
     from ctendo_cli.vision import heatmap_train
     from ctendo_cli.vision.config import load_detect_config
 
     parts, ps, ss = [], [], []
     if generator_frames:
-        key = f"generator-{generator_frames}-s{seed}-h{generator_heads}-j{jobs}-ct{_ct_key(ct_paths)}"
+        key = f"generator-v{GENERATOR_VERSION}-{generator_frames}-s{seed}-h{generator_heads}-j{jobs}-ct{_ct_key(ct_paths)}"
         parts.append(_cached_samples(cache_dir, key, f"drawing {generator_frames} generator frames",
                                      lambda: heatmap_train.generator_samples_parallel(
                                          generator_frames, seed, jobs=jobs, n_heads=generator_heads,

@@ -38,6 +38,10 @@ import numpy as np
 from ctendo_cli.errors import CtendoError
 from ctendo_cli.phantom.drr import parallel_drr, random_view
 
+#: Bumped whenever a change draws different frames from the same seed: training caches of
+#: generator samples carry it in their key (``train-tip-heatmap --cache-dir``).
+GENERATOR_VERSION = 2
+
 # Ranges drawn per frame; lengths in mm unless named _px.
 IMAGE_PX = (256, 1024)
 PIXEL_MM = (0.2, 0.8)

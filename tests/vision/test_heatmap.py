@@ -132,7 +132,11 @@ def test_train_tip_heatmap_command(tmp_path):
     loc = HeatmapLocator.load(out)
     assert loc.meta["generator_frames"] == 6 and loc.meta["n_frames"] == 4
     cached = sorted(p.name for p in (tmp_path / "cache").iterdir())
-    assert len(cached) == 2 and cached[0].startswith("generator-6-") and cached[1].startswith("simulator-4-")
+    # the generator's version in the key: a cache drawn by an older generator is not reused
+    from ctendo_cli.phantom.xray_random import GENERATOR_VERSION
+
+    assert len(cached) == 2 and cached[0].startswith(f"generator-v{GENERATOR_VERSION}-6-")
+    assert cached[1].startswith("simulator-4-")
     r = subprocess.run(args, capture_output=True, text=True, timeout=300)   # the second run reads them
     assert r.returncode == 0 and r.stderr.count("samples from") == 2, r.stderr
     # the fine net again, on the coarse net's peaks in fresh frames

@@ -1,5 +1,5 @@
 """Domain-randomised C-arm frames: the ``generator`` family of the tip detector's evaluation,
-and the training frames of its next learned method.
+and the training frames of its ``heatmap`` nets (and of ``ctendo train-tip``).
 
 Everything a real C-arm and bench vary is drawn per frame, so that a detector trained here has
 no single renderer's look to lean on. A frame is composed in line-integral space ``P`` (the sum
@@ -17,9 +17,10 @@ of ``mu * length`` along each ray; unit-less) and then imaged:
    a wall as dark as the scope, or part of the scope is covered; where the displayed frame
    would hide the tip, the scope is drawn darker (:func:`tip_visible`), so every label can be
    seen;
-3. **distractors** as dark as or darker than the scope, often crossing it: wires, rings,
-   leads with beads, screws and plates, a second tube through the frame, collimator and table
-   edges;
+3. **distractors** as dark as or darker than the scope, often crossing it: wires, rings and
+   open arcs, leads with beads along them, screws (some with a head) and plates, a second tube
+   through the frame, collimator and table edges; from none to a crowd per frame
+   (:data:`DISTRACTOR_RATE`);
 4. **imaging and display**: photons ``N0 exp(-P)``, vignetting, blur, Poisson-Gaussian noise,
    log or linear intensity, a random window, gamma, sometimes contrast equalisation (CLAHE),
    either polarity, 8- or 16-bit quantisation; 256-1024 px, 0.2-0.8 mm/px.

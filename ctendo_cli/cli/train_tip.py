@@ -268,7 +268,7 @@ def train_tip_heatmap_cmd(
     console.note(f"{len(samples.xc)} coarse crops, {len(samples.xf)} fine patches")
     meta = {"generator_frames": generator_frames, "n_frames": n_frames, "epochs": epochs, "seed": seed,
             "phantom_seeds": ps, "synthetic_seeds": ss, "generator_heads": generator_heads, "jobs": jobs,
-            "background_ct": list(ct_paths),
+            "background_ct": list(ct_paths), "generator_version": GENERATOR_VERSION,
             "coarse_from": str(coarse_from) if coarse_from else None}
     rep_c, rep_f = heatmap_train.train_heatmap(samples, out, epochs=epochs, seed=seed, threads=threads,
                                                max_steps=max_steps, mine_frames=mine_frames, jobs=jobs,

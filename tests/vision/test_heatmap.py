@@ -130,7 +130,7 @@ def test_train_tip_heatmap_command(tmp_path):
     r = subprocess.run(args, capture_output=True, text=True, timeout=300)
     assert r.returncode == 0, r.stderr
     loc = HeatmapLocator.load(out)
-    assert loc.meta["generator_frames"] == 6 and loc.meta["n_frames"] == 4
+    assert loc.meta["generator_frames"] == 6 and loc.meta["n_frames"] == 4 and loc.meta["generator_version"] >= 2
     cached = sorted(p.name for p in (tmp_path / "cache").iterdir())
     # the generator's version in the key: a cache drawn by an older generator is not reused
     from ctendo_cli.phantom.xray_random import GENERATOR_VERSION

@@ -120,7 +120,8 @@ def run_control_cmd(
                                                  help="Imaging frame rate.")] = None,
     latency_ms: Annotated[Optional[float], typer.Option("--latency-ms", min=0.0,
                                                         help="Imaging latency, ms.")] = None,
-    detector: Annotated[str, typer.Option("--detector", help="detect-tip method.")] = "classic",
+    detector: Annotated[Optional[str], typer.Option(
+        "--detector", help="detect-tip method (default: configs/detect.toml's method, heatmap).")] = None,
     robot_urdf: Annotated[Optional[Path], typer.Option(
         "--robot-urdf", help="The arm's URDF (default: the built-in Rizon 4): the model the "
         "controller (and the simulated bench) uses; must be the one register and calibrate "

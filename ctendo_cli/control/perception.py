@@ -21,7 +21,7 @@ class TipPerception:
     image_map
         Object with ``to_plane(uv (N, 2)) -> (N, 2) mm`` and ``to_image(xy) -> uv``.
     method
-        Detector method passed to ``detect_tip``.
+        Detector method passed to ``detect_tip`` (default: ``configs/detect.toml``'s ``method``).
     detect
         The detector (default ``ctendo_cli.vision.detector.detect_tip``); injectable for tests.
     roi_px, roi_trigger_px
@@ -30,11 +30,15 @@ class TipPerception:
         and keep the answer nearer the prediction.
     """
 
-    def __init__(self, image_map, *, method: str = "classic", detect=None, roi_px: int = 128,
+    def __init__(self, image_map, *, method: str | None = None, detect=None, roi_px: int = 128,
                  roi_trigger_px: float = 12.0):
         if detect is None:
             from ctendo_cli.vision.detector import detect_tip as detect
         self.image_map = image_map
+        if method is None:  # the detect-tip default, configs/detect.toml's method
+            from ctendo_cli.vision.config import load_detect_config
+
+            method = load_detect_config().method
         self.method = method
         self._detect = detect
         self.detect_times_s: list[float] = []

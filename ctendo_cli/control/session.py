@@ -63,7 +63,7 @@ class PreparedRun:
 def prepare_run(*, waypoints_plane: np.ndarray, ct_from_phantom: np.ndarray, sdf,
                 base_from_phantom_est: np.ndarray, model, d_o_mm: float, config: ControlConfig,
                 feedback: str = "image", image_map=None, calibrated: bool = True,
-                q_init: np.ndarray, detect=None, detect_method: str = "classic") -> PreparedRun:
+                q_init: np.ndarray, detect=None, detect_method: str | None = None) -> PreparedRun:
     """Build the controller pieces and the start configuration for one run.
 
     Parameters
@@ -241,6 +241,7 @@ def summarise_run(prep: PreparedRun, result: LoopResult, *, base_from_phantom_tr
         "faults_injected": faults_injected,
         "events": result.events,
         "detection": {**sup.counts,
+                      "method": prep.perception.method if prep.perception is not None else None,
                       "localisation_rmse_phantom_mm": float(np.sqrt(np.mean(loc ** 2))) if loc.size else None,
                       "detect_time": (_stats(np.asarray(prep.perception.detect_times_s))
                                       if prep.perception is not None else None),

@@ -11,7 +11,7 @@ from ctendo_cli.errors import CtendoError
 
 
 def run_session(inputs, cfg, *, plant: str = "sim", feedback: str = "image", seed: int = 0,
-                ct=None, xray=None, detect_method: str = "classic", detect=None, progress=None,
+                ct=None, xray=None, detect_method: str | None = None, detect=None, progress=None,
                 setup=None, robot_urdf=None) -> tuple[dict, dict, dict]:
     """Wire one run: controller pieces, plant (sim or tcp) and imager, loop, summary.
 

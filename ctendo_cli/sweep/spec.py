@@ -7,7 +7,7 @@ Closed-loop study (``kind = "closed-loop"``)::
     phantom_seeds = "0-19"          # or a list; each phantom runs the stages run-control needs
     noise_seeds = "same"            # run-control --seed: "same" (each phantom's own seed) or a list / range
     configs = ["calibrated", "faults"]   # names of evaluation/control_eval.py CONFIGS or of [config_args]
-    detectors = ["classic", "learned"]   # run-control --detector per run (default: its own)
+    detectors = ["classic", "learned"]   # run-control --detector per run (default: configs/detect.toml's method)
     # solver = "daqp"  max_time_s = 60.0  phantom_args = ["--spacing", "0.8"]  config = "my.toml"
 
     [config_args]                   # named configurations of your own: extra run-control flags

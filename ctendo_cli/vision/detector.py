@@ -388,15 +388,18 @@ SECOND_LOOK_MARGIN = 0.2
 _DETECTORS: dict[str, TipDetector] = {}
 
 
-def detect_tip(image: np.ndarray, *, method: str = "classic", prior_uv: np.ndarray | None = None,
+def detect_tip(image: np.ndarray, *, method: str | None = None, prior_uv: np.ndarray | None = None,
                config: DetectConfig | None = None) -> TipDetection:
-    """Detect the endoscope tip in one frame (H, W); the detector is cached per method.
+    """Detect the endoscope tip in one frame (H, W) with ``method`` (default: ``config``'s, or
+    the shipped ``configs/detect.toml``'s); the detector is cached per method.
 
     Returns a :class:`TipDetection`; ``found`` is False (and ``uv`` the best guess or NaN)
     when no object passes the shape prior and the contrast/width/end checks.
     """
     if config is not None:
-        return TipDetector(method, config=config).detect(image, prior_uv=prior_uv)
+        return TipDetector(method or config.method, config=config).detect(image, prior_uv=prior_uv)
+    if method is None:
+        method = load_detect_config().method
     if method not in _DETECTORS:
         _DETECTORS[method] = TipDetector(method)
     return _DETECTORS[method].detect(image, prior_uv=prior_uv)

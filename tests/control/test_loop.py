@@ -67,6 +67,9 @@ def test_image_feedback_with_faults_reaches_the_target_safely(case, xray):
     inj = s["faults_injected"]
     assert inj["dropout"] > 0 and inj["outlier"] > 0 and inj["frozen"] > 0 and inj["latency_spike"] > 0
     det = s["detection"]
+    from ctendo_cli.vision.config import load_detect_config
+
+    assert det["method"] == load_detect_config().method  # the loop steers by detect-tip's default
     assert det["outliers"] >= 1 and det["frozen"] >= 1 and det["accepted"] > 20
     # gated measurements never enter the estimate: the fused ones are accurate
     assert det["localisation_rmse_phantom_mm"] < 1.0

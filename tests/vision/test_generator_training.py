@@ -18,14 +18,19 @@ def test_generator_training_set_matches_the_nets_input():
     assert 0.0 <= X.min() and X.max() <= 1.0
     scope = np.all(np.isfinite(T), axis=1)
     assert scope.any()
+    darker = []
     for x, y, t in zip(X[scope], Y[scope], T[scope]):
         assert np.all((t >= -0.5) & (t <= 127.5))           # the tip is inside the input
         u, v = np.round(t).astype(int)
         assert y[max(v - 1, 0):v + 2, max(u - 1, 0):u + 2].any()   # ... on the scope's mask
-        # the scope is dark (bright-scope frames are flipped back): darker on its mask than
-        # just beside it
+        # the scope is dark (bright-scope frames are flipped back): never brighter on its mask
+        # than just beside it, and darker where the display leaves both above black (clutter
+        # and the window can clip a shaft and its surroundings to black together)
         ring = binary_dilation(y > 0, iterations=2) & (y == 0)
-        assert np.median(x[y > 0]) < np.median(x[ring])
+        on, beside = np.median(x[y > 0]), np.median(x[ring])
+        assert on <= beside
+        darker.append(on < beside)
+    assert np.mean(darker) >= 0.75
     assert not Y[~scope].any()
 
 

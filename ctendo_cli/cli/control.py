@@ -253,7 +253,8 @@ def _write(out_dir: Path, arrays: dict, meta: dict, summary: dict, cfg, seed: in
                  if mc is not None else "min clearance: none measured")
     d = s["detection"]
     if d["frames"]:
-        console.note(f"frames {d['frames']}: accepted {d['accepted']}, not found {d['not_found']}, "
+        console.note(f"frames {d['frames']} ({d['method']} detector): accepted {d['accepted']}, "
+                     f"not found {d['not_found']}, "
                      f"outliers gated {d['outliers']}, frozen {d['frozen']}, stale {d['stale']}")
     tt = s["tick_time"]
     if tt:

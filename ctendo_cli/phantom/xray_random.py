@@ -346,7 +346,8 @@ def distractors(rng: np.random.Generator, shape: tuple[int, int], pixel_mm: floa
             if kind == "screw" and rng.random() < SCREW_HEAD_FRACTION:
                 a = np.deg2rad(box[2])
                 end = c + 0.5 * size[1] / pixel_mm * np.array([-np.sin(a), np.cos(a)]) * rng.choice([-1, 1])
-                cv2.circle(blob, tuple(int(x) for x in end), max(int(size[0] * rng.uniform(0.7, 1.2) / pixel_mm), 1), 1.0, -1)
+                r_head = max(int(size[0] * rng.uniform(0.7, 1.2) / pixel_mm), 1)
+                cv2.circle(blob, tuple(int(x) for x in end), r_head, 1.0, -1)
             if kind == "plate":  # holes along the plate
                 for t in np.linspace(-0.35, 0.35, int(rng.integers(2, 6))):
                     a = np.deg2rad(box[2])

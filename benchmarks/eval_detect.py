@@ -62,6 +62,10 @@ def main() -> None:
     print(f"one CPU core; {a.n} frames per family; load average {os.getloadavg()[0]:.1f}")
     res = evaluate_detection(fams, a.methods.split(","), n=a.n, seed=a.seed, log=print)
     print(f"done in {time.perf_counter() - t0:.0f} s; paper (LISA): 1.16 s per frame")
+    from ctendo_cli.evaluation.detect_eval import format_totals, totals
+
+    for m in a.methods.split(","):
+        print(format_totals(m, totals(res, m)))
     if a.thresholds:
         from ctendo_cli.evaluation.detect_eval import at_threshold
 
@@ -72,6 +76,7 @@ def main() -> None:
                     ok, ff, n_empty = at_threshold(by[m]["rows"], thr)
                     cells.append(f"{fam} {'-' if math.isnan(ok) else f'{100 * ok:.1f} %'}, ff {ff}/{n_empty}")
                 print(f"{m} confidence >= {thr:g}: " + "; ".join(cells))
+                print("  " + format_totals(m, totals(res, m, thr), thr))
     if a.json:
         os.makedirs(os.path.dirname(a.json) or ".", exist_ok=True)
         with open(a.json, "w") as fh:

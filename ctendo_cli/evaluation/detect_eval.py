@@ -7,8 +7,9 @@ on are the ones that judge generalisation:
   ``wires``, ``ct-drr`` (DRRs of the real CT in ``shared/data``), ``scale-0.25``,
   ``scale-0.8``, ``no-scope``), written without reading the project's renderers, and
   ``head-drr``, its lateral DRRs of procedural head CTs of :data:`HELD_OUT_HEAD_SEEDS`;
-- ``generator``: the randomised generator (:mod:`ctendo_cli.phantom.xray_random`, the training
-  set meant for the next learned detector; none of the shipped detectors saw it).
+- ``generator``: the randomised generator (:mod:`ctendo_cli.phantom.xray_random`) on its
+  held-out stream :data:`GENERATOR_SEED`, with the pixel size not given; the ``heatmap`` nets
+  train on other streams of it, so its figure is a claim on a seen generator.
 
 ``own-renderer`` is the project's C-arm simulator (:mod:`ctendo_cli.phantom.xray`, which the
 closed loop uses and the shipped detectors were trained on, anatomy seeds 100-105, synthetic
@@ -164,6 +165,38 @@ def at_threshold(rows: list[dict], threshold: float) -> tuple[float, int, int]:
     ok = sum(r["confidence"] >= threshold and r["error_px"] <= TOLERANCE_PX for r in scope)
     ff = sum(r["confidence"] >= threshold for r in rows if not r["has_scope"])
     return (ok / len(scope) if scope else math.nan), int(ff), len(rows) - len(scope)
+
+
+def totals(res: dict, method: str, threshold: float | None = None) -> dict:
+    """Over every family of ``res`` (:func:`evaluate_detection`'s) for ``method``, found as
+    each row says or as ``confidence >= threshold``: ``false_found`` / ``n_empty`` over all
+    frames without a scope, and the lowest success among the independent renderer's families
+    (``worst_unseen``: (family, success), None where none was run)."""
+    from ctendo_cli.evaluation.xray_families import FAMILIES
+
+    ff = n_empty = 0
+    worst = None
+    for fam, by in res.items():
+        rows = by[method]["rows"]
+        if threshold is None:
+            ok, f, e = by[method]["success"], by[method]["n_false_found"], by[method]["n_empty"]
+        else:
+            ok, f, e = at_threshold(rows, threshold)
+        ff, n_empty = ff + f, n_empty + e
+        if fam in FAMILIES and not math.isnan(ok) and (worst is None or ok < worst[1]):
+            worst = (fam, ok)
+    return {"false_found": ff, "n_empty": n_empty, "worst_unseen": worst}
+
+
+def format_totals(method: str, t: dict, threshold: float | None = None) -> str:
+    """One line of :func:`totals` beside the acceptance targets."""
+    at = "" if threshold is None else f" at confidence >= {threshold:g}"
+    line = (f"{method}{at}, all families: false found {t['false_found']}/{t['n_empty']} "
+            f"({100 * t['false_found'] / max(t['n_empty'], 1):.1f} %, target <= 1 %)")
+    if t["worst_unseen"] is not None:
+        fam, ok = t["worst_unseen"]
+        line += f"; lowest success unseen {100 * ok:.1f} % ({fam}, target >= 97 %)"
+    return line
 
 
 def format_row(family: str, method: str, f: dict) -> str:

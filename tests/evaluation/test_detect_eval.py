@@ -40,6 +40,22 @@ def test_rows_rejudged_at_a_confidence_threshold():
     assert de.at_threshold(rows, 0.99) == (0.0, 0, 2)
 
 
+def test_totals_over_families_count_every_frame_without_a_scope():
+    def fam(success, ff, empty, conf):
+        rows = [{"has_scope": False, "confidence": conf, "error_px": math.inf}] * empty
+        return {"m": {"success": success, "n_false_found": ff, "n_empty": empty, "rows": rows}}
+
+    res = {"rings": fam(0.5, 1, 4, 0.6), "wires": fam(0.25, 2, 3, 0.6),
+           "own-renderer": fam(0.1, 0, 2, 0.9), "no-scope": fam(math.nan, 5, 10, 0.9)}
+    t = de.totals(res, "m")
+    assert (t["false_found"], t["n_empty"]) == (8, 19)
+    assert t["worst_unseen"] == ("wires", 0.25)   # own-renderer is no unseen family
+    t8 = de.totals(res, "m", 0.8)                 # re-judged: only the 0.9-confidence rows
+    assert t8["false_found"] == 12 and t8["worst_unseen"] is None  # these rows hold no scope
+    line = de.format_totals("m", t)
+    assert "8/19 (42.1 %" in line and "25.0 % (wires" in line
+
+
 def test_every_family_is_named_and_an_unknown_one_is_refused():
     names = de.family_names()
     assert {"own-renderer", "generator", "rings", "ct-drr", "head-drr", "no-scope"} <= set(names)

@@ -123,11 +123,14 @@ register_segmenter("heatmap", _heatmap_factory)
 
 
 class TipDetector:
-    """Steps 1-3 with one segmenter; build once, call :meth:`detect` per frame."""
+    """Steps 1-3 with one segmenter (``method``: a registered name or a segmenter; default:
+    ``config``'s ``method``); build once, call :meth:`detect` per frame."""
 
-    def __init__(self, method: str | Segmenter = "classic", *, config: DetectConfig | None = None
+    def __init__(self, method: str | Segmenter | None = None, *, config: DetectConfig | None = None
                  ) -> None:
         self.config = config if config is not None else load_detect_config()
+        if method is None:
+            method = self.config.method
         if isinstance(method, str):
             if method not in SEGMENTERS:
                 raise CtendoError(f"unknown segmentation method {method!r}; "
@@ -385,7 +388,7 @@ class TipDetector:
 #: (:meth:`TipDetector.detect`).
 SECOND_LOOK_MARGIN = 0.2
 
-_DETECTORS: dict[str, TipDetector] = {}
+_DETECTORS: dict[str | None, TipDetector] = {}
 
 
 def detect_tip(image: np.ndarray, *, method: str | None = None, prior_uv: np.ndarray | None = None,
@@ -397,9 +400,7 @@ def detect_tip(image: np.ndarray, *, method: str | None = None, prior_uv: np.nda
     when no object passes the shape prior and the contrast/width/end checks.
     """
     if config is not None:
-        return TipDetector(method or config.method, config=config).detect(image, prior_uv=prior_uv)
-    if method is None:
-        method = load_detect_config().method
-    if method not in _DETECTORS:
+        return TipDetector(method, config=config).detect(image, prior_uv=prior_uv)
+    if method not in _DETECTORS:  # None: the shipped config's method, read once
         _DETECTORS[method] = TipDetector(method)
     return _DETECTORS[method].detect(image, prior_uv=prior_uv)

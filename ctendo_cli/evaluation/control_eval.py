@@ -129,8 +129,9 @@ def run_row(d: Path, name: str, noise_seed: int) -> dict:
 
 
 def summarise(rows: list[dict], key: str = "config") -> dict:
-    """Per value of ``key``: success with its 95 % Wilson interval, waypoint RMSE, final
-    error, minimum clearance, runs below d_o, limit violations, time to target."""
+    """Per value of ``key``: success with its 95 % Wilson interval, waypoint RMSE and the tip
+    estimate's RMSE (RMS over runs; the latter None without image feedback), final error,
+    minimum clearance, runs below d_o, limit violations, time to target."""
     out = {}
     for name in dict.fromkeys(r[key] for r in rows):
         rs = [r for r in rows if r[key] == name and "error" not in r]
@@ -141,11 +142,13 @@ def summarise(rows: list[dict], key: str = "config") -> dict:
         ok = [r for r in rs if r["success"]]
         tt = [r["time_to_target_s"] for r in ok if r["time_to_target_s"] is not None]
         clr = [r["min_clearance_mm"] for r in rs if r["min_clearance_mm"] is not None]
+        tip = [r["tip_estimate_rmse_mm"] for r in rs if r.get("tip_estimate_rmse_mm") is not None]
         out[name] = {
             "runs": len(rs), "failed_cases": n_err, "success": len(ok),
             "success_pct": 100.0 * len(ok) / len(rs),
             "success_interval_pct": [100.0 * v for v in wilson(len(ok), len(rs))],
             "waypoint_rmse_mm": float(np.sqrt(np.mean([r["waypoint_rmse_mm"] ** 2 for r in rs]))),
+            "tip_estimate_rmse_mm": float(np.sqrt(np.mean(np.square(tip)))) if tip else None,
             "median_final_error_mm": float(np.median([r["final_error_mm"] for r in rs])),
             "min_clearance_mm": float(min(clr)) if clr else None,
             "runs_with_clearance_violation": sum(r["clearance_violation_ticks"] > 0 for r in rs),

@@ -12,6 +12,7 @@ from ctendo_cli.sweep.cases import json_safe
 from ctendo_cli.sweep.spec import SweepSpec
 
 AXES = {"closed-loop": ("config", "seed", "noise_seed"), "cohort": ()}
+CONFIG_BY_DETECTOR = "config / detector"  # the closed-loop axis of a study over detectors
 
 
 def summarise(spec: SweepSpec, records: list[dict]) -> dict:
@@ -35,6 +36,9 @@ def summarise(spec: SweepSpec, records: list[dict]) -> dict:
         out["rows"] = rows
         axes = AXES[spec.kind] + (("detector",) if spec.detectors else ())
         out["by"] = {axis: ce.summarise(rows, axis) for axis in axes}
+        if spec.detectors:  # each detector in each configuration (the acceptance compares them so)
+            pairs = [{**r, CONFIG_BY_DETECTOR: f"{r['config']} / {r['detector']}"} for r in rows]
+            out["by"][CONFIG_BY_DETECTOR] = ce.summarise(pairs, CONFIG_BY_DETECTOR)
     else:
         rows = [{"scan": r["id"][len("scan-"):], **(r["row"] if r["status"] == "ok" else {"error": r["error"]})}
                 for r in records]
@@ -48,21 +52,23 @@ def _md_closed_loop(s: dict) -> list[str]:
     lines = []
     for axis, table in s["by"].items():
         lines += [f"## By {axis.replace('_', ' ')}", "",
-                  f"| {axis} | runs | success (95 % CI) | waypoint RMSE mm | median final error mm "
-                  "| min clearance mm | runs below d_o | limit violation ticks | mean time to target s |",
-                  "|---|---|---|---|---|---|---|---|---|"]
+                  f"| {axis} | runs | success (95 % CI) | waypoint RMSE mm | tip estimate RMSE mm "
+                  "| median final error mm | min clearance mm | runs below d_o | limit violation ticks "
+                  "| mean time to target s |",
+                  "|---|---|---|---|---|---|---|---|---|---|"]
         for name, f in table.items():
             if not f["runs"]:
-                lines.append(f"| {name} | 0 ({f['failed_cases']} failed) | - | - | - | - | - | - | - |")
+                lines.append(f"| {name} | 0 ({f['failed_cases']} failed) | - | - | - | - | - | - | - | - |")
                 continue
             lo, hi = f["success_interval_pct"]
             tt = f["mean_time_to_target_s"]
             mc = f["min_clearance_mm"]
+            te = f["tip_estimate_rmse_mm"]
             extra = f" (+{f['failed_cases']} failed)" if f["failed_cases"] else ""
             lines.append(
                 f"| {name} | {f['runs']}{extra} "
-                f"| {f['success_pct']:.0f} % ({lo:.0f}-{hi:.0f} %) | {f['waypoint_rmse_mm']:.2f} "
-                f"| {f['median_final_error_mm']:.2f} | {'-' if mc is None else f'{mc:.2f}'} "
+                f"| {f['success_pct']:.0f} % ({lo:.0f}-{hi:.0f} %) | {f['waypoint_rmse_mm']:.3f} "
+                f"| {'-' if te is None else f'{te:.3f}'} | {f['median_final_error_mm']:.2f} | {'-' if mc is None else f'{mc:.2f}'} "
                 f"| {f['runs_with_clearance_violation']} | {f['limit_violation_ticks']} "
                 f"| {'-' if tt is None else f'{tt:.1f}'} |")
         lines.append("")

@@ -179,3 +179,33 @@ def test_the_closed_loop_sweep_files_load():
     specs = {p.stem: load_sweep(p) for p in files}
     assert specs["closed-loop-detectors"].detectors == ["classic", "heatmap"]
     assert len(parse_seeds(specs["closed-loop-detectors"].phantom_seeds, "seeds")) == 20
+
+
+def test_a_detector_study_is_summarised_per_config_and_detector(tmp_path):
+    from ctendo_cli.sweep.summary import CONFIG_BY_DETECTOR, summarise, write_summary
+
+    p = tmp_path / "s.toml"
+    p.write_text('name = "x"\nkind = "closed-loop"\nphantom_seeds = "0-1"\n'
+                 'configs = ["calibrated", "faults"]\ndetectors = ["classic", "heatmap"]\n')
+    spec = load_sweep(p)
+
+    def record(seed, config, detector, wp, tip):
+        row = {"seed": seed, "noise_seed": seed, "config": config, "detector": detector, "success": True,
+               "time_to_target_s": 10.0, "final_error_mm": 0.3, "waypoint_rmse_mm": wp,
+               "min_clearance_mm": 0.6, "clearance_violation_ticks": 0, "joint_limit_violation_ticks": 0,
+               "velocity_limit_violation_ticks": 0, "tip_estimate_rmse_mm": tip}
+        return {"id": f"phantom-{seed}/run-{config}-{detector}-seed-{seed}", "status": "ok", "row": row}
+
+    records = [record(s, c, d, 0.2 + 0.1 * (d == "classic") + 0.05 * s, 0.3 if c == "faults" else None)
+               for s in (0, 1) for c in ("calibrated", "faults") for d in ("classic", "heatmap")]
+    s = summarise(spec, records)
+    pairs = s["by"][CONFIG_BY_DETECTOR]
+    assert list(pairs) == ["calibrated / classic", "calibrated / heatmap", "faults / classic", "faults / heatmap"]
+    assert all(f["runs"] == 2 for f in pairs.values())
+    # RMS over the pair's runs: classic 0.30 and 0.35 mm, heatmap 0.20 and 0.25 mm
+    assert pairs["faults / classic"]["waypoint_rmse_mm"] == pytest.approx((0.5 * (0.3 ** 2 + 0.35 ** 2)) ** 0.5)
+    assert pairs["calibrated / heatmap"]["waypoint_rmse_mm"] == pytest.approx((0.5 * (0.2 ** 2 + 0.25 ** 2)) ** 0.5)
+    assert pairs["faults / heatmap"]["tip_estimate_rmse_mm"] == pytest.approx(0.3)
+    assert pairs["calibrated / heatmap"]["tip_estimate_rmse_mm"] is None
+    md = write_summary(s, tmp_path / "out")["md"].read_text()
+    assert f"## By {CONFIG_BY_DETECTOR}" in md and "| faults / heatmap | 2 |" in md

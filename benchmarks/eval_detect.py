@@ -35,7 +35,8 @@ def _clean(x):
 
 
 def main() -> None:
-    from ctendo_cli.evaluation.detect_eval import evaluate_detection, family_names
+    from ctendo_cli.evaluation.detect_eval import (at_threshold, evaluate_detection, family_names,
+                                                   format_totals, totals)
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--families", default="all", help=f"comma-separated of {', '.join(family_names())} or all")
@@ -62,13 +63,9 @@ def main() -> None:
     print(f"one CPU core; {a.n} frames per family; load average {os.getloadavg()[0]:.1f}")
     res = evaluate_detection(fams, a.methods.split(","), n=a.n, seed=a.seed, log=print)
     print(f"done in {time.perf_counter() - t0:.0f} s; paper (LISA): 1.16 s per frame")
-    from ctendo_cli.evaluation.detect_eval import format_totals, totals
-
     for m in a.methods.split(","):
         print(format_totals(m, totals(res, m)))
     if a.thresholds:
-        from ctendo_cli.evaluation.detect_eval import at_threshold
-
         for m in a.methods.split(","):
             for thr in (float(x) for x in a.thresholds.split(",") if x):
                 cells = []

@@ -1,15 +1,21 @@
 """Speed of tip detection on 512 x 512 frames, ONE CPU core, beside the paper's 1.16 s (LISA).
 
-    .venv/bin/python benchmarks/bench_detect.py [--n 100] [--stages] [--against DIR]
+    .venv/bin/python benchmarks/bench_detect.py [--n 100] [--families rings,wires,head-drr]
+        [--stages] [--against DIR]
 
-The learned method is also timed without its tip refiner, and the refiner per call; the
-heat-map method also with its nets on torch (its default runs them on ONNX Runtime).
-``--against DIR`` also times the classic detector of another checkout (e.g. a ``git worktree``
-of an earlier commit) frame by frame, alternating with this one, and prints the paired ratio:
-this VM's speed drifts by +-30 % over minutes, which separate runs cannot tell from a change.
+Every method on the project's renderer's 512 x 512 frames and on frames without a scope; with
+``--families``, ``classic`` and ``heatmap`` also on those families of ``eval_detect`` (their
+512 px frames, hard ones included: clutter, rings, wires). The learned method is also timed
+without its tip refiner, and the refiner per call; the heat-map method also with its nets on
+torch (its default runs them on ONNX Runtime). ``--stages`` and ``--against DIR`` time the
+skeleton method per stage, and against the ``classic`` method of another checkout (e.g. a
+``git worktree`` of an earlier commit, where ``classic`` was the skeleton method) frame by frame,
+alternating with this one, with the paired ratio: this VM's speed drifts by +-30 % over
+minutes, which separate runs cannot tell from a change.
 
-Targets (issue #6): classic <= 5 ms per frame, learned <= 30 ms. Also times the X-ray
-renderer (the closed loop renders at 15 fps of simulated time) and the DRR set-up.
+Targets (issue #20, one core, p99 is the budget): classic <= 10 ms, learned and heatmap
+<= 30 ms. Also times the X-ray renderer (the closed loop renders at 15 fps of simulated time)
+and the DRR set-up.
 """
 
 from __future__ import annotations
@@ -28,11 +34,15 @@ PAPER_S = 1.16
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--n", type=int, default=100)
+    ap.add_argument("--families", default="rings,wires,head-drr,scale-0.8,no-scope",
+                    help="eval_detect families whose 512 px frames classic and heatmap are also "
+                         "timed on (comma-separated, empty: none; --n // 2 frames each)")
     ap.add_argument("--stages", action="store_true",
-                    help="also the classic detector's time per stage (ms per frame, nested stages "
+                    help="also the skeleton method's time per stage (ms per frame, nested stages "
                          "counted in their callers too)")
     ap.add_argument("--against", metavar="DIR",
-                    help="another checkout whose classic detector is timed alternately with this one")
+                    help="another checkout whose classic detector is timed alternately with this "
+                         "one's skeleton method")
     a = ap.parse_args()
     import cv2
     import torch
@@ -61,16 +71,26 @@ def main() -> None:
           f"load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores")
     print(f"phantom + DRR set-up: {t_drr:.2f} s; render: median {1e3 * np.median(t_render):.2f} ms "
           f"(target <= 10 ms)")
-    targets = {"classic": 5.0, "learned": 30.0, "heatmap": 30.0}
-    # Frames without a scope take the classic second looks and the learned method's classic
-    # fallback (no tip to be sure of).
+    targets = {"classic": 10.0, "heatmap": 30.0, "learned": 30.0, "skeleton": None}
+    # Frames without a scope take the skeleton method's second looks, where on, and the learned
+    # method's fallback (no tip to be sure of).
     empty = [sim.render(None, 1.5, rng, scope=False).image for _ in range(max(a.n // 4, 5))]
+    dets = {}
     for method, target in targets.items():
-        det = detector.TipDetector(method)
+        det = dets[method] = detector.TipDetector(method)
         _time_method(det, method, target, imgs)
-        if method == "classic":
+        if method == "skeleton":
             _print_second_looks(det, imgs)
-        _time_method(det, f"{method}, frames without a scope", None, empty)
+        _time_method(det, f"{method}, frames without a scope", target, empty)
+    if a.families:
+        from ctendo_cli.evaluation.detect_eval import family_frames
+
+        for fam in a.families.split(","):
+            fam_imgs = [f.image for f in family_frames(fam, max(a.n // 2, 5), seed=0)
+                        if max(f.image.shape) <= 512]
+            for method in ("classic", "heatmap"):
+                _time_method(dets[method], f"{method}, {fam} ({len(fam_imgs)} frames)",
+                             targets[method], fam_imgs)
     # The heat-map nets on torch, beside ONNX Runtime (heatmap_engine "auto" above).
     _time_method(detector.TipDetector("heatmap", config=load_detect_config({"heatmap_engine": "torch"})),
                  "heatmap on torch", None, imgs)
@@ -98,15 +118,16 @@ def _time_method(det, label: str, target: float | None, imgs: list) -> None:
     # CPU time of this process: the wall time of an idle core (the figure a shared, loaded
     # machine distorts least); both are printed.
     med_cpu = float(np.median(cpu))
-    verdict = ("" if target is None else f"(target <= {target:.0f} ms: "
-               f"{'PASS' if 1e3 * min(med, med_cpu) <= target else 'FAIL'})  ")
+    p99 = float(np.percentile(ts, 99))
+    verdict = ("" if target is None else f"(target p99 <= {target:.0f} ms: "
+               f"{'PASS' if 1e3 * p99 <= target else 'FAIL'})  ")
     print(f"{label:8s} wall median {1e3 * med:6.2f} ms (mean {1e3 * np.mean(ts):6.2f}, "
-          f"p95 {1e3 * np.percentile(ts, 95):6.2f}, p99 {1e3 * np.percentile(ts, 99):6.2f})  cpu median {1e3 * med_cpu:6.2f} ms  {verdict}"
+          f"p95 {1e3 * np.percentile(ts, 95):6.2f}, p99 {1e3 * p99:6.2f})  cpu median {1e3 * med_cpu:6.2f} ms  {verdict}"
           f"paper 1.16 s -> {PAPER_S / med:.0f}x faster (wall)")
 
 
 def _print_second_looks(det, imgs: list) -> None:
-    """How many frames of ``imgs`` the classic detector ``det`` looks at more than once (its
+    """How many frames of ``imgs`` the skeleton method ``det`` looks at more than once (its
     looks counted in one more pass)."""
     look, calls = det._look, [0]
 
@@ -123,7 +144,7 @@ def _print_second_looks(det, imgs: list) -> None:
             again += calls[0] - before > 1
     finally:
         del det._look
-    print(f"classic second looks (second_look_below {det.config.second_look_below:g}): "
+    print(f"skeleton second looks (second_look_below {det.config.second_look_below:g}): "
           f"{again} of {len(imgs)} frames")
 
 
@@ -154,11 +175,11 @@ def _print_refiner(det, imgs: list) -> None:
 
 
 def _print_stages(detect, imgs: list) -> None:
-    """Time per stage of the classic detector over ``imgs``, by wrapping the module's stage
+    """Time per stage of the skeleton method over ``imgs``, by wrapping the module's stage
     functions (and the segmenter's ``segment``) for one more pass."""
     import collections
 
-    det = detect.TipDetector("classic")
+    det = detect.TipDetector("skeleton")
     for im in imgs[:3]:
         det.detect(im)
     total = collections.Counter()
@@ -187,7 +208,7 @@ def _print_stages(detect, imgs: list) -> None:
         for n, fn in saved.items():
             setattr(detect, n, fn)
         del det.segmenter.segment
-    print(f"classic per stage (with the timers: median {1e3 * np.median(ts):.2f} ms per frame):")
+    print(f"skeleton per stage (with the timers: median {1e3 * np.median(ts):.2f} ms per frame):")
     for name, t in sorted(total.items(), key=lambda x: -x[1]):
         print(f"  {name:18s} {1e3 * t / len(imgs):5.2f} ms per frame  ({calls[name] / len(imgs):.1f} calls)")
 
@@ -217,12 +238,12 @@ def _load_detect_from(root: str):
 
 
 def _print_against(detect, root: str, imgs: list, reps: int = 3) -> None:
-    """Median time per frame of this checkout's classic detector and of the one at ``root``,
+    """Median time per frame of this checkout's skeleton method and of the classic one at ``root``,
     frame by frame in turn over ``reps`` passes, and the median of the per-frame ratios."""
     other = _load_detect_from(os.path.abspath(root))
     if os.path.realpath(other.__file__) == os.path.realpath(detect.__file__):
         raise SystemExit(f"--against {root}: that is this checkout's detector")
-    ours, theirs = detect.TipDetector("classic"), other.TipDetector("classic")
+    ours, theirs = detect.TipDetector("skeleton"), other.TipDetector("classic")
     for im in imgs[:3]:
         ours.detect(im)
         theirs.detect(im)
@@ -236,7 +257,7 @@ def _print_against(detect, root: str, imgs: list, reps: int = 3) -> None:
             ours.detect(im)
             t_ours.append(time.perf_counter() - t)
     a, b = np.array(t_ours), np.array(t_theirs)
-    print(f"classic, alternating with {root} ({reps} x {len(imgs)} frames): this "
+    print(f"skeleton, alternating with {root}'s classic ({reps} x {len(imgs)} frames): this "
           f"{1e3 * np.median(a):.2f} ms, that {1e3 * np.median(b):.2f} ms per frame (medians); "
           f"this / that per frame: median {np.median(a / b):.3f}; means {1e3 * a.mean():.2f} "
           f"and {1e3 * b.mean():.2f} ms")

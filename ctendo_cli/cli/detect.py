@@ -71,7 +71,7 @@ def detect_tip_cmd(
         "--overlays", help="Folder for PNG overlays (mask, centerline, tip).",
         rich_help_panel="Outputs")] = None,
     method: Annotated[Optional[str], typer.Option(
-        "--method", help="classic | learned | heatmap | plugin (default from configs/detect.toml).")] = None,
+        "--method", help="heatmap | classic | learned | skeleton | plugin (default from configs/detect.toml).")] = None,
     segmenter: Annotated[Optional[str], typer.Option(
         "--segmenter", help="Plug-in segmenter 'module:Class' or entry-point name "
                             "(group ctendo.segmenters); implies --method plugin.")] = None,

@@ -132,7 +132,7 @@ def train_tip_cmd(
 @app.command("train-tip-refiner", help=(
     "Train the learned method's tip refiner (a small net that finds the tip in a full-resolution "
     "patch around the path's end) on simulated frames, with the patches where the detector "
-    "without it (classic and learned) puts the tip.\n\nExample: ctendo train-tip-refiner "
+    "without it (skeleton and learned) puts the tip.\n\nExample: ctendo train-tip-refiner "
     "--n-frames 6000 --epochs 6 --seed 102 --out ctendo_cli/vision/weights/tip_refiner.pt"))
 def train_tip_refiner_cmd(
     out: _WeightsOut,
@@ -159,7 +159,7 @@ def train_tip_refiner_cmd(
     if mine:
         torch.set_num_threads(1)
         cfg = load_detect_config({"learned_refiner": False})
-        dets = (TipDetector("learned", config=cfg), TipDetector("classic", config=cfg))
+        dets = (TipDetector("learned", config=cfg), TipDetector("skeleton", config=cfg))
     X, T = tip_refiner_train.refiner_training_set(pool, n_frames, seed, detectors=dets)
     console.note(f"{len(X)} patches from {n_frames} frames over {len(pool)} phantoms "
                  f"({int(np.isfinite(T[:, 0]).sum())} with the tip)")

@@ -1,4 +1,5 @@
-"""Step 1 of the ``classic`` method: a dark-line (ridge) filter with hysteresis at reduced scale.
+"""Step 1 of the ``skeleton`` method (the paper's steps with a classic segmenter): a dark-line
+(ridge) filter with hysteresis at reduced scale.
 
 :class:`ClassicSegmenter` thresholds :func:`bar_response` (a dark-bar detector at the scope's
 width) in units of the local noise (:func:`_block_noise`), keeps components seeded by strong
@@ -12,6 +13,7 @@ import numpy as np
 
 from ctendo_cli.vision.config import DetectConfig, load_detect_config
 from ctendo_cli.vision.preprocess import dark_clip_depth
+from ctendo_cli.vision.ridge import bar_response, local_noise
 
 
 class ClassicSegmenter:
@@ -23,7 +25,7 @@ class ClassicSegmenter:
     to noise and contrast.
     """
 
-    name = "classic"
+    name = "skeleton"
     core_fraction = 0.35
 
     def __init__(self, config: DetectConfig | None = None) -> None:
@@ -112,34 +114,6 @@ class ClassicSegmenter:
         return max(int(round(2.2 * r)), 2)
 
 
-def bar_response(g: np.ndarray, d: int) -> np.ndarray:
-    """Dark-bar response (H, W): max over 4 directions of min(side_+, side_-) - centre, at least 0.
-
-    The two samples ``d`` px either side of a pixel along a direction must both be brighter
-    than it, so step edges (one bright side) give ~0 and only thin dark lines (width < ~2d)
-    respond, at any orientation.
-    """
-    import cv2
-
-    h, w = g.shape
-    pad = cv2.copyMakeBorder(g, d, d, d, d, cv2.BORDER_REPLICATE)
-    e = int(round(d / np.sqrt(2.0)))
-    out = tmp = None  # one temporary for all directions (fresh arrays cost page faults)
-    for du, dv in ((d, 0), (0, d), (e, e), (e, -e)):
-        a = pad[d + dv:d + dv + h, d + du:d + du + w]
-        b = pad[d - dv:d - dv + h, d - du:d - du + w]
-        # cv2 reads the strided views of the padded image 3x faster than numpy.
-        if out is None:
-            out = cv2.min(a, b)
-        else:
-            tmp = cv2.min(a, b, dst=tmp)
-            out = cv2.max(out, tmp, dst=out)
-    # The centre is subtracted once, after the max: x - g rounds monotonically in x, so this
-    # equals the max of the per-direction differences.
-    np.subtract(out, g, out=out)
-    return np.maximum(out, 0.0, out=out)
-
-
 def _label_medians(lab: np.ndarray, val: np.ndarray, n: int) -> np.ndarray:
     """Per-label median (n,) float32 (the upper one for even counts; 0 for absent labels) of
     positive float32 values ``val`` with labels ``lab`` (int, in [0, n)).
@@ -153,34 +127,3 @@ def _label_medians(lab: np.ndarray, val: np.ndarray, n: int) -> np.ndarray:
     out = np.zeros(n, dtype=np.float32)
     out[has] = (key[starts[has] + counts[has] // 2] & 0x7FFFFFFF).astype(np.int32).view(np.float32)
     return out
-
-
-def local_noise(image: np.ndarray, blurred: np.ndarray, block: int) -> np.ndarray:
-    """Noise std (H, W) of ``image`` (H, W) from its high-pass against ``blurred`` (its
-    sigma-1 blur), per ``block`` x ``block`` tile (:func:`_block_noise`), interpolated back to
-    full size."""
-    import cv2
-
-    noise = _block_noise(cv2.absdiff(image, blurred), block)
-    return cv2.resize(noise, (image.shape[1], image.shape[0]), interpolation=cv2.INTER_LINEAR)
-
-
-def _block_noise(abs_hp: np.ndarray, block: int) -> np.ndarray:
-    """Noise std of a high-pass image, from its absolute value ``abs_hp`` (H, W) (a work array:
-    overwritten), in ``block`` x ``block`` tiles (H // block, W // block).
-
-    Mean absolute value times sqrt(pi / 2) (the Gaussian relation), in two passes: the second
-    clips ``abs_hp`` at twice the first pass's tile value, so the strong edges of a dark scope do
-    not inflate the noise (and the threshold) of the tiles it crosses.
-    """
-    import cv2
-
-    h, w = abs_hp.shape
-    hb, wb = max(h // block, 1), max(w // block, 1)
-    a = np.ascontiguousarray(abs_hp[: hb * block, : wb * block])
-    t = cv2.resize(a, (wb, hb), interpolation=cv2.INTER_AREA)
-    # Clipped in place, the cap broadcast over each tile (no full-size cap image).
-    tiles = a.reshape(hb, a.shape[0] // hb, wb, a.shape[1] // wb)
-    np.minimum(tiles, (2.0 * t)[:, None, :, None], out=tiles)
-    t = cv2.resize(a, (wb, hb), interpolation=cv2.INTER_AREA)
-    return (1.2533 * 1.1 * t).astype(np.float32) + 1e-4

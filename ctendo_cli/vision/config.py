@@ -56,6 +56,19 @@ class DetectConfig(StrictModel):
     second_look_below: float = 0.0
     second_look_sigmas_px: tuple[float, ...] = (1.4,)
     second_look_min_clip: float = 0.1
+    ridge_filter: Literal["bar", "sato"] = "bar"
+    ridge_grid_px: float = Field(default=3.0, gt=0.0)
+    ridge_sigmas: tuple[float, ...] = (0.3, 0.5, 0.8)
+    ridge_edge_weight: float = Field(default=1.0, ge=0.0)
+    ridge_snr_low: float = 2.0
+    ridge_snr_high: float = 6.0
+    ridge_snr_pass: float = 1.0
+    ridge_on_cost: float = Field(default=0.05, gt=0.0)
+    ridge_mid_cost: float = Field(default=0.5, gt=0.0)
+    ridge_min_length_widths: float = 6.0
+    ridge_candidates: int = Field(default=6, ge=1)
+    ridge_suppress_widths: float = 1.5
+    ridge_end_fraction: float = Field(default=0.35, ge=0.0, lt=1.0)
     learned_weights: str = ""
     learned_threshold: float = 0.2
     learned_refiner: bool = True

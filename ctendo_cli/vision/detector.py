@@ -1,12 +1,14 @@
 """Endoscope tip detection in C-arm frames: the paper's three steps behind one interface.
 
 1. **Segment** the endoscope with a :class:`~ctendo_cli.vision.types.Segmenter`
-   (``segment(image) -> mask``): ``classic`` (a Hessian dark-line filter with hysteresis at
-   reduced scale, :mod:`ctendo_cli.vision.classic`), ``learned`` (a tiny U-Net,
-   :mod:`ctendo_cli.vision.learned`) or a plug-in (e.g. a prompt-driven foundation model such
-   as the paper's LISA, see :mod:`ctendo_cli.vision.plugins`). A segmenter with a
-   ``find_tip(image) -> TipDetection`` finds the tip itself and skips steps 2-3 (``heatmap``,
-   :mod:`ctendo_cli.vision.heatmap`: the tip from two nets' heat maps). The shape prior of the paper's
+   (``segment(image) -> mask``): ``skeleton`` (a dark-line filter with hysteresis at reduced
+   scale, :mod:`ctendo_cli.vision.classic`: the paper's steps with a classic segmenter),
+   ``learned`` (a tiny U-Net, :mod:`ctendo_cli.vision.learned`) or a plug-in (e.g. a
+   prompt-driven foundation model such as the paper's LISA, see
+   :mod:`ctendo_cli.vision.plugins`). A segmenter with a ``find_tip(image) -> TipDetection``
+   finds the tip itself and skips steps 2-3: ``heatmap`` (:mod:`ctendo_cli.vision.heatmap`: the
+   tip from two nets' heat maps) and ``classic`` (:mod:`ctendo_cli.vision.ridge_path`: the
+   cheapest path through a ridge map from the border, the tip where the ridge ends). The shape prior of the paper's
    prompt ("a thin, long catheter going from the border to the centre") picks the connected
    component: long, line-like, entering from the image border
    (:mod:`ctendo_cli.vision.candidates`).
@@ -100,7 +102,7 @@ def _learned_factory(config: DetectConfig) -> Segmenter:
     seg = LearnedSegmenter.load(config.learned_weights or None, threshold=config.learned_threshold,
                                 refiner=refiner)
     if config.learned_fallback:
-        seg.fallback = ClassicSegmenter(config)
+        seg.fallback = _ridge_path_factory(config)
     return seg
 
 
@@ -110,13 +112,20 @@ def _plugin_factory(config: DetectConfig) -> Segmenter:
     return load_plugin(config.plugin, config.plugin_weights or None)
 
 
+def _ridge_path_factory(config: DetectConfig) -> Segmenter:
+    from ctendo_cli.vision.ridge_path import RidgePathDetector
+
+    return RidgePathDetector(config)
+
+
 def _heatmap_factory(config: DetectConfig) -> Segmenter:
     from ctendo_cli.vision.heatmap import HeatmapSegmenter
 
     return HeatmapSegmenter.from_config(config)
 
 
-register_segmenter("classic", ClassicSegmenter)
+register_segmenter("classic", _ridge_path_factory)
+register_segmenter("skeleton", ClassicSegmenter)
 register_segmenter("learned", _learned_factory)
 register_segmenter("plugin", _plugin_factory)
 register_segmenter("heatmap", _heatmap_factory)
@@ -322,8 +331,8 @@ class TipDetector:
         the candidates.
 
         Where the segmenter finds no tip, or one less confident than ``second_look_below``
-        (the segmenter's own, else the config's), its ``second_looks`` (if any: the classic
-        detector's other views of the frame, the learned one's classic fallback) are tried in
+        (the segmenter's own, else the config's), its ``second_looks`` (if any: the skeleton
+        method's other views of the frame, the learned one's classic fallback) are tried in
         turn; a later look's tip replaces the one so far only when found and, against a found
         one, more confident by :data:`SECOND_LOOK_MARGIN`. The reported time covers every look.
         """

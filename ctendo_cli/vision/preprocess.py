@@ -17,7 +17,7 @@ def normalise_image(image: np.ndarray, *, invert: bool = False, out: np.ndarray 
     ``from_min``: stretch from the frame's minimum instead of its 0.1th percentile (with
     ``invert``, to its maximum: the scope's end of the range either way). In a frame that is
     mostly bright air the percentile lies above the dark rims of bone, so the scope over them
-    and the rims all clip to black; from the minimum they stay apart (the classic method's
+    and the rims all clip to black; from the minimum they stay apart (the skeleton method's
     second look, :meth:`ClassicSegmenter.second_looks`).
 
     ``out``: an (H, W) float32 array to write into (a detector reuses one per frame size:

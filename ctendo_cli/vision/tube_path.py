@@ -23,14 +23,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ctendo_cli.vision.classic import bar_response, local_noise
+from ctendo_cli.vision.ridge import tube_snr
 from ctendo_cli.vision.numeric import _median, _segment_lengths, sigmoid, tube_fwhm_px
 
 TUBE_SCOPE_PX = 4.0       # analysis px per scope width (3 was worse and 2 much worse on the dev sets)
-SIDE_OFFSET = 1.1         # the bar filter's side samples, scope widths out: tubes up to ~2 widths respond
-INNER_OFFSET = 0.3        # minus the filter at this offset: a line under ~0.6 widths responds to both (a 2/7 width line at ~1/8)
 SNR_LOW, SNR_HIGH = 2.0, 6.0  # the belief ramps from 0 to 1 between these response / noise ratios
-NOISE_BLOCK_PX = 16       # tiles of the noise estimate (quantum noise varies with attenuation)
 ON_COST = 0.05            # path cost per px on a sure tube pixel (1.05 off it: 1 px of gap = 20 px of tube)
 WEAK_BELIEF = 0.5         # a path pixel below this belief is part of a gap
 LENGTH_CAP = 20.0         # path lengths count up to this many scope widths (longer is no more evidence)
@@ -81,13 +78,8 @@ def tube_map(image: np.ndarray, scope_width_px: float, centre_uv: np.ndarray | N
     s = TUBE_SCOPE_PX / float(scope_width_px)
     size = (max(int(round((u1 - u0) * s)), 8), max(int(round((v1 - v0) * s)), 8))
     small = cv2.resize(crop, size, interpolation=cv2.INTER_AREA if s < 1 else cv2.INTER_LINEAR)
-    g = cv2.GaussianBlur(small, (0, 0), 0.125 * TUBE_SCOPE_PX)
-    resp = bar_response(g, max(int(round(SIDE_OFFSET * TUBE_SCOPE_PX)), 2))
-    inner = int(round(INNER_OFFSET * TUBE_SCOPE_PX))
-    if inner >= 1:
-        resp = np.maximum(resp - bar_response(g, inner), 0.0)
-    noise = local_noise(small, cv2.GaussianBlur(small, (0, 0), 1.0), NOISE_BLOCK_PX)
-    belief = np.clip((resp / noise - SNR_LOW) / (SNR_HIGH - SNR_LOW), 0.0, 1.0)
+    snr, _ = tube_snr(small, TUBE_SCOPE_PX)
+    belief = np.clip((snr - SNR_LOW) / (SNR_HIGH - SNR_LOW), 0.0, 1.0)
     # the grid's own scale each way (rounding the size changes it slightly)
     return TubeMap(belief.astype(np.float32), np.array([size[0] / (u1 - u0), size[1] / (v1 - v0)]),
                    np.array([u0, v0], float))

@@ -61,7 +61,7 @@ SECTION_SAMPLE_PX = 0.5
 
 
 def verify_scope_path(sm: np.ndarray, path: np.ndarray, config: DetectConfig, *,
-                      end_balance: bool = True) -> str:
+                      end_balance: bool = True, straight_shaft: bool = True) -> str:
     """The whole-path test of an accepted tip: "" if the path (M, 2) (u, v), entry -> tip, full-res
     px, looks like the scope along its length, else the reason.
 
@@ -78,7 +78,7 @@ def verify_scope_path(sm: np.ndarray, path: np.ndarray, config: DetectConfig, *,
     stretch, for a tip that other evidence confirms (a scope ending beside a dark wall is
     one-sided there too).
     """
-    dev = _shaft_deviation(path, config)
+    dev = _shaft_deviation(path, config) if straight_shaft else 0.0
     if dev > config.shaft_tol_px:
         return (f"the path bends {dev:.1f} px off a straight shaft more than "
                 f"{config.bending_length_mm:g} mm before its end, not the scope")

@@ -7,7 +7,7 @@ import pytest
 
 from ctendo_cli.errors import CtendoError
 from ctendo_cli.vision import (
-    candidates, classic, config, detector, numeric, preprocess, refine, scope_end, skeleton, tracking,
+    candidates, classic, config, detector, numeric, preprocess, refine, ridge_path, scope_end, skeleton, tracking,
     verify)
 from ctendo_cli.vision.types import TipDetection
 from tests.vision.conftest import scope_frames
@@ -175,15 +175,18 @@ def _band_frame(left: float, right: float, width: int, *, n: int = 512, end_v: i
 
 
 def test_dark_rim_of_a_bright_structure_is_not_the_scope():
-    """A no-scope frame's dark edge line (bright bone on one side) passes the tip's local checks
-    but not the whole-path test; the same band between equal backgrounds is found."""
+    """A no-scope frame's dark edge line (bright bone on one side) passes the skeleton method's
+    local tip checks but not the whole-path test, and the classic method's two-sided ridge
+    filter does not see it; the same band between equal backgrounds both find."""
     rim = _band_frame(0.45, 0.9, 7)
-    d = detector.TipDetector("classic").detect(rim)
+    d = detector.TipDetector("skeleton").detect(rim)
     assert not d.found and "one-sided" in d.reason
     off = config.load_detect_config({"min_side_balance": 0.0, "min_path_width_ratio": 0.0})
-    assert detector.TipDetector("classic", config=off).detect(rim).found  # the path test rejects it
-    tube = detector.TipDetector("classic").detect(_band_frame(0.45, 0.45, 7))
-    assert tube.found and abs(tube.uv[0] - 256.0) < 0.5 and 292.0 < tube.uv[1] < 300.0
+    assert detector.TipDetector("skeleton", config=off).detect(rim).found  # the path test rejects it
+    assert not detector.TipDetector("classic").detect(rim).found
+    for method in ("skeleton", "classic"):
+        tube = detector.TipDetector(method).detect(_band_frame(0.45, 0.45, 7))
+        assert tube.found and abs(tube.uv[0] - 256.0) < 0.5 and 292.0 < tube.uv[1] < 300.0, method
 
 
 def test_path_verification_measures_balance_and_width():
@@ -330,7 +333,7 @@ def test_a_scope_leaving_a_rim_it_ran_along_is_followed_past_the_exit(monkeypatc
     assert 210.0 < first[-1][1] < 232.0  # the rim's exit
     assert past_rim is not None and past_rim[-1][1] > 290.0
     assert scope_end.find_scope_end(img, path, cfg, smoothed=sm)[-1][1] == first[-1][1]
-    det = detector.TipDetector("classic")
+    det = detector.TipDetector("skeleton")
     det._smoothed, det._verified = None, (None, "")
     cand = candidates._Candidate(0, True, 298.0, 1.0, path, [])
     chosen, _ = next(det._scope_paths(preprocess.normalise_image(img), cand))
@@ -376,7 +379,7 @@ def test_scope_path_prefers_a_path_that_passes_verification(monkeypatch):
     img[:450, 373:380] = 0.3  # ... with a dark rim: a longer, one-sided line
     tube = np.column_stack([np.full(100, 256.0), np.linspace(0.0, 296.0, 100)])
     rim = np.column_stack([np.full(150, 376.0), np.linspace(0.0, 446.0, 150)])
-    det = detector.TipDetector("classic")
+    det = detector.TipDetector("skeleton")
     det._smoothed, det._verified = None, (None, "")
     cand = candidates._Candidate(0, True, 446.0, 1.0, rim, [tube])
     chosen, skeleton_path = next(det._scope_paths(preprocess.normalise_image(img), cand))
@@ -391,7 +394,7 @@ def test_smoothing_around_the_paths_equals_the_whole_frames():
     """The blur made only around a candidate's paths has the whole frame's values there, and
     the extension stays inside the region it returns."""
     img = preprocess.normalise_image(_band_frame(0.45, 0.45, 7))
-    det = detector.TipDetector("classic")
+    det = detector.TipDetector("skeleton")
     det._smoothed = None
     paths = [np.column_stack([np.full(50, 256.0), np.linspace(0.0, 150.0, 50)])]
     u0, v0, u1, v1 = det._smooth_around(img, paths)
@@ -537,11 +540,12 @@ def test_entry_from_white_air_needs_a_piece_that_leaves_the_white(monkeypatch):
     assert any(e[1] < 150.0 for e in ends())
 
 
-def test_a_whole_frame_needs_a_scope_path_of_min_whole_path_mm():
+@pytest.mark.parametrize("method", ["skeleton", "classic"])
+def test_a_whole_frame_needs_a_scope_path_of_min_whole_path_mm(method):
     """In a whole frame a 60 px line from the border (a blob's or a contour fragment's length)
     is not the scope; the same line in a 128 px region of interest (the bent end near the
     predicted tip) is."""
-    det = detector.TipDetector("classic")
+    det = detector.TipDetector(method)
     short = det.detect(_band_frame(0.45, 0.45, 7, end_v=60))
     assert not short.found and "min_whole_path_mm" in short.reason
     assert det.detect(_band_frame(0.45, 0.45, 7, end_v=300)).found
@@ -642,7 +646,7 @@ def test_learned_falls_back_to_classic_where_the_net_finds_no_tip(sim, monkeypat
     assert detector.TipDetector("learned").segmenter.fallback is None      # off by default (no cascade)
     det = detector.TipDetector("learned", config=config.load_detect_config({"learned_fallback": True}))
     seg = det.segmenter
-    assert isinstance(seg.fallback, classic.ClassicSegmenter) and seg.second_look_below == 0.0
+    assert isinstance(seg.fallback, ridge_path.RidgePathDetector) and seg.second_look_below == 0.0
     sure = det.detect(fr.image)
     assert sure.found and np.linalg.norm(sure.uv - fr.tip_uv) <= 3.0
     # A found tip takes no fallback look, even below second_look_below (the refiner's is better).
@@ -665,11 +669,11 @@ def test_learned_falls_back_to_classic_where_the_net_finds_no_tip(sim, monkeypat
     (4827, False, {"second_look_sigmas_px": []}),  # the frame stretched from its minimum
 ])
 def test_second_looks_find_a_tip_the_first_look_missed(sim, seed, occlusion, look):
-    """Frames (synthetic head) where the one-look classic detector finds no tip; one second
+    """Frames (synthetic head) where the one-look skeleton detector finds no tip; one second
     look alone (``look``: the other one switched off) finds it."""
     fr, _ = scope_frames(sim, 1, seed, occlusion=occlusion)[0]
-    one = detector.TipDetector("classic", config=config.load_detect_config({"second_look_below": 0.0}))
+    one = detector.TipDetector("skeleton", config=config.load_detect_config({"second_look_below": 0.0}))
     assert not one.detect(fr.image).found
     for cfg in (SECOND_LOOKS, {**SECOND_LOOKS, **look}):
-        d = detector.TipDetector("classic", config=config.load_detect_config(cfg)).detect(fr.image)
+        d = detector.TipDetector("skeleton", config=config.load_detect_config(cfg)).detect(fr.image)
         assert d.found and np.linalg.norm(d.uv - fr.tip_uv) <= 3.0

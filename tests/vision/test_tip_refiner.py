@@ -74,7 +74,7 @@ def test_shipped_refiner_finds_the_tip_from_off_centre(sim):
 
 
 class _Hinting:
-    """The classic segmenter with a stand-in refiner that points at a fixed pixel."""
+    """The skeleton method's segmenter with a stand-in refiner that points at a fixed pixel."""
 
     name = "hinting"
 
@@ -95,7 +95,7 @@ class _Hinting:
 
 def test_detector_takes_a_confident_refiner_tip_that_disagrees(sim):
     (fr, _), = scope_frames(sim, 1, seed=11)
-    plain = detector.TipDetector("classic").detect(fr.image)
+    plain = detector.TipDetector("skeleton").detect(fr.image)
     assert plain.found and np.linalg.norm(plain.uv - fr.tip_uv) < 1.0
     # No hint: the profile's tip, unchanged.
     seg = _Hinting(None)
@@ -121,7 +121,7 @@ def test_detector_takes_a_confident_refiner_tip_that_disagrees(sim):
 def test_a_sure_refiner_tip_overrides_the_profiles_rejection(sim):
     (fr, _), = scope_frames(sim, 1, seed=11)
     cfg = config.load_detect_config({"min_contrast_snr": 1e6})  # every profile tip is "too faint"
-    plain = detector.TipDetector("classic", config=cfg).detect(fr.image)
+    plain = detector.TipDetector("skeleton", config=cfg).detect(fr.image)
     assert not plain.found and "low contrast" in plain.reason
     seg = _Hinting(fr.tip_uv)
     seg.inner = classic.ClassicSegmenter(cfg)
@@ -156,7 +156,7 @@ def test_train_tip_refiner_cli(tmp_path):
 
 
 def test_tip_past_the_end_cut():
-    det = detector.TipDetector("classic")
+    det = detector.TipDetector("skeleton")
     skeleton_path = np.column_stack([np.arange(0.0, 200.0), np.full(200, 100.0)])
     cut = skeleton_path[:150]
     img = np.zeros((256, 256), np.float32)

@@ -142,19 +142,22 @@ def trace_path(parent: np.ndarray, flat: np.ndarray, end: int, w: int) -> np.nda
 
 
 def ridge_end(response: np.ndarray, fraction: float, window: int, min_index: int) -> int:
-    """Where the scope's ridge ends along a path: the first index into ``response`` (M,) (the
-    filter's response along the path, border -> end, intensity units: the scope's contrast,
-    not its noise) after which the response, averaged over ``window`` samples, never again
-    reaches ``fraction`` of its mean so far; the last index where there is none. Not before
-    ``min_index``."""
+    """Where the scope's ridge ends along a path: the first index ``i`` into ``response`` (M,)
+    (the filter's response along the path, border -> end, intensity units: the scope's
+    contrast, not its noise), at least ``min_index``, past which the response (averaged over
+    ``window`` samples) drops below ``fraction`` of its mean up to ``i`` and stays there on
+    average over the rest of the path (a path that runs on from the tip along a fainter
+    contour; a gap the scope's ridge comes back after does not end it); the last index where
+    there is none."""
     m = len(response)
     if m <= min_index + 1:
         return m - 1
     k = max(int(window), 1)
     sm = np.convolve(response, np.ones(k) / k, mode="same")
     mean_so_far = np.cumsum(sm) / np.arange(1, m + 1)
-    best_after = np.maximum.accumulate(sm[::-1])[::-1]
-    weak = np.flatnonzero(best_after[1:] < fraction * mean_so_far[:-1])
+    rest = np.cumsum(sm[::-1])[::-1] / np.arange(m, 0, -1)  # rest[j]: the mean of sm[j:]
+    level = fraction * mean_so_far[:-1]
+    weak = np.flatnonzero((sm[1:] < level) & (rest[1:] < level))
     weak = weak[weak >= min_index]
     return int(weak[0]) if len(weak) else m - 1
 

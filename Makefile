@@ -85,7 +85,7 @@ SWEEP_ARGS ?=
 sweep: $(STAMP)
 	$(CTENDO) sweep configs/sweeps/closed-loop.toml --out-dir out/sweep/closed-loop $(SWEEP_ARGS)
 
-# The same study once per tip detector (the earlier default classic, the default heatmap).
+# The same study once per tip detector (classic: no training; heatmap: the default).
 sweep-detectors: $(STAMP)
 	$(CTENDO) sweep configs/sweeps/closed-loop-detectors.toml --out-dir out/sweep/closed-loop-detectors $(SWEEP_ARGS)
 

@@ -38,6 +38,7 @@ mode: :mod:`ctendo_cli.vision.tracking`; drawing: :mod:`ctendo_cli.vision.overla
 
 from __future__ import annotations
 
+import inspect
 import time
 from typing import Callable
 
@@ -148,6 +149,10 @@ class TipDetector:
         else:
             self.segmenter = method
         self.method = getattr(self.segmenter, "name", type(self.segmenter).__name__)
+        find_tip = getattr(self.segmenter, "find_tip", None)
+        # A segmenter's find_tip may take the expected tip (prior_uv) to rank its candidates.
+        self._prior_to_find_tip = (find_tip is not None
+                                   and "prior_uv" in inspect.signature(find_tip).parameters)
         self._buffers: dict[tuple, np.ndarray] = {}  # work arrays kept between frames (_buffer)
 
     def _buffer(self, name: str, shape: tuple) -> np.ndarray | None:
@@ -357,7 +362,10 @@ class TipDetector:
                               out=self._buffer("frame", np.shape(image)), from_min=from_min)
         find_tip = getattr(segmenter, "find_tip", None)
         if find_tip is not None:
-            return find_tip(img)  # a segmenter that finds the tip itself (the heat-map method)
+            # a segmenter that finds the tip itself (the heatmap and classic methods)
+            if prior_uv is not None and segmenter is self.segmenter and self._prior_to_find_tip:
+                return find_tip(img, prior_uv=prior_uv)
+            return find_tip(img)
         self._smoothed = None  # blurred frame, made on first use by _scope_paths
         self._verified: tuple = (None, "")  # (path, verify_scope_path's reason) of the last check
         mask = np.asarray(segmenter.segment(img))

@@ -162,6 +162,37 @@ def ridge_end(response: np.ndarray, fraction: float, window: int, min_index: int
     return int(weak[0]) if len(weak) else m - 1
 
 
+def candidate_paths(image: np.ndarray, config: DetectConfig):
+    """Steps 1-3 on a normalised frame (H, W): the candidates' paths (M, 2) full-res px, border
+    -> tip, highest gain first, at most ``ridge_candidates`` (a generator: each is traced when
+    asked for)."""
+    import cv2
+
+    cfg = config
+    belief, snr, resp, s = ridge_map(image, cfg)
+    h, w = belief.shape
+    flat, cum, parent, step = border_tree(belief, snr >= cfg.ridge_snr_pass, cfg.ridge_on_cost)
+    gain = path_gain(cum, parent, step, cfg.ridge_mid_cost)
+    width_grid = 2.0 * cfg.scope_radius_mm / cfg.pixel_mm * s
+    min_len = cfg.ridge_min_length_widths * width_grid
+    r = max(int(round(cfg.ridge_suppress_widths * width_grid)), 1)
+    disc = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1))
+    taken = np.zeros(len(flat), dtype=bool)
+    for _ in range(cfg.ridge_candidates):
+        g = np.where(taken, -np.inf, gain)
+        end = int(np.argmax(g)) if len(g) else -1
+        if end < 0 or not g[end] >= min_len:
+            return
+        grid_path = trace_path(parent, flat, end, w)
+        cols, rows = grid_path[:, 0].astype(int), grid_path[:, 1].astype(int)
+        # This path and its surroundings hold no other candidate's end.
+        m = np.zeros((h, w), np.uint8)
+        m[rows, cols] = 1
+        taken |= cv2.dilate(m, disc).ravel()[flat].astype(bool)
+        cut = ridge_end(resp[rows, cols], cfg.ridge_end_fraction, int(round(width_grid)), int(min_len))
+        yield (grid_path[: cut + 1] + 0.5) / s - 0.5
+
+
 class RidgePathDetector:
     """The ``classic`` method (module docstring): a segmenter that finds the tip itself
     (``find_tip``; :class:`~ctendo_cli.vision.detector.TipDetector` then runs none of its own
@@ -176,39 +207,24 @@ class RidgePathDetector:
         """The ridge map's line pixels (h, w) bool (belief >= 0.5), at the grid's scale."""
         return ridge_map(image, self.config)[0] >= 0.5
 
-    def find_tip(self, image: np.ndarray) -> TipDetection:
-        """The tip in a normalised frame (H, W) float32 in [0, 1], scope dark; full-res px."""
-        import cv2
-
+    def find_tip(self, image: np.ndarray, prior_uv: np.ndarray | None = None) -> TipDetection:
+        """The tip in a normalised frame (H, W) float32 in [0, 1], scope dark; full-res px.
+        ``prior_uv`` (2,) px: where the tip is expected (a tracker's prediction): the candidates
+        are then judged nearest first, not highest gain first."""
         t0 = time.perf_counter()
         cfg = self.config
-        belief, snr, resp, s = ridge_map(image, cfg)
-        h, w = belief.shape
-        flat, cum, parent, step = border_tree(belief, snr >= cfg.ridge_snr_pass, cfg.ridge_on_cost)
-        gain = path_gain(cum, parent, step, cfg.ridge_mid_cost)
-        width_grid = 2.0 * cfg.scope_radius_mm / cfg.pixel_mm * s
-        min_len = cfg.ridge_min_length_widths * width_grid
-        r = max(int(round(cfg.ridge_suppress_widths * width_grid)), 1)
-        disc = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1))
-        smoothed = smooth_frame(image)
+        paths = candidate_paths(image, cfg)
+        if prior_uv is not None and np.all(np.isfinite(prior_uv)):
+            prior = np.asarray(prior_uv, float)
+            paths = iter(sorted(paths, key=lambda p: float(np.linalg.norm(p[-1] - prior))))
+        smoothed = None
         best = TipDetection(False, np.full(2, np.nan), 0.0, 0.0,
                             reason=f"no ridge from the border longer than "
                                    f"{cfg.ridge_min_length_widths:g} scope widths")
-        taken = np.zeros(len(flat), dtype=bool)
-        for _ in range(cfg.ridge_candidates):
-            g = np.where(taken, -np.inf, gain)
-            end = int(np.argmax(g)) if len(g) else -1
-            if end < 0 or not g[end] >= min_len:
-                break
-            grid_path = trace_path(parent, flat, end, w)
-            cols, rows = grid_path[:, 0].astype(int), grid_path[:, 1].astype(int)
-            # This path and its surroundings hold no other candidate's end.
-            m = np.zeros((h, w), np.uint8)
-            m[rows, cols] = 1
-            taken |= cv2.dilate(m, disc).ravel()[flat].astype(bool)
-            cut = ridge_end(resp[rows, cols], cfg.ridge_end_fraction, int(round(width_grid)),
-                            int(min_len))
-            det = self._accept(image, smoothed, (grid_path[: cut + 1] + 0.5) / s - 0.5)
+        for path in paths:
+            if smoothed is None:
+                smoothed = smooth_frame(image)
+            det = self._accept(image, smoothed, path)
             if det.found:
                 best = det
                 break

@@ -45,8 +45,10 @@ class Segmenter(Protocol):
     (``from_min``: the frame normalised with ``normalise_image(..., from_min=True)``), with
     ``second_look_below``, the confidence below which a tip is unsure (default: the config's
     ``second_look_below``; 0: only where no tip is found); and
-    ``find_tip(image) -> TipDetection``, for a segmenter that finds the tip itself (the
-    ``heatmap`` method): the detector then takes its answer and runs none of its own steps.
+    ``find_tip(image[, prior_uv]) -> TipDetection``, for a segmenter that finds the tip itself
+    (the ``heatmap`` and ``classic`` methods; ``prior_uv`` (2,) px, where its signature names
+    it: the expected tip, a tracker's prediction): the detector then takes its answer and runs
+    none of its own steps.
     """
 
     name: str

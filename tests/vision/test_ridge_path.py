@@ -154,3 +154,20 @@ def test_ridge_filter_setting_is_checked():
     sato = detector.TipDetector("classic", config=config.load_detect_config({"ridge_filter": "sato"}))
     det = sato.detect(img)
     assert det.found and np.linalg.norm(det.uv - tip) < 1.0
+
+
+def test_classic_judges_the_candidate_nearest_the_prior_first():
+    """Two tubes from the border, both the scope's width: without a prior the longer one's tip,
+    with a tracker's prediction near the shorter one's tip, that one."""
+    import cv2
+
+    rng = np.random.default_rng(5)
+    img = np.full((512, 512), 0.7, np.float32)
+    cv2.line(img, (0, 150), (330, 150), 0.25, 7)   # long: tip near (330, 150)
+    cv2.line(img, (0, 380), (200, 380), 0.25, 7)   # short: tip near (200, 380)
+    img = cv2.GaussianBlur(img, (0, 0), 1.0) + rng.normal(0.0, 0.01, img.shape).astype(np.float32)
+    det = detector.TipDetector("classic")
+    plain = det.detect(img)
+    assert plain.found and abs(plain.uv[1] - 150.0) < 2.0 and plain.uv[0] > 320.0
+    near = det.detect(img, prior_uv=np.array([195.0, 385.0]))
+    assert near.found and abs(near.uv[1] - 380.0) < 2.0 and 190.0 < near.uv[0] < 205.0

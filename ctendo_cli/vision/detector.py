@@ -8,10 +8,10 @@
    :mod:`ctendo_cli.vision.plugins`). A segmenter with a ``find_tip(image) -> TipDetection``
    finds the tip itself and skips steps 2-3: ``heatmap`` (:mod:`ctendo_cli.vision.heatmap`: the
    tip from two nets' heat maps) and ``classic`` (:mod:`ctendo_cli.vision.ridge_path`: the
-   cheapest path through a ridge map from the border, the tip where the ridge ends). The shape prior of the paper's
-   prompt ("a thin, long catheter going from the border to the centre") picks the connected
-   component: long, line-like, entering from the image border
-   (:mod:`ctendo_cli.vision.candidates`).
+   cheapest path through a ridge map from the border, the tip where the ridge ends). For a
+   mask, the shape prior of the paper's prompt ("a thin, long catheter going from the border
+   to the centre") picks the connected component: long, line-like, entering from the image
+   border (:mod:`ctendo_cli.vision.candidates`).
 2. **Centerline**: ``skimage.morphology.skeletonize`` of that component; the main branch is
    the geodesic path from the skeleton pixel nearest the border (the entry) to the farthest
    skeleton end (:mod:`ctendo_cli.vision.skeleton`), cut or extended to where the scope ends

@@ -76,7 +76,8 @@ def verify_scope_path(sm: np.ndarray, path: np.ndarray, config: DetectConfig, *,
     median, where it runs onto a wider rim) and a band wider than blur can make the tube
     (:data:`MEDIAN_WIDTH_RATIO`). ``end_balance=False`` leaves out the test of the last
     stretch, for a tip that other evidence confirms (a scope ending beside a dark wall is
-    one-sided there too).
+    one-sided there too); ``straight_shaft=False`` the straight-shaft test, for the ``classic``
+    method (other renderers draw shafts curved all along; the hairpin test stays).
     """
     dev = _shaft_deviation(path, config) if straight_shaft else 0.0
     if dev > config.shaft_tol_px:

@@ -2,7 +2,7 @@
 
     .venv/bin/python benchmarks/eval_tip_offset.py [--n 200]
 
-Per shape of the scope's end (a hemispherical cap, a flat face): the classic detector's bias
+Per shape of the scope's end (a hemispherical cap, a flat face): the skeleton detector's bias
 along the axis on the phantoms the offset was set on (dev) and on held-out ones, and on the
 held-out ones with the other shape's setting (what a wrong ``distal_end`` costs). The logic
 is :mod:`ctendo_cli.evaluation.tip_offset`.

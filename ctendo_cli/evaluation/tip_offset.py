@@ -2,8 +2,9 @@
 (``configs/endoscope.toml: distal_end``): the check of :data:`ctendo_cli.vision.refine.END_OFFSET`
 (``benchmarks/eval_tip_offset.py``).
 
-The project's C-arm renderer draws the scope with the shape asked for; the classic detector
-(whose sub-pixel step the offset belongs to) runs with the same or the other setting. The
+The project's C-arm renderer draws the scope with the shape asked for; the skeleton detector
+(the offset was set with it; its sub-pixel step, :func:`~ctendo_cli.vision.refine.refine_tip`,
+is the classic and learned methods' too) runs with the same or the other setting. The
 offsets were set on :data:`DEV` (training phantoms); :data:`HELD_OUT` are the phantoms of
 ``eval-detect``'s own-renderer family, which the offsets never saw.
 """
@@ -23,7 +24,7 @@ BIAS_GATE_PX = 6.0
 
 
 def tip_bias(rendered: str, detected_as: str, *, seeds, n: int) -> dict:
-    """Along-axis bias of the classic detector's tip, px (+: past the truth, toward the tip's
+    """Along-axis bias of the skeleton detector's tip, px (+: past the truth, toward the tip's
     direction), over ``n`` frames of scopes ending in ``rendered`` ("hemisphere" | "flat"),
     detected with ``distal_end = detected_as``; ``seeds`` as :data:`DEV`."""
     from ctendo_cli.vision import training
@@ -34,7 +35,7 @@ def tip_bias(rendered: str, detected_as: str, *, seeds, n: int) -> dict:
     pool = training.simulator_pool(list(anatomy), synthetic_seeds=list(synthetic))
     for _, sim in pool:
         sim.distal_end = rendered
-    det = TipDetector("classic", config=load_detect_config({"distal_end": detected_as}))
+    det = TipDetector("skeleton", config=load_detect_config({"distal_end": detected_as}))
     along, err = [], []
     for f in training.simulated_frames(pool, n, frame_seed, no_scope_fraction=0.0, occlusion=False):
         d = det.detect(f.image)

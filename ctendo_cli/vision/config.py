@@ -87,6 +87,11 @@ class DetectConfig(StrictModel):
     track_reacquire: int = 3
     track_max_coast_s: float = 2.0
 
+    @property
+    def scope_width_px(self) -> float:
+        """The scope's diameter in image px at ``pixel_mm`` (every pixel length derives from it)."""
+        return 2.0 * self.scope_radius_mm / self.pixel_mm
+
 
 def load_detect_config(overrides: dict | None = None) -> DetectConfig:
     """``configs/detect.toml``, the user's ``[detect]`` table, then ``overrides``."""

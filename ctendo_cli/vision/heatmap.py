@@ -338,7 +338,7 @@ class HeatmapSegmenter:
         """From a :class:`~ctendo_cli.vision.config.DetectConfig`: its weights, its pixel size
         and the scope's diameter (the scope's width in px), its peak threshold."""
         return cls(HeatmapLocator.load(config.heatmap_weights or None, engine=config.heatmap_engine),
-                   scope_width_px=2.0 * config.scope_radius_mm / config.pixel_mm,
+                   scope_width_px=config.scope_width_px,
                    min_confidence=config.heatmap_min_confidence, config=config)
 
     def segment(self, image: np.ndarray) -> np.ndarray:

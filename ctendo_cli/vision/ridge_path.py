@@ -53,7 +53,7 @@ def ridge_map(image: np.ndarray, config: DetectConfig) -> tuple[np.ndarray, np.n
     import cv2
 
     h, w = image.shape
-    width_px = 2.0 * config.scope_radius_mm / config.pixel_mm
+    width_px = config.scope_width_px
     s = min(config.ridge_grid_px / width_px, 1.0)
     size = (max(int(round(w * s)), 16), max(int(round(h * s)), 16))
     small = cv2.resize(image, size, interpolation=cv2.INTER_AREA) if s < 1.0 else image
@@ -173,7 +173,7 @@ def candidate_paths(image: np.ndarray, config: DetectConfig):
     h, w = belief.shape
     flat, cum, parent, step = border_tree(belief, snr >= cfg.ridge_snr_pass, cfg.ridge_on_cost)
     gain = path_gain(cum, parent, step, cfg.ridge_mid_cost)
-    width_grid = 2.0 * cfg.scope_radius_mm / cfg.pixel_mm * s
+    width_grid = cfg.scope_width_px * s
     min_len = cfg.ridge_min_length_widths * width_grid
     r = max(int(round(cfg.ridge_suppress_widths * width_grid)), 1)
     disc = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1))

@@ -129,7 +129,7 @@ def path_features(smoothed: np.ndarray, path: np.ndarray, belief: np.ndarray, co
     """
     from ctendo_cli.vision.verify import _backtrack, _shaft_deviation, path_sections
 
-    width_px = 2.0 * config.scope_radius_mm / config.pixel_mm
+    width_px = config.scope_width_px
     seg = _segment_lengths(path) if len(path) > 1 else np.zeros(0)
     cum = np.concatenate([[0.0], np.cumsum(seg)])
     weak = belief[1:] < WEAK_BELIEF

@@ -65,7 +65,8 @@ def hessian_tubeness(g: np.ndarray, sigma: float, edge_weight: float = 0.0) -> n
 
     Without the edge term this is ``skimage.filters.sato(g, [sigma], black_ridges=True)`` to a
     few per cent of its peak (finite differences of the blurred frame for its Gaussian
-    derivatives; ``tests/vision/test_ridge_path.py`` checks it), at a thirtieth of its cost.
+    derivatives; ``tests/vision/test_ridge_path.py`` checks it), at a fiftieth of its cost on the
+    classic method's grid (``benchmarks/bench_ridge.py``).
     """
     import cv2
 

@@ -76,8 +76,10 @@ def border_tree(belief: np.ndarray, passable: np.ndarray, on_cost: float
     Returns, over the P passable pixels in raster order: their flat indices (P,), cumulative
     costs (P,) (inf where unreachable), each one's predecessor (P,) as an index into these
     arrays (itself for a border pixel or an unreachable one) and the step's length to it (P,),
-    grid px. ``scipy.sparse.csgraph.dijkstra`` runs on the graph of the passable pixels alone:
-    ``MCP_Geometric`` allocates and scans the whole grid, which cost it 3-10x as much here.
+    grid px. ``scipy.sparse.csgraph.dijkstra`` runs on the graph of the passable pixels alone;
+    ``MCP_Geometric`` allocates and scans the whole grid (its search alone took 1.5x as long on
+    the classic method's grid, ``benchmarks/bench_ridge.py``, and its traceback is per grid
+    pixel, not per passable one).
     """
     from scipy.sparse import coo_matrix
     from scipy.sparse.csgraph import dijkstra

@@ -52,9 +52,11 @@ def _report_pixel_sizes(frames: list, sizes: list[tuple[float, str]], image_map:
 
 
 @app.command("detect-tip", no_args_is_help=True, help=(
-    "Find the endoscope tip in C-arm frames (the paper's segment -> skeleton -> endpoint).\n\n"
-    "Input: a PNG (8/16-bit), an NPY image or (N, H, W) stack, a folder of them, an X-ray "
-    "frames .npz, or a (multi-frame) DICOM. Writes tips.json (u, v sub-pixel, confidence, "
+    "Find the endoscope tip in C-arm frames (default method: configs/detect.toml's, the heat-map "
+    "nets; --method skeleton: the paper's segment -> skeleton -> endpoint).\n\n"
+    "Input: a PNG (8/16-bit), a TIFF (8/16-bit or float; one frame per page), a JPEG, an NPY "
+    "image or (N, H, W) stack, a folder of them, an X-ray frames .npz, or a (multi-frame) "
+    "DICOM; colour is read as grey. Writes tips.json (u, v sub-pixel, confidence, "
     "found, pixel size, time per frame).\n\n"
     "Pixel size (mm/px on the scope's plane), first found: --pixel-mm; --image-map (its "
     "scale at the image centre); the DICOM's pixel spacing (functional groups, PixelSpacing, "

@@ -1,5 +1,7 @@
-"""Reading frames for ``ctendo detect-tip``: PNG (8/16-bit), NPY (2-D or a 3-D stack), a folder
-of PNG/NPY files, an XRAY_FRAMES ``.npz``, or a (multi-frame) DICOM file.
+"""Reading frames for ``ctendo detect-tip``: PNG (8/16-bit), TIFF (8/16-bit or float, one page
+per frame: what frame grabbers and other renderers' DRRs write), JPEG, NPY (2-D or a 3-D
+stack), a folder of such files, an XRAY_FRAMES ``.npz``, or a (multi-frame) DICOM file.
+Colour images are read as grey (OpenCV's luma weights).
 
 :func:`read_frames` returns one :class:`Frame` per image: the image (H, W), where it came from
 and, where the file says so (DICOM), the pixel size on the object plane. :func:`load_frames`
@@ -19,7 +21,8 @@ import numpy as np
 
 from ctendo_cli.errors import CtendoError
 
-IMAGE_SUFFIXES = (".png", ".npy", ".dcm")
+IMAGE_SUFFIXES = (".png", ".tif", ".tiff", ".jpg", ".jpeg", ".npy", ".dcm")
+_RASTER_NAMES = {".png": "PNG", ".jpg": "JPEG", ".jpeg": "JPEG", ".tif": "TIFF", ".tiff": "TIFF"}
 
 
 @dataclass(frozen=True)
@@ -80,15 +83,40 @@ def _frames(path: Path, images: np.ndarray, what: str, *, stack: bool,
             for k in range(len(images))]
 
 
-def _read_png(path: Path) -> list[Frame]:
+def _grey(img: np.ndarray) -> np.ndarray:
+    """An OpenCV image (H, W) or (H, W, 3|4) as grey (H, W), its depth kept."""
     import cv2
 
-    img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
-    if img is None:
-        raise CtendoError("not a readable PNG image", path)
-    if img.ndim == 3:
-        img = cv2.cvtColor(img, cv2.COLOR_BGRA2GRAY if img.shape[2] == 4 else cv2.COLOR_BGR2GRAY)
-    return _frames(path, img, "PNG", stack=False)
+    if img.ndim == 3 and img.shape[2] in (3, 4):
+        return cv2.cvtColor(img, cv2.COLOR_BGRA2GRAY if img.shape[2] == 4 else cv2.COLOR_BGR2GRAY)
+    if img.ndim == 3 and img.shape[2] == 1:
+        return img[:, :, 0]
+    return img
+
+
+def _read_raster(path: Path) -> list[Frame]:
+    """A PNG or JPEG (one frame), or a TIFF (one frame per page), at its own bit depth."""
+    import cv2
+
+    what = _RASTER_NAMES[path.suffix.lower()]
+    if what == "TIFF":
+        try:
+            ok, pages = cv2.imreadmulti(str(path), flags=cv2.IMREAD_UNCHANGED)
+        except cv2.error:
+            ok, pages = False, []
+        if not ok or not pages:
+            raise CtendoError("not a readable TIFF image", path)
+        if len(pages) > 1:
+            shapes = {p.shape for p in pages}
+            if len(shapes) > 1:
+                raise CtendoError(f"TIFF pages differ in size ({sorted(shapes)})", path)
+            return _frames(path, np.stack([_grey(p) for p in pages]), what, stack=True)
+        img = pages[0]
+    else:
+        img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+        if img is None:
+            raise CtendoError(f"not a readable {what} image", path)
+    return _frames(path, _grey(img), what, stack=False)
 
 
 def _read_npy(path: Path) -> list[Frame]:
@@ -210,7 +238,8 @@ def _read_dicom(path: Path, pixel_sizes: bool = True) -> list[Frame]:
 
 # ----------------------------------------------------------------------------- entry points
 def read_frames(path: str | Path, *, pixel_sizes: bool = True) -> list[Frame]:
-    """Frames from a file or a folder (PNG/NPY/DICOM files in name order), in file order.
+    """Frames from a file or a folder (its PNG/TIFF/JPEG/NPY/DICOM files in name order), in file
+    order.
 
     ``pixel_sizes=False`` leaves the pixel size unread (the DICOM spacing, the frames file's
     metadata; ``Frame.pixel`` None): for a caller that takes the size from elsewhere, a broken
@@ -222,18 +251,18 @@ def read_frames(path: str | Path, *, pixel_sizes: bool = True) -> list[Frame]:
     if p.is_dir():
         files = sorted(f for f in p.iterdir() if f.suffix.lower() in IMAGE_SUFFIXES and f.is_file())
         if not files:
-            raise CtendoError("folder holds no PNG, NPY or DICOM frames", p)
+            raise CtendoError("folder holds no PNG, TIFF, JPEG, NPY or DICOM frames", p)
         return [fr for f in files for fr in read_frames(f, pixel_sizes=pixel_sizes)]
     suf = p.suffix.lower()
-    if suf == ".png":
-        return _read_png(p)
+    if suf in _RASTER_NAMES:
+        return _read_raster(p)
     if suf == ".npy":
         return _read_npy(p)
     if suf == ".npz":
         return _read_npz(p, pixel_sizes)
     if suf in (".dcm", ".dicom") or _looks_dicom(p):
         return _read_dicom(p, pixel_sizes)
-    raise CtendoError("unsupported frame file (use PNG, NPY, NPZ frames or DICOM)", p)
+    raise CtendoError("unsupported frame file (use PNG, TIFF, JPEG, NPY, NPZ frames or DICOM)", p)
 
 
 def load_frames(path: str | Path) -> list[tuple[str, np.ndarray]]:

@@ -19,7 +19,8 @@ help:
 	@echo "make test        install, run the test suite"
 	@echo "make bench       install, run benchmarks/ (figures and ratios)"
 	@echo "make eval-detect tip detection per family of frames, most from renderers the training"
-	@echo "                 never calls (DETECT_FAMILIES=all, DETECT_N=300) into out/eval/detect.json"
+	@echo "                 never calls (DETECT_FAMILIES=all, DETECT_N=300) into out/eval/detect.json;"
+	@echo "                 on your own labelled frames: DETECT_FRAMES=F DETECT_TRUTH=tips.json"
 	@echo "make eval-landmarks  proposed nostril/ostium/target against the phantoms' truth, seeds"
 	@echo "                 LANDMARK_SEEDS=0-19, into out/eval/landmarks.json"
 	@echo "make sweep       the closed-loop study (seeds 0-19 x calibrated, faults) on Dask into"
@@ -71,13 +72,19 @@ badinput: $(STAMP)
 bench: $(STAMP)
 	@for b in benchmarks/bench_*.py; do echo "== $$b"; $(BIN)/python $$b; done
 
-# Tip detection per family of frames (ctendo_cli/evaluation/detect_eval.py; issue #20).
+# Tip detection per family of frames (ctendo_cli/evaluation/detect_eval.py; issue #20); on your
+# own labelled frames instead: make eval-detect DETECT_FRAMES=frames.tif DETECT_TRUTH=tips.json
+# (DETECT_PIXEL_MM=0.3 where the file records no pixel size).
 DETECT_FAMILIES ?= all
 DETECT_N ?= 300
+DETECT_FRAMES ?=
+DETECT_TRUTH ?=
+DETECT_PIXEL_MM ?=
 eval-detect: $(STAMP)
 	@mkdir -p out/eval
-	$(BIN)/python benchmarks/eval_detect.py --families $(DETECT_FAMILIES) --n $(DETECT_N) \
-	  --methods heatmap,learned,classic --json out/eval/detect.json
+	$(BIN)/python benchmarks/eval_detect.py $(if $(DETECT_FRAMES),--frames $(DETECT_FRAMES) \
+	  $(if $(DETECT_TRUTH),--truth $(DETECT_TRUTH)) $(if $(DETECT_PIXEL_MM),--pixel-mm $(DETECT_PIXEL_MM)),\
+	  --families $(DETECT_FAMILIES)) --n $(DETECT_N) --methods heatmap,learned,classic --json out/eval/detect.json
 
 # The closed-loop study (seeds 0-19 x calibrated, faults) as a sweep on a Dask LocalCluster
 # (ctendo_cli/sweep/; issue #22). Resumes where it stopped; SWEEP_ARGS e.g. --workers 1.

@@ -2,6 +2,14 @@
 
     .venv/bin/python benchmarks/eval_detect.py [--families all] [--methods learned,classic]
         [--n 300] [--seed 0] [--json out/eval/detect.json] [--config my.toml] [--thresholds 0.5,0.75]
+        [--frames my_frames.tif --truth my_tips.json [--pixel-mm 0.3]]
+
+``--frames`` (repeatable; alone, it replaces the generated families) evaluates the detectors on
+your own labelled frames, any file ``detect-tip`` reads, as one family named after the file:
+the truth from ``--truth`` (a tips JSON as ``detect-tip`` writes it, corrected by hand where
+needed: ``found`` false on frames without a scope; one per ``--frames``, in order), or from
+the file itself where it is an X-ray frames ``.npz`` (``ctendo simulate xray``); the pixel size
+from ``--pixel-mm``, else the file's own, else ``detect.toml``'s.
 
 ``--config`` takes a TOML file with a ``[detect]`` table, as every ``ctendo`` command's
 ``--config`` does (e.g. ``learned_weights = "unet.pt"`` to evaluate weights of your own).
@@ -39,7 +47,11 @@ def main() -> None:
                                                    format_totals, totals)
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--families", default="all", help=f"comma-separated of {', '.join(family_names())} or all")
+    ap.add_argument("--families", default=None, help=f"comma-separated of {', '.join(family_names())} or all "
+                    "(default: all, none where --frames is given)")
+    ap.add_argument("--frames", action="append", default=[], help="your own labelled frames (repeatable)")
+    ap.add_argument("--truth", action="append", default=[], help="tips JSON of the true tips, one per --frames")
+    ap.add_argument("--pixel-mm", type=float, default=None, help="pixel size of --frames, mm/px")
     ap.add_argument("--methods", default="heatmap,learned,classic")
     ap.add_argument("--n", type=int, default=300, help="frames per family")
     ap.add_argument("--seed", type=int, default=0)
@@ -52,16 +64,33 @@ def main() -> None:
         from ctendo_cli.config import set_user_config
 
         set_user_config(a.config)
-    fams = family_names() if a.families == "all" else [f for f in a.families.split(",") if f]
+    families = a.families if a.families is not None else ("" if a.frames else "all")
+    fams = family_names() if families == "all" else [f for f in families.split(",") if f]
     unknown = sorted(set(fams) - set(family_names()))
     if unknown:
         sys.exit(f"unknown families {unknown}; choose from {family_names()}")
+    if a.truth and len(a.truth) != len(a.frames):
+        sys.exit(f"give one --truth per --frames ({len(a.truth)} for {len(a.frames)})")
+    if a.pixel_mm is not None and not a.pixel_mm > 0:
+        sys.exit("--pixel-mm must be > 0")
+    from ctendo_cli.errors import CtendoError
+    from ctendo_cli.evaluation.detect_eval import labelled_frames
+
+    labelled = {}
+    for k, path in enumerate(a.frames):
+        try:
+            labelled[f"file:{os.path.basename(path)}"] = labelled_frames(
+                path, truth=a.truth[k] if a.truth else None, pixel_mm=a.pixel_mm)
+        except CtendoError as exc:
+            sys.exit(f"eval_detect: {exc}")
+    if not fams and not labelled:
+        sys.exit("nothing to evaluate: give --families or --frames")
     import cv2
 
     cv2.setNumThreads(1)
     t0 = time.perf_counter()
     print(f"one CPU core; {a.n} frames per family; load average {os.getloadavg()[0]:.1f}")
-    res = evaluate_detection(fams, a.methods.split(","), n=a.n, seed=a.seed, log=print)
+    res = evaluate_detection(fams, a.methods.split(","), n=a.n, seed=a.seed, log=print, labelled=labelled)
     print(f"done in {time.perf_counter() - t0:.0f} s; paper (LISA): 1.16 s per frame")
     for m in a.methods.split(","):
         print(format_totals(m, totals(res, m)))

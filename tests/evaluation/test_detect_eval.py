@@ -73,3 +73,86 @@ def test_evaluation_runs_a_detector_per_pixel_size():
     assert det._cache[0.8].config.pixel_mm == 0.8
     for r, f in zip(rows, frames):
         assert r["has_scope"] == f.has_scope and np.isfinite(r["time_s"])
+
+
+def _tube_frames(tmp_path):
+    """Three 200 x 260 frames: two with a dark tube from the left border to a tip, one empty;
+    written as a TIFF stack, with the true tips."""
+    import cv2
+
+    rng = np.random.default_rng(0)
+    yy, xx = np.mgrid[0:200, 0:260]
+    tips = [(140.0, 90.0), (170.0, 120.0), None]
+    pages = []
+    for tip in tips:
+        img = np.full((200, 260), 0.7) + rng.normal(0, 0.02, (200, 260))
+        if tip is not None:
+            u, v = tip
+            img[np.where(xx <= u, np.abs(yy - v), np.hypot(xx - u, yy - v)) <= 3.5] = 0.2
+        pages.append(np.round(np.clip(img, 0, 1) * 60000).astype(np.uint16))
+    p = tmp_path / "bench.tif"
+    assert cv2.imwritemulti(str(p), pages)
+    return p, tips
+
+
+def _truth(tmp_path, tips, sources):
+    from ctendo_cli.io.artifacts import TIPS, write_json
+
+    rows = [{"source": s, "found": t is not None, **({"u": t[0], "v": t[1]} if t else {})}
+            for s, t in zip(sources, tips)]
+    path = tmp_path / "truth.json"
+    write_json(path, TIPS, {"frames": rows, "method": "by hand", "summary": {}})
+    return path
+
+
+def test_labelled_frames_from_a_tips_json_and_from_a_frames_npz(tmp_path):
+    from ctendo_cli.errors import CtendoError
+
+    p, tips = _tube_frames(tmp_path)
+    truth = _truth(tmp_path, tips, [f"bench.tif[{k}]" for k in range(3)])
+    frames, known = de.labelled_frames(p, truth=truth, pixel_mm=0.42)
+    assert known and [f.has_scope for f in frames] == [True, True, False]
+    assert np.allclose(frames[1].tip_uv, tips[1]) and np.all(np.isnan(frames[2].tip_uv))
+    assert all(f.pixel_mm == 0.42 for f in frames)
+    assert de.labelled_frames(p, truth=truth)[1] is False      # a TIFF records no pixel size
+    res = de.evaluate_detection([], ["classic"], n=0, labelled={"file:bench.tif": (frames, known)})
+    f = res["file:bench.tif"]["classic"]
+    assert (f["n_scope"], f["n_success"], f["n_empty"], f["n_false_found"]) == (2, 2, 1, 0)
+    # truth that does not fit the frames is an error naming the file
+    with pytest.raises(CtendoError, match="holds 2 frames, bench.tif holds 3"):
+        de.labelled_frames(p, truth=_truth(tmp_path, tips[:2], ["bench.tif[0]", "bench.tif[1]"]))
+    with pytest.raises(CtendoError, match=r"frames\[1\] is 'other.png'"):
+        de.labelled_frames(p, truth=_truth(tmp_path, tips, ["bench.tif[0]", "other.png", "bench.tif[2]"]))
+    with pytest.raises(CtendoError, match="no truth"):
+        de.labelled_frames(p)
+    # simulate xray's frames file carries its own truth and pixel size
+    from ctendo_cli.io.artifacts import XRAY_FRAMES, write_npz
+
+    npz = tmp_path / "frames.npz"
+    imgs = np.stack([fr.image.astype(np.float32) / 60000 for fr in frames])
+    write_npz(npz, XRAY_FRAMES, {"images": imgs, "tip_uv": np.array([tips[0], tips[1], (0.0, 0.0)]),
+                                 "has_scope": np.array([True, True, False]), "masks": imgs > 0.5,
+                                 "centerlines_base": np.zeros((3, 2, 3))}, meta={"pixel_mm_at_iso": 0.42})
+    frames2, known2 = de.labelled_frames(npz)
+    assert known2 and [f.has_scope for f in frames2] == [True, True, False] and frames2[0].pixel_mm == 0.42
+
+
+def test_eval_detect_script_on_labelled_frames(tmp_path):
+    import json
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    p, tips = _tube_frames(tmp_path)
+    truth = _truth(tmp_path, tips, [f"bench.tif[{k}]" for k in range(3)])
+    script = Path(__file__).resolve().parents[2] / "benchmarks" / "eval_detect.py"
+    out = tmp_path / "e.json"
+    r = subprocess.run([sys.executable, str(script), "--methods", "classic", "--frames", str(p), "--truth",
+                        str(truth), "--pixel-mm", "0.42", "--json", str(out)], capture_output=True, text=True,
+                       timeout=300)
+    assert r.returncode == 0, r.stderr
+    res = json.loads(out.read_text())
+    assert list(res) == ["file:bench.tif"] and res["file:bench.tif"]["classic"]["n_success"] == 2
+    r = subprocess.run([sys.executable, str(script), "--methods", "classic", "--frames", str(p)],
+                       capture_output=True, text=True, timeout=300)
+    assert r.returncode == 1 and "no truth" in r.stderr and "bench.tif" in r.stderr

@@ -284,14 +284,19 @@ def train_tip_heatmap_cmd(
     "labelled frames whose tip it finds within 3 px (isotonic regression), then fit a logistic "
     "model of the same over that and the measures of the tube path from the border to the tip "
     "(gaps, shape, cross-sections, mask cover), both stored in the weights file. Frames: an "
-    "X-ray frames .npz with truth (ctendo simulate xray), else the randomised generator's own "
+    "X-ray frames .npz with truth (ctendo simulate xray) or any frames detect-tip reads with "
+    "--truth tips.json (detect-tip's output, corrected by hand), else the randomised generator's own "
     "stream; --n-frames adds C-arm simulator frames of the training phantoms to either.\n\n"
     "Example (the shipped weights): ctendo calibrate-tip-heatmap --weights "
     "ctendo_cli/vision/weights/tip_heatmap.pt --generator-frames 2000 --seed 21 --candidates 4"))
 def calibrate_tip_heatmap_cmd(
     weights: Annotated[Path, typer.Option("--weights", help="Weights file of train-tip-heatmap (updated in place).")],
     frames: Annotated[Optional[Path], typer.Option(
-        "--frames", help="X-ray frames .npz with tip_uv and has_scope (default: generator frames).")] = None,
+        "--frames", help="Labelled frames: an X-ray frames .npz with tip_uv and has_scope, or anything "
+        "detect-tip reads with --truth (default: generator frames).")] = None,
+    truth: Annotated[Optional[Path], typer.Option(
+        "--truth", help="The true tips of --frames: a tips JSON as detect-tip writes it, corrected by hand "
+        "(found false where no scope is in view).")] = None,
     generator_frames: Annotated[int, typer.Option("--generator-frames", min=1, max=limits.MAX_TRAIN_FRAMES)] = 1000,
     n_frames: Annotated[int, typer.Option(
         "--n-frames", min=0, max=limits.MAX_TRAIN_FRAMES,
@@ -313,6 +318,8 @@ def calibrate_tip_heatmap_cmd(
         "weights' own; the calibration holds for this number).")] = None,
 ) -> None:
     require_suffix(weights, (".pt",), "--weights")
+    if truth is not None and frames is None:
+        raise typer.BadParameter("--truth needs --frames", param_hint="--truth")
     import itertools
 
     import numpy as np
@@ -329,7 +336,7 @@ def calibrate_tip_heatmap_cmd(
     cfg = load_detect_config()
     if frames is not None:
         source = heatmap_calibrate.labelled_frames(frames, pixel_mm=pixel_mm, invert=cfg.invert,
-                                                   scope_diameter_mm=2 * cfg.scope_radius_mm)
+                                                   scope_diameter_mm=2 * cfg.scope_radius_mm, truth=truth)
     else:
         source = heatmap_calibrate.generator_frames(generator_frames, seed)
     if n_frames:

@@ -93,45 +93,15 @@ def labelled_frames(path, *, truth=None, pixel_mm: float | None = None) -> tuple
     ``(frames, pixel_known)``.
 
     ``path``: anything ``detect-tip`` reads (:func:`~ctendo_cli.vision.frames_io.read_frames`).
-    The truth: ``truth``, a tips JSON (``ctendo.tips``, the file ``detect-tip`` writes, e.g.
-    corrected by hand: per frame, in order, ``u``, ``v`` px and ``found``, false where the frame
-    holds no scope; a ``source`` given must name the same frame), else the frames file itself
-    where it is an X-ray frames ``.npz`` with ``tip_uv`` and ``has_scope``. The pixel size:
+    The truth: :func:`~ctendo_cli.vision.frames_io.read_truth` (``truth``, a tips JSON as
+    ``detect-tip`` writes it, corrected by hand, else the frames ``.npz``'s own). The pixel size:
     ``pixel_mm``, else the file's own (DICOM spacing, the ``.npz``'s metadata), else none
     known (``pixel_known`` False: the detector assumes ``detect.toml``'s, as on any frame).
     """
-    from pathlib import Path
+    from ctendo_cli.vision.frames_io import read_frames, read_truth
 
-    from ctendo_cli.errors import CtendoError
-    from ctendo_cli.io.artifacts import TIPS, XRAY_FRAMES, finite_array, read_json, read_npz
-    from ctendo_cli.vision.frames_io import read_frames
-
-    p = Path(path)
-    frames = read_frames(p, pixel_sizes=pixel_mm is None)
-    if truth is not None:
-        rows = read_json(truth, TIPS)["frames"]
-        if not isinstance(rows, list) or len(rows) != len(frames):
-            raise CtendoError(f"holds {len(rows) if isinstance(rows, list) else 'no list of'} frames, "
-                              f"{p.name} holds {len(frames)}", truth)
-        tips, has = [], []
-        for k, (r, fr) in enumerate(zip(rows, frames)):
-            if not isinstance(r, dict) or not isinstance(r.get("found"), bool):
-                raise CtendoError(f"frames[{k}]: needs 'found' (true or false)", truth)
-            if "source" in r and r["source"] != fr.source:
-                raise CtendoError(f"frames[{k}] is {r['source']!r}, the frames file's is {fr.source!r}", truth)
-            has.append(r["found"])
-            tips.append(finite_array(truth, f"frames[{k}] u, v", [r.get("u"), r.get("v")], shape=(2,))
-                        if r["found"] else np.full(2, np.nan))
-    elif p.suffix.lower() == ".npz":
-        art = read_npz(p, XRAY_FRAMES)
-        has = [bool(h) for h in np.asarray(art["has_scope"]).reshape(-1)]
-        if len(has) != len(frames):
-            raise CtendoError(f"has_scope holds {len(has)} values for {len(frames)} frames", p)
-        t = finite_array(p, "tip_uv", np.where(np.array(has)[:, None], art["tip_uv"], 0.0), shape=(len(frames), 2))
-        tips = [t[k] if h else np.full(2, np.nan) for k, h in enumerate(has)]
-    else:
-        raise CtendoError("no truth: give a tips JSON of the true tips (--truth), or an X-ray frames .npz "
-                          "with tip_uv and has_scope", p)
+    frames = read_frames(path, pixel_sizes=pixel_mm is None)
+    tips, has = read_truth(path, frames, truth)
     if pixel_mm is not None:
         sizes = [float(pixel_mm)] * len(frames)
     else:

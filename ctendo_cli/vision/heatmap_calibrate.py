@@ -141,19 +141,18 @@ def write_calibration(path: str | Path, table: dict, *, candidates: int | None =
 
 
 def labelled_frames(path: str | Path, *, pixel_mm: float | None, scope_diameter_mm: float,
-                    invert: bool = False):
-    """Calibration frames from an X-ray frames ``.npz`` with truth (``ctendo simulate xray``'s
-    ``images``, ``tip_uv``, ``has_scope``), at ``pixel_mm`` or the file's recorded pixel size."""
-    from ctendo_cli.io.artifacts import XRAY_FRAMES, finite_array, read_npz
-    from ctendo_cli.vision.frames_io import read_frames
+                    invert: bool = False, truth: str | Path | None = None):
+    """Calibration frames: anything ``detect-tip`` reads, with the truth of
+    :func:`~ctendo_cli.vision.frames_io.read_truth` (``truth``, a tips JSON as ``detect-tip``
+    writes it, corrected by hand; else an X-ray frames ``.npz``'s own ``tip_uv`` and
+    ``has_scope``), at ``pixel_mm`` or the file's recorded pixel size."""
+    from ctendo_cli.vision.frames_io import read_frames, read_truth
     from ctendo_cli.vision.preprocess import normalise_image
 
     p = Path(path)
     frames = read_frames(p, pixel_sizes=pixel_mm is None)
-    art = read_npz(p, XRAY_FRAMES)
-    tips = finite_array(p, "tip_uv", np.where(np.asarray(art["has_scope"], bool)[:, None],
-                                              art["tip_uv"], 0.0), shape=(len(frames), 2))
-    for fr, tip, has in zip(frames, tips, np.asarray(art["has_scope"], bool)):
+    tips, _ = read_truth(p, frames, truth)
+    for fr, tip in zip(frames, tips):
         mm = pixel_mm if pixel_mm is not None else (fr.pixel.mm if fr.pixel is not None else None)
         if mm is None:
             raise CtendoError("the frames file records no pixel size (pass --pixel-mm)", p)
@@ -161,4 +160,4 @@ def labelled_frames(path: str | Path, *, pixel_mm: float | None, scope_diameter_
             img = normalise_image(fr.image, invert=invert)
         except CtendoError as exc:
             raise CtendoError(f"{fr.source}: {exc.message}", p) from None
-        yield img, tip if has else np.full(2, np.nan), scope_diameter_mm / mm
+        yield img, tip, scope_diameter_mm / mm

@@ -156,3 +156,20 @@ def test_eval_detect_script_on_labelled_frames(tmp_path):
     r = subprocess.run([sys.executable, str(script), "--methods", "classic", "--frames", str(p)],
                        capture_output=True, text=True, timeout=300)
     assert r.returncode == 1 and "no truth" in r.stderr and "bench.tif" in r.stderr
+
+
+def test_calibrate_tip_heatmap_takes_frames_with_a_tips_json(tmp_path):
+    """The heat-map calibration reads the same pair: frames detect-tip reads, their tips JSON."""
+    import subprocess
+    import sys
+
+    from ctendo_cli.vision import heatmap_calibrate as hc
+
+    p, tips = _tube_frames(tmp_path)
+    truth = _truth(tmp_path, tips, [f"bench.tif[{k}]" for k in range(3)])
+    got = list(hc.labelled_frames(p, pixel_mm=0.42, scope_diameter_mm=3.0, truth=truth))
+    assert len(got) == 3 and np.allclose(got[0][1], tips[0]) and np.all(np.isnan(got[2][1]))
+    assert got[0][0].dtype == np.float32 and got[0][2] == pytest.approx(3.0 / 0.42)
+    r = subprocess.run([sys.executable, "-m", "ctendo_cli.cli.main", "calibrate-tip-heatmap", "--weights",
+                        str(tmp_path / "w.pt"), "--truth", str(truth)], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 2 and "--truth needs --frames" in r.stderr

@@ -89,7 +89,8 @@ def main() -> None:
 
     cv2.setNumThreads(1)
     t0 = time.perf_counter()
-    print(f"one CPU core; {a.n} frames per family; load average {os.getloadavg()[0]:.1f}")
+    sizes = ([f"{a.n} frames per family"] if fams else []) + [f"{name}: {len(fr)} frames" for name, (fr, _) in labelled.items()]
+    print(f"one CPU core; {'; '.join(sizes)}; load average {os.getloadavg()[0]:.1f}")
     res = evaluate_detection(fams, a.methods.split(","), n=a.n, seed=a.seed, log=print, labelled=labelled)
     print(f"done in {time.perf_counter() - t0:.0f} s; paper (LISA): 1.16 s per frame")
     for m in a.methods.split(","):

@@ -15,6 +15,7 @@ import typer
 from ctendo_cli.cli import console
 from ctendo_cli.cli.app import app
 from ctendo_cli.errors import CtendoError, Interrupted
+from ctendo_cli.sweep import CONNECT_TIMEOUT_S
 
 
 @app.command(
@@ -42,6 +43,9 @@ def sweep_cmd(
         "the address of a Dask scheduler (tcp://host:8786).")] = "local",
     workers: Annotated[Optional[int], typer.Option(
         "--workers", min=1, max=1024, help="LocalCluster worker processes (default: one per core).")] = None,
+    connect_timeout: Annotated[float, typer.Option(
+        "--connect-timeout", min=1.0, max=3600.0,
+        help="Seconds to wait for a --scheduler address to answer.")] = CONNECT_TIMEOUT_S,
 ) -> None:
     from ctendo_cli.cli.main import run_captured
     from ctendo_cli.sweep.run import run_sweep
@@ -67,7 +71,7 @@ def sweep_cmd(
     previous = {sig: signal.signal(sig, on_signal) for sig in (signal.SIGINT, signal.SIGTERM)}
     try:
         s = run_sweep(spec, out_dir, runner=run_captured, scheduler=scheduler, workers=workers,
-                      log=console.note, on_start=on_start, on_done=on_done)
+                      log=console.note, on_start=on_start, on_done=on_done, connect_timeout_s=connect_timeout)
     except (Interrupted, KeyboardInterrupt):
         from ctendo_cli.sweep.cases import RECORD
 

@@ -272,7 +272,7 @@ def train_tip_heatmap_cmd(
             "coarse_from": str(coarse_from) if coarse_from else None}
     rep_c, rep_f = heatmap_train.train_heatmap(samples, out, epochs=epochs, seed=seed, threads=threads,
                                                max_steps=max_steps, mine_frames=mine_frames, jobs=jobs,
-                                               candidates=candidates,
+                                               candidates=candidates, n_heads=generator_heads,
                                                coarse_from=coarse_from, meta=meta, log=console.note)
     coarse = f"coarse net {_report(rep_c)}" if rep_c else f"coarse net from {coarse_from}"
     console.note(f"trained: {coarse}; fine net {_report(rep_f)}")

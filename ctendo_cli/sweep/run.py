@@ -16,6 +16,7 @@ from typing import Callable
 
 from ctendo_cli.errors import CtendoError
 from ctendo_cli.evaluation.control_eval import StageRunner
+from ctendo_cli.sweep import CONNECT_TIMEOUT_S
 from ctendo_cli.sweep.cases import expand, settings_digest
 from ctendo_cli.sweep.execute import run_dask, run_serial
 from ctendo_cli.sweep.spec import SweepSpec
@@ -46,9 +47,11 @@ def local_cluster(workers: int):
 def run_sweep(spec: SweepSpec, out_dir: str | Path, *, runner: StageRunner, scheduler: str = "local",
               workers: int | None = None, log: Callable[[str], None] | None = None,
               on_start: Callable[[int], None] | None = None,
-              on_done: Callable[[dict], None] | None = None) -> dict:
+              on_done: Callable[[dict], None] | None = None,
+              connect_timeout_s: float = CONNECT_TIMEOUT_S) -> dict:
     """Run every case of ``spec`` into ``out_dir/cases/`` and write the summary; returns it
-    (with ``wall_s`` and ``scheduler``)."""
+    (with ``wall_s`` and ``scheduler``). ``connect_timeout_s``: how long to wait for a Dask
+    scheduler to answer before giving up."""
     log = log or (lambda m: None)
     out = Path(out_dir)
     if out.exists() and not out.is_dir():
@@ -71,9 +74,10 @@ def run_sweep(spec: SweepSpec, out_dir: str | Path, *, runner: StageRunner, sche
         cluster = local_cluster(n) if scheduler == "local" else None
         try:
             try:
-                client = Client(cluster if cluster is not None else scheduler, timeout="20s")
+                client = Client(cluster if cluster is not None else scheduler, timeout=f"{connect_timeout_s:g}s")
             except (OSError, TimeoutError, ValueError) as exc:
-                raise CtendoError(f"cannot reach the Dask scheduler at {scheduler}: {exc}") from None
+                raise CtendoError(f"cannot reach the Dask scheduler at {scheduler} within {connect_timeout_s:g} s "
+                                  f"(--connect-timeout): {exc}") from None
             with client:
                 out.mkdir(parents=True, exist_ok=True)  # only once the scheduler answers
                 if client.dashboard_link:

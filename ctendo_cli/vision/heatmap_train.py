@@ -196,11 +196,12 @@ def load_samples(paths) -> HeatmapSamples:
 def train_heatmap(samples: HeatmapSamples, out: str | Path, *, epochs: int, seed: int, threads: int = 1,
                   channels=COARSE_CHANNELS, fine_channels=FINE_CHANNELS, max_steps: int | None = None,
                   mine_frames: int = 0, candidates: int = FINE_CANDIDATES, jobs: int = 1, coarse_from=None,
-                  meta: dict | None = None, log=None):
+                  n_heads: int = 4, meta: dict | None = None, log=None):
     """Train the coarse net on ``samples`` (or take it from the weights file ``coarse_from``),
     then the fine net on ``samples``' fine patches plus, with ``mine_frames``, the patches at
-    the coarse net's peaks on that many fresh generator frames (:func:`mine_fine_samples`), and
-    save both in one weights file; returns ``(coarse report or None, fine report)``."""
+    the coarse net's peaks on that many fresh generator frames drawn over ``n_heads``
+    procedural heads (:func:`mine_fine_samples`), and save both in one weights file; returns
+    ``(coarse report or None, fine report)``."""
     import torch
 
     from ctendo_cli.io.artifacts import atomic_path
@@ -216,7 +217,8 @@ def train_heatmap(samples: HeatmapSamples, out: str | Path, *, epochs: int, seed
                                    channels=channels, crop_px=None, max_steps=max_steps, log=log)
     xf, yf, tf = samples.xf, samples.yf, samples.tf
     if mine_frames:
-        mx, my, mt = mine_fine_samples(coarse, mine_frames, seed + 2, candidates=candidates, jobs=jobs, log=log)
+        mx, my, mt = mine_fine_samples(coarse, mine_frames, seed + 2, candidates=candidates, jobs=jobs,
+                                       n_heads=n_heads, log=log)
         xf, yf, tf = np.concatenate([xf, mx]), np.concatenate([yf, my]), np.concatenate([tf, mt])
     fine, rep_f = train_unet(xf, yf, tf, epochs=epochs, seed=seed + 1, threads=threads,
                              channels=fine_channels, crop_px=None, max_steps=max_steps, log=log)

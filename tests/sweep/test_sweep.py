@@ -124,9 +124,9 @@ def test_parse_seeds():
 def test_unreachable_scheduler_is_one_line(serial, tmp_path, capsys):
     d, _, _ = serial
     rc = main(["sweep", str(d / "tiny.toml"), "--out-dir", str(tmp_path / "o"),
-               "--scheduler", "tcp://127.0.0.1:9"])
+               "--scheduler", "tcp://127.0.0.1:9", "--connect-timeout", "2"])
     assert rc == 1
-    assert "cannot reach the Dask scheduler" in capsys.readouterr().err
+    assert "cannot reach the Dask scheduler at tcp://127.0.0.1:9 within 2 s" in capsys.readouterr().err
 
 
 def test_sigterm_stops_with_one_line_and_the_sweep_resumes(serial, tmp_path):

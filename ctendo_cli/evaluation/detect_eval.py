@@ -93,20 +93,20 @@ def labelled_frames(path, *, truth=None, pixel_mm: float | None = None) -> tuple
     ``(frames, pixel_known)``.
 
     ``path``: anything ``detect-tip`` reads (:func:`~ctendo_cli.vision.frames_io.read_frames`).
-    The truth: :func:`~ctendo_cli.vision.frames_io.read_truth` (``truth``, a tips JSON as
-    ``detect-tip`` writes it, corrected by hand, else the frames ``.npz``'s own). The pixel size:
-    ``pixel_mm``, else the file's own (DICOM spacing, the ``.npz``'s metadata), else none
-    known (``pixel_known`` False: the detector assumes ``detect.toml``'s, as on any frame).
+    The truth: :func:`~ctendo_cli.vision.frames_io.read_labelled` (``truth``, a tips JSON as
+    ``detect-tip`` writes it, corrected by hand, else the frames ``.npz``'s own). The pixel size
+    per frame: ``pixel_mm``, else the file's own (DICOM spacing, the ``.npz``'s metadata), else
+    none (NaN: the detector assumes ``detect.toml``'s there, as on any frame); ``pixel_known``:
+    any frame has one.
     """
-    from ctendo_cli.vision.frames_io import read_frames, read_truth
+    from ctendo_cli.vision.frames_io import read_labelled
 
-    frames = read_frames(path, pixel_sizes=pixel_mm is None)
-    tips, has = read_truth(path, frames, truth)
+    frames, tips, has = read_labelled(path, truth, pixel_sizes=pixel_mm is None)
     if pixel_mm is not None:
         sizes = [float(pixel_mm)] * len(frames)
     else:
         sizes = [fr.pixel.mm if fr.pixel is not None else math.nan for fr in frames]
-    known = all(math.isfinite(x) for x in sizes)
+    known = any(math.isfinite(x) for x in sizes)
     return [EvalFrame(fr.image, np.asarray(tip, float), bool(h), x)
             for fr, tip, h, x in zip(frames, tips, has, sizes)], known
 
@@ -135,7 +135,7 @@ def run_family(detector: Detectors, frames: list[EvalFrame], *, pixel_known: boo
     """One row per frame: truth, answer, error (px), time (s)."""
     rows = []
     for k, f in enumerate(frames):
-        det = detector.detect(f.image, pixel_mm=f.pixel_mm if pixel_known else None)
+        det = detector.detect(f.image, pixel_mm=f.pixel_mm if pixel_known and math.isfinite(f.pixel_mm) else None)
         err = (float(np.linalg.norm(det.uv - f.tip_uv)) if f.has_scope and np.all(np.isfinite(det.uv))
                else math.inf)
         rows.append({"index": k, "has_scope": bool(f.has_scope), "found": bool(det.found),

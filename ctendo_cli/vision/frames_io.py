@@ -128,11 +128,16 @@ def _read_npy(path: Path) -> list[Frame]:
 
 
 def _read_npz(path: Path, pixel_sizes: bool) -> list[Frame]:
-    """X-ray frames ``.npz``; the pixel size from its metadata's ``pixel_mm_at_iso`` (what
-    ``ctendo simulate xray`` records), where present."""
-    from ctendo_cli.io.artifacts import XRAY_FRAMES, finite_array, read_npz
+    from ctendo_cli.io.artifacts import XRAY_FRAMES, read_npz
 
-    art = read_npz(path, XRAY_FRAMES)
+    return _npz_frames(path, read_npz(path, XRAY_FRAMES), pixel_sizes)
+
+
+def _npz_frames(path: Path, art, pixel_sizes: bool) -> list[Frame]:
+    """The frames of an X-ray frames ``.npz`` (its read artifact ``art``); the pixel size from
+    its metadata's ``pixel_mm_at_iso`` (what ``ctendo simulate xray`` records), where present."""
+    from ctendo_cli.io.artifacts import finite_array
+
     imgs = art["images"]
     if imgs.ndim != 3 or len(imgs) == 0:
         raise CtendoError(f"images: expected (N, H, W) with N >= 1, got shape {imgs.shape}", path)
@@ -265,41 +270,53 @@ def read_frames(path: str | Path, *, pixel_sizes: bool = True) -> list[Frame]:
     raise CtendoError("unsupported frame file (use PNG, TIFF, JPEG, NPY, NPZ frames or DICOM)", p)
 
 
-def read_truth(path: str | Path, frames: list[Frame], truth: str | Path | None = None
-               ) -> tuple[np.ndarray, np.ndarray]:
-    """The true tips of ``frames`` (read from ``path``): ``(tip_uv (N, 2) px, NaN where no
-    scope; has_scope (N,) bool)``, from ``truth``, a tips JSON (``ctendo.tips``, the file
-    ``detect-tip`` writes, e.g. corrected by hand: per frame, in order, ``u``, ``v`` and
-    ``found``, false where no scope is in view; a ``source`` given must name the same frame),
-    else from ``path`` itself where it is an X-ray frames ``.npz`` (``tip_uv``, ``has_scope``).
-    :class:`CtendoError` naming the file where the truth does not fit the frames."""
-    from ctendo_cli.io.artifacts import TIPS, XRAY_FRAMES, finite_array, read_json, read_npz
+def read_labelled(path: str | Path, truth: str | Path | None = None, *, pixel_sizes: bool = True
+                  ) -> tuple[list[Frame], np.ndarray, np.ndarray]:
+    """Frames with their true tips: ``(frames (N) as :func:`read_frames` gives them, tip_uv
+    (N, 2) px, NaN where no scope; has_scope (N,) bool)``. The truth comes from ``truth``, a
+    tips JSON (``ctendo.tips``, the file ``detect-tip`` writes, e.g. corrected by hand: per
+    frame, in order, ``u``, ``v`` and ``found``, false where no scope is in view; a ``source``
+    given must name the same frame), else from ``path`` itself where it is an X-ray frames
+    ``.npz`` (``tip_uv``, ``has_scope``; the file read once). :class:`CtendoError` naming the
+    file where the truth does not fit the frames or there is none."""
+    from ctendo_cli.io.artifacts import XRAY_FRAMES, finite_array, read_npz
 
-    p, n = Path(path), len(frames)
+    p = Path(path)
     if truth is not None:
-        rows = read_json(truth, TIPS)["frames"]
-        if not isinstance(rows, list) or len(rows) != n:
-            raise CtendoError(f"holds {len(rows) if isinstance(rows, list) else 'no list of'} frames, "
-                              f"{p.name} holds {n}", truth)
-        tips, has = np.full((n, 2), np.nan), np.zeros(n, bool)
-        for k, (r, fr) in enumerate(zip(rows, frames)):
-            if not isinstance(r, dict) or not isinstance(r.get("found"), bool):
-                raise CtendoError(f"frames[{k}]: needs 'found' (true or false)", truth)
-            if "source" in r and r["source"] != fr.source:
-                raise CtendoError(f"frames[{k}] is {r['source']!r}, the frames file's is {fr.source!r}", truth)
-            if r["found"]:
-                has[k] = True
-                tips[k] = finite_array(truth, f"frames[{k}] u, v", [r.get("u"), r.get("v")], shape=(2,))
-        return tips, has
+        frames = read_frames(p, pixel_sizes=pixel_sizes)
+        return (frames, *_json_truth(truth, frames, p.name))
     if p.suffix.lower() != ".npz":
         raise CtendoError("no truth: give a tips JSON of the true tips, or an X-ray frames .npz with "
                           "tip_uv and has_scope", p)
     art = read_npz(p, XRAY_FRAMES)
+    frames = _npz_frames(p, art, pixel_sizes)
+    n = len(frames)
     has = np.asarray(art["has_scope"], bool).reshape(-1)
     if len(has) != n:
         raise CtendoError(f"has_scope holds {len(has)} values for {n} frames", p)
     tips = finite_array(p, "tip_uv", np.where(has[:, None], art["tip_uv"], 0.0), shape=(n, 2))
-    return np.where(has[:, None], tips, np.nan), has
+    return frames, np.where(has[:, None], tips, np.nan), has
+
+
+def _json_truth(truth: str | Path, frames: list[Frame], name: str) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`read_labelled`'s truth from a tips JSON for ``frames`` (of the file ``name``)."""
+    from ctendo_cli.io.artifacts import TIPS, finite_array, read_json
+
+    n = len(frames)
+    rows = read_json(truth, TIPS)["frames"]
+    if not isinstance(rows, list) or len(rows) != n:
+        raise CtendoError(f"holds {len(rows) if isinstance(rows, list) else 'no list of'} frames, "
+                          f"{name} holds {n}", truth)
+    tips, has = np.full((n, 2), np.nan), np.zeros(n, bool)
+    for k, (r, fr) in enumerate(zip(rows, frames)):
+        if not isinstance(r, dict) or not isinstance(r.get("found"), bool):
+            raise CtendoError(f"frames[{k}]: needs 'found' (true or false)", truth)
+        if "source" in r and r["source"] != fr.source:
+            raise CtendoError(f"frames[{k}] is {r['source']!r}, the frames file's is {fr.source!r}", truth)
+        if r["found"]:
+            has[k] = True
+            tips[k] = finite_array(truth, f"frames[{k}] u, v", [r.get("u"), r.get("v")], shape=(2,))
+    return tips, has
 
 
 def load_frames(path: str | Path) -> list[tuple[str, np.ndarray]]:

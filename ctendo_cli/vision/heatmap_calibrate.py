@@ -143,15 +143,14 @@ def write_calibration(path: str | Path, table: dict, *, candidates: int | None =
 def labelled_frames(path: str | Path, *, pixel_mm: float | None, scope_diameter_mm: float,
                     invert: bool = False, truth: str | Path | None = None):
     """Calibration frames: anything ``detect-tip`` reads, with the truth of
-    :func:`~ctendo_cli.vision.frames_io.read_truth` (``truth``, a tips JSON as ``detect-tip``
+    :func:`~ctendo_cli.vision.frames_io.read_labelled` (``truth``, a tips JSON as ``detect-tip``
     writes it, corrected by hand; else an X-ray frames ``.npz``'s own ``tip_uv`` and
     ``has_scope``), at ``pixel_mm`` or the file's recorded pixel size."""
-    from ctendo_cli.vision.frames_io import read_frames, read_truth
+    from ctendo_cli.vision.frames_io import read_labelled
     from ctendo_cli.vision.preprocess import normalise_image
 
     p = Path(path)
-    frames = read_frames(p, pixel_sizes=pixel_mm is None)
-    tips, _ = read_truth(p, frames, truth)
+    frames, tips, _ = read_labelled(p, truth, pixel_sizes=pixel_mm is None)
     for fr, tip in zip(frames, tips):
         mm = pixel_mm if pixel_mm is not None else (fr.pixel.mm if fr.pixel is not None else None)
         if mm is None:

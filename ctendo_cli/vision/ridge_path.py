@@ -218,7 +218,7 @@ class RidgePathDetector:
         paths = candidate_paths(image, cfg)
         if prior_uv is not None and np.all(np.isfinite(prior_uv)):
             prior = np.asarray(prior_uv, float)
-            paths = iter(sorted(paths, key=lambda p: float(np.linalg.norm(p[-1] - prior))))
+            paths = sorted(paths, key=lambda p: float(np.linalg.norm(p[-1] - prior)))
         smoothed = None
         best = TipDetection(False, np.full(2, np.nan), 0.0, 0.0,
                             reason=f"no ridge from the border longer than "

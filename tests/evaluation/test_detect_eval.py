@@ -173,3 +173,21 @@ def test_calibrate_tip_heatmap_takes_frames_with_a_tips_json(tmp_path):
     r = subprocess.run([sys.executable, "-m", "ctendo_cli.cli.main", "calibrate-tip-heatmap", "--weights",
                         str(tmp_path / "w.pt"), "--truth", str(truth)], capture_output=True, text=True, timeout=120)
     assert r.returncode == 2 and "--truth needs --frames" in r.stderr
+
+
+def test_a_frame_without_a_pixel_size_is_detected_at_the_default_one():
+    """Labelled frames of mixed files: each frame at its own pixel size where it has one."""
+    from ctendo_cli.vision.types import TipDetection
+
+    seen = []
+
+    class Recorder:
+        def detect(self, image, *, pixel_mm=None):
+            seen.append(pixel_mm)
+            return TipDetection(True, np.zeros(2), 1.0, 0.001)
+
+    frames = [de.EvalFrame(np.zeros((40, 40)), np.zeros(2), True, px) for px in (0.3, math.nan)]
+    de.run_family(Recorder(), frames, pixel_known=True)
+    assert seen == [0.3, None]
+    de.run_family(Recorder(), frames, pixel_known=False)
+    assert seen[2:] == [None, None]

@@ -12,7 +12,7 @@ STAMP := $(VENV)/.stamp-install
 CTENDO := $(BIN)/ctendo
 SEED ?= 0
 
-.PHONY: help install demo test bench badinput eval-detect eval-landmarks sweep sweep-detectors sweep-cohort experiment clean
+.PHONY: help install demo test bench badinput eval-detect eval-landmarks sweep sweep-detectors sweep-cohort experiment train-tip-heatmap clean
 
 help:
 	@echo "make demo        install, run the pipeline on the default phantom into out/demo/"
@@ -31,6 +31,9 @@ help:
 	@echo "make badinput    every command against the bad-input corpus (about 400 cases, one"
 	@echo "                 process each; BADINPUT_ARGS=\"--only plan/\") into out/badinput/"
 	@echo "make experiment  the paper's protocol (5 trials) into out/experiment/"
+	@echo "make train-tip-heatmap  the default detector's weights by the shipped recipe, on"
+	@echo "                 today's generator, into out/train/tip_heatmap.pt (three steps on"
+	@echo "                 two cores; each step a file, so an interrupted run resumes)"
 	@echo "make clean       remove out/ (keeps .venv)"
 
 # ---------------------------------------------------------------- installation (stamped)
@@ -107,6 +110,23 @@ $(COHORT)/cts/.stamp: | $(STAMP)
 	@touch $@
 sweep-cohort: $(COHORT)/cts/.stamp
 	$(CTENDO) sweep configs/sweeps/cohort-phantoms.toml --out-dir $(COHORT)/sweep $(SWEEP_ARGS)
+
+# The heat-map detector's weights, the shipped ones' recipe (configs/detect.toml, README): the
+# coarse net, the fine net on the coarse net's peaks in fresh frames, then the calibration.
+# Each step is a file, so an interrupted run resumes at its step; the drawn samples are cached.
+# Not installed over the shipped weights: use them with detect.toml's heatmap_weights.
+TRAIN := out/train
+TRAIN_ARGS := --generator-frames 24000 --n-frames 3000 --seed 11 --jobs 2 --threads 2 --cache-dir $(TRAIN)/cache
+$(TRAIN)/coarse.pt: | $(STAMP)
+	$(CTENDO) train-tip-heatmap $(TRAIN_ARGS) --epochs 8 --out $@
+$(TRAIN)/uncalibrated.pt: $(TRAIN)/coarse.pt
+	$(CTENDO) train-tip-heatmap $(TRAIN_ARGS) --coarse-from $< --epochs 10 --mine-frames 8000 --candidates 8 --out $@
+$(TRAIN)/tip_heatmap.pt: $(TRAIN)/uncalibrated.pt
+	cp $< $(TRAIN)/calibrating.pt
+	$(CTENDO) calibrate-tip-heatmap --weights $(TRAIN)/calibrating.pt --generator-frames 2000 --seed 21 --candidates 4
+	mv $(TRAIN)/calibrating.pt $@
+train-tip-heatmap: $(TRAIN)/tip_heatmap.pt
+	@echo "weights at $(TRAIN)/tip_heatmap.pt (detect.toml: heatmap_weights = \"$(TRAIN)/tip_heatmap.pt\")"
 
 # Landmark proposal on phantom seeds against their truth (ctendo_cli/evaluation/landmarks_eval.py; issue #24).
 LANDMARK_SEEDS ?= 0-19

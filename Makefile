@@ -33,7 +33,7 @@ help:
 	@echo "make experiment  the paper's protocol (5 trials) into out/experiment/"
 	@echo "make train-tip-heatmap  the default detector's weights by the shipped recipe, on"
 	@echo "                 today's generator, into out/train/tip_heatmap.pt (three steps on"
-	@echo "                 two cores; each step a file, so an interrupted run resumes)"
+	@echo "                 two cores, 89 min; each step a file, so an interrupted run resumes)"
 	@echo "make clean       remove out/ (keeps .venv)"
 
 # ---------------------------------------------------------------- installation (stamped)
@@ -111,19 +111,23 @@ $(COHORT)/cts/.stamp: | $(STAMP)
 sweep-cohort: $(COHORT)/cts/.stamp
 	$(CTENDO) sweep configs/sweeps/cohort-phantoms.toml --out-dir $(COHORT)/sweep $(SWEEP_ARGS)
 
-# The heat-map detector's weights, the shipped ones' recipe (configs/detect.toml, README): the
-# coarse net, the fine net on the coarse net's peaks in fresh frames, then the calibration.
-# Each step is a file, so an interrupted run resumes at its step; the drawn samples are cached.
-# Not installed over the shipped weights: use them with detect.toml's heatmap_weights.
-TRAIN := out/train
-TRAIN_ARGS := --generator-frames 24000 --n-frames 3000 --seed 11 --jobs 2 --threads 2 --cache-dir $(TRAIN)/cache
+# The heat-map detector's weights by the shipped recipe (configs/detect.toml, README): the coarse
+# net, the fine net on the coarse net's peaks in fresh frames, then the calibration. Each step is
+# a file, so an interrupted run resumes at its step; the drawn samples are cached. Not installed
+# over the shipped weights: use them with detect.toml's heatmap_weights. 89 min on two cores
+# (50, 34 and 5 min).
+TRAIN ?= out/train
+TRAIN_ARGS ?= --generator-frames 24000 --n-frames 3000 --seed 11 --jobs 2 --threads 2 --cache-dir $(TRAIN)/cache
+COARSE_ARGS ?= --epochs 8
+FINE_ARGS ?= --epochs 10 --mine-frames 8000 --candidates 8
+CALIBRATE_ARGS ?= --generator-frames 2000 --seed 21 --candidates 4
 $(TRAIN)/coarse.pt: | $(STAMP)
-	$(CTENDO) train-tip-heatmap $(TRAIN_ARGS) --epochs 8 --out $@
+	$(CTENDO) train-tip-heatmap $(TRAIN_ARGS) $(COARSE_ARGS) --out $@
 $(TRAIN)/uncalibrated.pt: $(TRAIN)/coarse.pt
-	$(CTENDO) train-tip-heatmap $(TRAIN_ARGS) --coarse-from $< --epochs 10 --mine-frames 8000 --candidates 8 --out $@
+	$(CTENDO) train-tip-heatmap $(TRAIN_ARGS) --coarse-from $< $(FINE_ARGS) --out $@
 $(TRAIN)/tip_heatmap.pt: $(TRAIN)/uncalibrated.pt
 	cp $< $(TRAIN)/calibrating.pt
-	$(CTENDO) calibrate-tip-heatmap --weights $(TRAIN)/calibrating.pt --generator-frames 2000 --seed 21 --candidates 4
+	$(CTENDO) calibrate-tip-heatmap --weights $(TRAIN)/calibrating.pt $(CALIBRATE_ARGS)
 	mv $(TRAIN)/calibrating.pt $@
 train-tip-heatmap: $(TRAIN)/tip_heatmap.pt
 	@echo "weights at $(TRAIN)/tip_heatmap.pt (detect.toml: heatmap_weights = \"$(TRAIN)/tip_heatmap.pt\")"

@@ -94,18 +94,22 @@ def border_path(tube: TubeMap, tip_uv: np.ndarray) -> tuple[np.ndarray, np.ndarr
     b = tube.belief
     h, w = b.shape
     c, r = np.clip(np.round(tube.to_grid(tip_uv)).astype(int), 0, [w - 1, h - 1])
-    # A free ring around the window stands for "outside": one start on it reaches every edge
-    # pixel at no cost, and the search stops at the tip (passing MCP one start and one end,
-    # not a list of every edge pixel: its per-point checks cost more than the search).
+    # A free ring around the window stands for "outside". The search starts at the tip and
+    # stops at one ring pixel: the ring's zero cost reaches all of it at once, so the search
+    # ends as soon as the cheapest way out is found, and covers only what lies nearer the tip
+    # than that (the same path as searching from the ring, up to ties; searching from the ring
+    # covered a band around the whole window first, and all of it where no tube leads out:
+    # benchmarks/bench_detect.py, frames without a scope). One start and one end: MCP's
+    # per-point checks on a list of every edge pixel cost more than the search.
     cost = np.zeros((h + 2, w + 2))
     cost[1:-1, 1:-1] = ON_COST + (1.0 - b)
     mcp = MCP_Geometric(cost)
-    cum, _ = mcp.find_costs([(0, 0)], ends=[(int(r) + 1, int(c) + 1)], find_all_ends=False)
-    if not np.isfinite(cum[r + 1, c + 1]):
+    cum, _ = mcp.find_costs([(int(r) + 1, int(c) + 1)], ends=[(0, 0)], find_all_ends=False)
+    if not np.isfinite(cum[0, 0]):
         return np.array([[tip_uv[0], tip_uv[1]]], float), np.zeros(1)
-    rc = np.asarray(mcp.traceback((int(r) + 1, int(c) + 1)), float)
+    rc = np.asarray(mcp.traceback((0, 0)), float)[::-1]   # ring -> tip
     inside = (rc[:, 0] >= 1) & (rc[:, 0] <= h) & (rc[:, 1] >= 1) & (rc[:, 1] <= w)
-    rc = rc[inside] - 1.0   # start (on the ring) -> tip, the ring left out
+    rc = rc[inside] - 1.0   # the ring left out
     belief = b[rc[:, 0].astype(int), rc[:, 1].astype(int)]
     return tube.to_frame(rc[:, ::-1]), belief
 

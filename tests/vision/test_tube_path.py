@@ -138,3 +138,35 @@ def test_a_frame_without_a_scope_says_what_the_tube_looked_like():
     img = _frame(rng, tube_width=0.0, blob=(128.0, 100.0), shape=(256, 256))
     d = detect_tip(img, method="heatmap")
     assert not d.found and "tube behind it" in d.reason and "below heatmap_min_confidence" in d.reason
+
+
+def test_the_path_is_the_cheapest_way_out_of_the_window():
+    """The search from the tip stops at the first way out: its path must cost what a full
+    search from outside the window says the cheapest exit costs (MCP_Geometric's metric: a step
+    costs its length times the mean of its two pixels' costs, the step out of the window half
+    the edge pixel's)."""
+    from skimage.graph import MCP_Geometric
+
+    from ctendo_cli.vision.tube_path import ON_COST, TubeMap
+
+    rng = np.random.default_rng(7)
+    h, w = 60, 80
+    for _ in range(5):
+        belief = np.clip(rng.random((h, w)) ** 3 * 1.5, 0, 1).astype(np.float32)
+        tip = rng.uniform([10, 10], [w - 10, h - 10])
+        path, b = border_path(TubeMap(belief, np.ones(2), np.zeros(2)), tip)
+        cost = ON_COST + 1.0 - belief.astype(float)
+        rc = np.round(path[:, ::-1]).astype(int)
+        steps = np.diff(rc, axis=0)
+        assert np.all(np.abs(steps) <= 1) and np.all(np.abs(steps).sum(axis=1) > 0)   # 8-connected
+        assert np.allclose(b, belief[rc[:, 0], rc[:, 1]])
+        assert np.array_equal(rc[-1], np.round(tip[::-1]))                          # ends at the tip
+        r0, c0 = rc[0]
+        assert r0 in (0, h - 1) or c0 in (0, w - 1)                                  # enters at the edge
+        c_path = 0.5 * cost[r0, c0] + np.sum(
+            0.5 * (cost[rc[:-1, 0], rc[:-1, 1]] + cost[rc[1:, 0], rc[1:, 1]]) * np.hypot(*steps.T))
+        # Every pixel's cheapest way out: a search over the whole window from a free ring round it.
+        ringed = np.zeros((h + 2, w + 2))
+        ringed[1:-1, 1:-1] = cost
+        cum, _ = MCP_Geometric(ringed).find_costs([(0, 0)])
+        assert c_path == pytest.approx(cum[rc[-1, 0] + 1, rc[-1, 1] + 1], rel=1e-9)

@@ -18,8 +18,9 @@ of ``mu * length`` along each ray; unit-less) and then imaged:
    would hide the tip, the scope is drawn darker (:func:`tip_visible`), so every label can be
    seen;
 3. **distractors** as dark as or darker than the scope, often crossing it: wires, rings and
-   open arcs, leads with beads along them, screws (some with a head) and plates, a second tube
-   through the frame, collimator and table edges; from none to a crowd per frame
+   open arcs, leads with beads along them (their wire from unseen to plain), radio-opaque
+   markers (spheres, scattered or in a grid), screws (some with a head) and plates, a second
+   tube through the frame, collimator and table edges; from none to a crowd per frame
    (:data:`DISTRACTOR_RATE`);
 4. **imaging and display**: photons ``N0 exp(-P)``, vignetting, blur, Poisson-Gaussian noise,
    log or linear intensity, a random window, gamma, sometimes contrast equalisation (CLAHE),
@@ -41,7 +42,7 @@ from ctendo_cli.phantom.drr import parallel_drr, random_view
 
 #: Bumped whenever a change draws different frames from the same seed: training caches of
 #: generator samples carry it in their key (``train-tip-heatmap --cache-dir``).
-GENERATOR_VERSION = 2
+GENERATOR_VERSION = 3
 
 # Ranges drawn per frame; lengths in mm unless named _px.
 IMAGE_PX = (256, 1024)
@@ -64,6 +65,13 @@ DISTRACTOR_RATE = (0.8, 6.0)
 ARC_FRACTION = 0.5                 # rings drawn as open arcs (two ends each) ...
 ARC_SPAN_RAD = (1.0, 5.0)          # ... over this much of the ellipse
 LEAD_BEAD_STEP = (3.0, 10.0)       # bead spacing of an ECG lead, beads along its whole length
+LEAD_WIRE_DARKNESS = (0.0, 0.6)    # the lead's wire, over its beads' darkness: from unseen (beads alone) to plain
+# Radio-opaque markers (registration fiducials, BBs, electrodes): spheres scattered or in a grid,
+# none with a tube behind it. v2 had no isolated dark disc, and the nets trained on it took the
+# beads of a lead whose wire was faint, one by one, for tips (issue #20, dev frames, seed 1).
+MARKER_DIAMETER_MM = (1.0, 5.0)
+MARKER_COUNT = (1, 12)
+MARKER_SPREAD_MM = (4.0, 40.0)     # a group's radius (scattered) or grid pitch times its side
 SCREW_HEAD_FRACTION = 0.5          # screws with a head (a disc at one end)
 
 
@@ -292,7 +300,7 @@ def _polyline_canvas(shape: tuple[int, int], pts_px: list[np.ndarray], thickness
 
 def distractors(rng: np.random.Generator, shape: tuple[int, int], pixel_mm: float,
                 scope_px: np.ndarray | None, level: float) -> np.ndarray:
-    """Line integrals (H, W) of wires, rings, leads, screws, plates and a second tube, as dark
+    """Line integrals (H, W) of wires, rings, leads, markers, screws, plates and a second tube, as dark
     as the scope (``level``, its peak integral) or darker; they pass over the scope's shaft
     and tip region half the time."""
     import cv2
@@ -308,8 +316,8 @@ def distractors(rng: np.random.Generator, shape: tuple[int, int], pixel_mm: floa
 
     rate = float(np.exp(rng.uniform(*np.log(DISTRACTOR_RATE))))
     for _ in range(int(rng.poisson(rate))):
-        kind = rng.choice(["wire", "ring", "lead", "screw", "plate", "tube"],
-                          p=[0.3, 0.25, 0.12, 0.13, 0.08, 0.12])
+        kind = rng.choice(["wire", "ring", "lead", "marker", "screw", "plate", "tube"],
+                          p=[0.27, 0.22, 0.11, 0.12, 0.11, 0.07, 0.10])
         dark = level * rng.uniform(0.7, 2.5)
         c = anchor()
         if kind == "wire":
@@ -330,13 +338,15 @@ def distractors(rng: np.random.Generator, shape: tuple[int, int], pixel_mm: floa
         elif kind == "lead":
             curve = random_curve_2d(rng, rng.uniform(40, 200))
             px = (curve - curve[0]) / pixel_mm + c
-            p += dark * 0.6 * _polyline_canvas(shape, [px], rng.uniform(0.3, 0.8) / pixel_mm)
+            p += dark * rng.uniform(*LEAD_WIRE_DARKNESS) * _polyline_canvas(shape, [px], rng.uniform(0.1, 0.8) / pixel_mm)
             step = max(int(rng.uniform(*LEAD_BEAD_STEP) / 0.5), 1)  # the curve's points are 0.5 mm apart
             r_bead = rng.uniform(0.6, 2.0) / pixel_mm
             beads = np.zeros(shape, np.float32)
             for b in px[int(rng.integers(step)):: step]:
                 cv2.circle(beads, tuple(int(x) for x in b), max(int(r_bead), 1), 1.0, -1)
             p += dark * cv2.GaussianBlur(beads, (0, 0), 0.6)
+        elif kind == "marker":
+            p += dark * _markers(rng, shape, c, pixel_mm)
         elif kind in ("screw", "plate"):
             size = (rng.uniform(2, 5), rng.uniform(8, 25)) if kind == "screw" else \
                 (rng.uniform(5, 12), rng.uniform(20, 60))
@@ -360,6 +370,37 @@ def distractors(rng: np.random.Generator, shape: tuple[int, int], pixel_mm: floa
             chord, _ = tube_integral(shape, np.array([c - d, c + d]), rng.uniform(0.5, 1.3) * 1.5 / pixel_mm)
             p += dark * chord / max(chord.max(), 1e-6)
     return p
+
+
+def _markers(rng: np.random.Generator, shape: tuple[int, int], centre_px: np.ndarray,
+             pixel_mm: float) -> np.ndarray:
+    """A group of radio-opaque spheres around ``centre_px`` (2,): their chords over their
+    diameter (H, W) float32, 1 through a sphere's centre; scattered or on a square grid
+    (:data:`MARKER_COUNT`, :data:`MARKER_DIAMETER_MM`, :data:`MARKER_SPREAD_MM`)."""
+    h, w = shape
+    k = int(rng.integers(MARKER_COUNT[0], MARKER_COUNT[1] + 1))
+    spread = rng.uniform(*MARKER_SPREAD_MM) / pixel_mm
+    if rng.random() < 0.5:
+        side = int(np.ceil(np.sqrt(k)))
+        a = rng.uniform(0, np.pi)
+        R = np.array([[np.cos(a), -np.sin(a)], [np.sin(a), np.cos(a)]])
+        g = np.stack(np.meshgrid(np.arange(side), np.arange(side)), -1).reshape(-1, 2)[:k] - (side - 1) / 2
+        pts = centre_px + (g * spread / max(side, 1)) @ R.T
+    else:
+        pts = centre_px + rng.uniform(-spread, spread, (k, 2))
+    out = np.zeros(shape, np.float32)
+    for q in pts:
+        r = 0.5 * rng.uniform(*MARKER_DIAMETER_MM) / pixel_mm
+        u0, v0 = int(np.floor(q[0] - r - 1)), int(np.floor(q[1] - r - 1))
+        u1, v1 = int(np.ceil(q[0] + r + 2)), int(np.ceil(q[1] + r + 2))
+        uc, vc = max(u0, 0), max(v0, 0)
+        uu, vv = np.meshgrid(np.arange(uc, min(u1, w)), np.arange(vc, min(v1, h)))
+        if uu.size == 0:
+            continue
+        d2 = (uu - q[0]) ** 2 + (vv - q[1]) ** 2
+        chord = np.sqrt(np.clip(r * r - d2, 0.0, None)) / max(r, 0.5)
+        out[vc:vc + chord.shape[0], uc:uc + chord.shape[1]] += chord.astype(np.float32)
+    return out
 
 
 def collimate(rng: np.random.Generator, p: np.ndarray) -> np.ndarray:

@@ -79,3 +79,20 @@ def test_tip_visible_tells_a_dark_tip_from_none():
     assert not xr.tip_visible(img, tip, mask, 3.0)
     img[27:34, 27:34] = 0.3
     assert xr.tip_visible(img, tip, mask, 3.0)
+
+
+def test_markers_are_separate_spheres_without_a_tube():
+    from scipy import ndimage
+
+    rng = np.random.default_rng(3)
+    pixel_mm = 0.25
+    d_max_px = xr.MARKER_DIAMETER_MM[1] / pixel_mm
+    for _ in range(20):
+        m = xr._markers(rng, (400, 400), np.array([200.0, 200.0]), pixel_mm)
+        labels, k = ndimage.label(m > 0)
+        assert 1 <= k <= xr.MARKER_COUNT[1]
+        for sl in ndimage.find_objects(labels):
+            blob = m[sl]
+            # a sphere's chord over its diameter: ~1 through its centre, no longer than it is wide
+            # (touching spheres merge, so their union may reach twice the largest diameter)
+            assert max(blob.shape) <= 2 * d_max_px + 4 and 0.7 <= blob.max()

@@ -16,6 +16,7 @@ from ctendo_cli.cli.app import app
 from ctendo_cli.cli.common import int_list, require_suffix
 from ctendo_cli.errors import CtendoError
 from ctendo_cli.vision.heatmap_train import FINE_CANDIDATES
+from ctendo_cli.vision.unet_train import DEFAULT_LR
 from ctendo_cli.vision.pixel_size import PIXEL_MM_RANGE
 
 
@@ -239,10 +240,24 @@ def train_tip_heatmap_cmd(
         "--candidates", min=1, max=32,
         help="Coarse peaks per frame that --mine-frames turns into fine patches, and that the "
         "detector then judges per frame (its fine net runs on all of them in one batch).")] = FINE_CANDIDATES,
+    init: Annotated[Optional[Path], typer.Option(
+        "--init", help="Start both nets from these weights (train-tip-heatmap's) and train them on "
+        "this run's samples: an earlier file brought to a newer generator (use a lower --lr).")] = None,
+    hard_frames: Annotated[int, typer.Option(
+        "--hard-frames", min=0, max=limits.MAX_TRAIN_FRAMES,
+        help="Fresh generator frames on which the coarse net's peaks that outrank the tip (or "
+        "lie in a frame without one) become its extra training crops, with the tips they "
+        "outrank; mined with --init's coarse net, or from scratch after --epochs without "
+        "them, followed by --epochs more with them.")] = 0,
+    fine_epochs: Annotated[Optional[int], typer.Option(
+        "--fine-epochs", min=1, help="The fine net's epochs (default: --epochs).")] = None,
+    lr: Annotated[float, typer.Option(
+        "--lr", min=1e-5, max=0.1, help="Peak learning rate of the one-cycle schedule.")] = DEFAULT_LR,
 ) -> None:
     require_suffix(out, (".pt",), "--out")
-    if coarse_from is not None and not coarse_from.is_file():
-        raise CtendoError("weights not found", coarse_from)
+    for given in (coarse_from, init):
+        if given is not None and not given.is_file():
+            raise CtendoError("weights not found", given)
     if generator_frames + n_frames < 8:
         raise typer.BadParameter("give at least 8 frames in all", param_hint="--generator-frames")
     ct_paths = _background_cts(background_ct)
@@ -269,11 +284,13 @@ def train_tip_heatmap_cmd(
     meta = {"generator_frames": generator_frames, "n_frames": n_frames, "epochs": epochs, "seed": seed,
             "phantom_seeds": ps, "synthetic_seeds": ss, "generator_heads": generator_heads, "jobs": jobs,
             "background_ct": list(ct_paths), "generator_version": GENERATOR_VERSION,
-            "coarse_from": str(coarse_from) if coarse_from else None}
+            "coarse_from": str(coarse_from) if coarse_from else None, "init": str(init) if init else None,
+            "hard_frames": hard_frames, "fine_epochs": fine_epochs, "lr": lr}
     rep_c, rep_f = heatmap_train.train_heatmap(samples, out, epochs=epochs, seed=seed, threads=threads,
                                                max_steps=max_steps, mine_frames=mine_frames, jobs=jobs,
                                                candidates=candidates, n_heads=generator_heads,
-                                               coarse_from=coarse_from, meta=meta, log=console.note)
+                                               coarse_from=coarse_from, init=init, hard_frames=hard_frames,
+                                               fine_epochs=fine_epochs, lr=lr, meta=meta, log=console.note)
     coarse = f"coarse net {_report(rep_c)}" if rep_c else f"coarse net from {coarse_from}"
     console.note(f"trained: {coarse}; fine net {_report(rep_f)}")
     console.result(str(out))

@@ -21,8 +21,9 @@ from pathlib import Path
 
 import numpy as np
 
-from ctendo_cli.vision.heatmap import (COARSE_SCOPE_PX, FINE_PATCH_PX, FINE_SCOPE_PX, HEATMAP_FORMAT,
+from ctendo_cli.vision.heatmap import (COARSE_SCOPE_PX, FINE_PATCH_PX, FINE_SCOPE_PX, HEATMAP_FORMAT, NET_KEYS,
                                        onnx_graphs, patch_at, resample)
+from ctendo_cli.vision.unet_train import DEFAULT_LR
 
 SCALE_JITTER = (0.65, 1.5)   # true over assumed scope width, log-uniform (0.42 mm/px assumed, 0.28-0.63 true)
 COARSE_CROP_PX = 64          # coarse training crop, input px (32 scope widths)
@@ -31,6 +32,7 @@ TIP_CROP_SHIFT = 0.35        # the tip lies within this fraction of the crop fro
 FINE_SHIFT_WIDTHS = 0.6      # the fine patch's centre off the tip: normal, sigma in scope widths ...
 FINE_SHIFT_MAX_WIDTHS = 2.0  # ... at most this far (the coarse tip's error)
 FINE_CANDIDATES = 4                     # coarse peaks the fine net judges per frame (and is trained on)
+HARD_TIP_WIDTHS = 1.5        # a coarse peak this near the tip (scope widths) is the tip's, farther a false one
 COARSE_CHANNELS = (8, 16, 32, 64, 64)   # five levels: a receptive field of ~70 scope widths (a tube from the border)
 FINE_CHANNELS = (8, 16, 32)             # the end cap's neighbourhood only
 
@@ -65,6 +67,18 @@ def _crop(a: np.ndarray, v0: int, u0: int, c: int) -> np.ndarray:
     return a[v0:v0 + c, u0:u0 + c]
 
 
+def _coarse_crop(small: np.ndarray, m_small: np.ndarray, t_small: np.ndarray, centre: np.ndarray, crop_px: int):
+    """The ``crop_px`` square of the coarse-scale frame ``small`` (h, w) and its mask around
+    ``centre`` (u, v) (inside the frame where it fits), with the tip ``t_small`` (2,) in crop
+    px (NaN where there is none or it lies outside): ``(x, y uint8, t)``."""
+    h, w = small.shape
+    u0, v0 = _origin(centre[0], w, crop_px), _origin(centre[1], h, crop_px)
+    t = np.asarray(t_small, float) - [u0, v0]
+    if not np.all(np.isfinite(t) & (t >= 0) & (t <= crop_px - 1)):
+        t = np.full(2, np.nan)
+    return _crop(small, v0, u0, crop_px), _crop(m_small.astype(np.uint8), v0, u0, crop_px), t
+
+
 def frame_samples(rng: np.random.Generator, image: np.ndarray, mask: np.ndarray, tip_uv: np.ndarray,
                   width_px: float, *, coarse_scope_px: float = COARSE_SCOPE_PX,
                   fine_scope_px: float = FINE_SCOPE_PX, fine_patch_px: int = FINE_PATCH_PX,
@@ -84,11 +98,7 @@ def frame_samples(rng: np.random.Generator, image: np.ndarray, mask: np.ndarray,
             centre = t_small + rng.uniform(-TIP_CROP_SHIFT, TIP_CROP_SHIFT, 2) * crop_px
         else:
             centre = rng.uniform([0, 0], [w, h])
-        u0, v0 = _origin(centre[0], w, crop_px), _origin(centre[1], h, crop_px)
-        t = t_small - [u0, v0] if has else np.full(2, np.nan)
-        if not np.all((t >= 0) & (t <= crop_px - 1)):
-            t = np.full(2, np.nan)
-        crops.append((_crop(small, v0, u0, crop_px), _crop(m_small.astype(np.uint8), v0, u0, crop_px), t))
+        crops.append(_coarse_crop(small, m_small, t_small, centre, crop_px))
     fine = None
     if has:
         f = width_px / (fine_scope_px * j)
@@ -196,32 +206,52 @@ def load_samples(paths) -> HeatmapSamples:
 def train_heatmap(samples: HeatmapSamples, out: str | Path, *, epochs: int, seed: int, threads: int = 1,
                   channels=COARSE_CHANNELS, fine_channels=FINE_CHANNELS, max_steps: int | None = None,
                   mine_frames: int = 0, candidates: int = FINE_CANDIDATES, jobs: int = 1, coarse_from=None,
+                  init=None, hard_frames: int = 0, fine_epochs: int | None = None, lr: float = DEFAULT_LR,
                   n_heads: int = 4, meta: dict | None = None, log=None):
     """Train the coarse net on ``samples`` (or take it from the weights file ``coarse_from``),
     then the fine net on ``samples``' fine patches plus, with ``mine_frames``, the patches at
     the coarse net's peaks on that many fresh generator frames drawn over ``n_heads``
     procedural heads (:func:`mine_fine_samples`), and save both in one weights file; returns
-    ``(coarse report or None, fine report)``."""
+    ``(coarse report or None, fine report)``.
+
+    ``init``: a weights file whose two nets both start from where it left them (training an
+    earlier file on a newer generator), at the learning rate ``lr``. ``hard_frames``: the
+    coarse net's hard examples (:func:`mine_coarse_samples`) on that many fresh frames join its
+    samples; they are mined with ``init``'s coarse net, or, from scratch, with the net trained
+    ``epochs`` on ``samples`` alone, which then trains ``epochs`` more with them. ``fine_epochs``:
+    the fine net's (default ``epochs``)."""
     import torch
 
     from ctendo_cli.io.artifacts import atomic_path
     from ctendo_cli.vision.unet import load_checkpoint
     from ctendo_cli.vision.unet_train import train_unet
 
+    def load(path, key):
+        return load_checkpoint(path, HEATMAP_FORMAT, what="tip heat-map", train_hint="ctendo train-tip-heatmap",
+                               key=key, fold=False)[1]
+
+    start_c, start_f = load(init, NET_KEYS) if init is not None else (None, None)
     rep_c = None
     if coarse_from is not None:
-        _, coarse = load_checkpoint(coarse_from, HEATMAP_FORMAT, what="tip heat-map",
-                                    train_hint="ctendo train-tip-heatmap", key="coarse", fold=False)
+        coarse = load(coarse_from, "coarse")
     else:
-        coarse, rep_c = train_unet(samples.xc, samples.yc, samples.tc, epochs=epochs, seed=seed, threads=threads,
-                                   channels=channels, crop_px=None, max_steps=max_steps, log=log)
+        xc, yc, tc = samples.xc, samples.yc, samples.tc
+        if hard_frames and start_c is None:
+            start_c, _ = train_unet(xc, yc, tc, epochs=epochs, seed=seed, threads=threads, lr=lr, channels=channels,
+                                    crop_px=None, max_steps=max_steps, log=log)
+        if hard_frames:
+            hx, hy, ht = mine_coarse_samples(start_c, hard_frames, seed + 3, jobs=jobs, n_heads=n_heads, log=log)
+            xc, yc, tc = np.concatenate([xc, hx]), np.concatenate([yc, hy]), np.concatenate([tc, ht])
+        coarse, rep_c = train_unet(xc, yc, tc, epochs=epochs, seed=seed, threads=threads, lr=lr, channels=channels,
+                                   crop_px=None, max_steps=max_steps, model=start_c, log=log)
     xf, yf, tf = samples.xf, samples.yf, samples.tf
     if mine_frames:
         mx, my, mt = mine_fine_samples(coarse, mine_frames, seed + 2, candidates=candidates, jobs=jobs,
                                        n_heads=n_heads, log=log)
         xf, yf, tf = np.concatenate([xf, mx]), np.concatenate([yf, my]), np.concatenate([tf, mt])
-    fine, rep_f = train_unet(xf, yf, tf, epochs=epochs, seed=seed + 1, threads=threads,
-                             channels=fine_channels, crop_px=None, max_steps=max_steps, log=log)
+    fine, rep_f = train_unet(xf, yf, tf, epochs=epochs if fine_epochs is None else fine_epochs, seed=seed + 1,
+                             threads=threads, lr=lr, channels=fine_channels, crop_px=None, max_steps=max_steps,
+                             model=start_f, log=log)
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
     ck = {"format": HEATMAP_FORMAT, "coarse": _net_state(coarse), "fine": _net_state(fine),
@@ -277,6 +307,81 @@ def _mine_job(args):
             rows.append((patch_at(img, centre, f, patch_px),
                          (patch_at(fr.mask.astype(np.float32), centre, f, patch_px) > 0.25).astype(np.uint8), t))
     return rows
+
+
+def outranking_peaks(peaks_vu, tip_uv: np.ndarray, near_px: float) -> list[tuple[int, int]]:
+    """The peaks ``(v, u)`` (highest first) that rank above the tip's own, the first within
+    ``near_px`` of ``tip_uv`` (2,) (same px): all of them where none is the tip's or the tip is
+    NaN (no scope); as ``(u, v)``."""
+    out = []
+    for v, u in peaks_vu:
+        if np.all(np.isfinite(tip_uv)) and np.hypot(u - tip_uv[0], v - tip_uv[1]) <= near_px:
+            break
+        out.append((u, v))
+    return out
+
+
+def _mine_coarse_job(args):
+    """Coarse crops at the coarse net's false peaks in ``n`` generator frames: in each frame
+    (at a jittered scale, as :func:`frame_samples` draws it) the peaks, of the ``peaks``
+    highest, that rank above the tip's own (all of them where the tip is not among them or the
+    frame has no scope), and the tip where a false peak outranks it: ``(x, y, t)`` rows and the
+    number of frames whose highest peak was not the tip."""
+    n, seed, coarse_state, peaks, n_heads, crop_px = args
+    import cv2
+    import torch
+
+    from ctendo_cli.phantom.xray_random import BackgroundBank, RandomXray, default_volumes
+    from ctendo_cli.vision.heatmap import local_peaks
+    from ctendo_cli.vision.numeric import sigmoid
+    from ctendo_cli.vision.preprocess import normalise_image
+    from ctendo_cli.vision.unet import model_from_state
+
+    cv2.setNumThreads(1)
+    torch.set_num_threads(1)
+    coarse = model_from_state(coarse_state)
+    rng = np.random.default_rng(seed)
+    gen = RandomXray(BackgroundBank(default_volumes(rng, n_heads=n_heads), rng))
+    rows, missed = [], 0
+    for _ in range(n):
+        fr = gen.frame(rng)
+        img = normalise_image(1.0 - fr.image if fr.inverted else fr.image)
+        j = float(np.exp(rng.uniform(*np.log(SCALE_JITTER))))
+        s = fr.width_px / (COARSE_SCOPE_PX * j)   # frame px per coarse px, as frame_samples draws it
+        small = resample(img, s)
+        m_small = resample(fr.mask.astype(np.float32), s) > 0.25
+        h, w = small.shape
+        t_small = (fr.tip_uv + 0.5) / np.array([img.shape[1] / w, img.shape[0] / h]) - 0.5
+        with torch.no_grad():
+            heat = sigmoid(coarse(torch.from_numpy(small[None, None]))[0, 1].numpy())
+        false = outranking_peaks(local_peaks(heat, peaks), t_small, HARD_TIP_WIDTHS * COARSE_SCOPE_PX)
+        for u, v in false:
+            centre = np.array([u, v], float) + rng.uniform(-TIP_CROP_SHIFT, TIP_CROP_SHIFT, 2) * crop_px
+            rows.append(_coarse_crop(small, m_small, t_small, centre, crop_px))
+        if false and np.all(np.isfinite(t_small)):
+            missed += 1
+            centre = t_small + rng.uniform(-TIP_CROP_SHIFT, TIP_CROP_SHIFT, 2) * crop_px
+            rows.append(_coarse_crop(small, m_small, t_small, centre, crop_px))
+    return rows, missed
+
+
+def mine_coarse_samples(coarse, n_frames: int, seed: int, *, peaks: int = FINE_CANDIDATES, jobs: int = 1,
+                        n_heads: int = 4, log=None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(x, y, t)`` coarse crops (:data:`COARSE_CROP_PX`) where the trained ``coarse`` net
+    ranks a distractor above the tip, or finds one in a frame without a scope, on
+    ``n_frames`` fresh generator frames (its own stream ``seed``; :func:`_mine_coarse_job`):
+    the coarse net's hard negatives, and its hard positives (the tips they outrank)."""
+    parts = _in_processes(_mine_coarse_job, n_frames, seed, jobs,
+                          (_net_state(coarse), peaks, n_heads, COARSE_CROP_PX))
+    rows = [r for p, _ in parts for r in p]
+    if log is not None:
+        log(f"mined {len(rows)} coarse crops on {n_frames} frames (a distractor above the tip in "
+            f"{sum(m for _, m in parts)})")
+    if not rows:
+        return (np.zeros((0, COARSE_CROP_PX, COARSE_CROP_PX), np.float32),
+                np.zeros((0, COARSE_CROP_PX, COARSE_CROP_PX), np.uint8), np.zeros((0, 2)))
+    return (np.stack([r[0] for r in rows]).astype(np.float32), np.stack([r[1] for r in rows]),
+            np.stack([r[2] for r in rows]).astype(np.float64))
 
 
 def mine_patches(coarse, n_frames: int, seed: int, *, scope_px: float, patch_px: int,

@@ -18,6 +18,8 @@ import numpy as np
 
 from ctendo_cli.vision.unet import UNET_FORMAT, build_unet
 
+DEFAULT_LR = 3e-3   # the one-cycle schedule's peak learning rate, training from scratch
+
 
 @dataclass
 class TrainReport:
@@ -48,9 +50,11 @@ def _dihedral(x: np.ndarray, k: int) -> np.ndarray:
 
 def train_unet(images: np.ndarray, masks: np.ndarray, tips: np.ndarray | None = None, *,
                epochs: int = 6, batch: int = 32,
-               lr: float = 3e-3, seed: int = 0, threads: int = 2, channels=(8, 16, 32, 32),
-               max_steps: int | None = None, crop_px: int | None = 64, log=None):
-    """Train a :func:`build_unet` on (N, h, w) float32 images in [0, 1] and (N, h, w) masks.
+               lr: float = DEFAULT_LR, seed: int = 0, threads: int = 2, channels=(8, 16, 32, 32),
+               max_steps: int | None = None, crop_px: int | None = 64, model=None, log=None):
+    """Train a :func:`build_unet` on (N, h, w) float32 images in [0, 1] and (N, h, w) masks
+    (``model``: go on training that net, as trained, batch norms kept; ``channels`` is then its
+    own).
 
     ``tips`` (N, 2) are the tip positions in input pixels (NaN: no scope); with them the second
     output learns a Gaussian tip heat map (sigma 1 input px). Loss: binary cross-entropy
@@ -66,7 +70,8 @@ def train_unet(images: np.ndarray, masks: np.ndarray, tips: np.ndarray | None = 
     torch.manual_seed(seed)
     torch.set_num_threads(max(int(threads), 1))
     rng = np.random.default_rng(seed)
-    model = build_unet(tuple(channels), out_channels=2 if tips is not None else 1)
+    if model is None:
+        model = build_unet(tuple(channels), out_channels=2 if tips is not None else 1)
     n = len(images)
     pos_weight = torch.tensor(4.0)
     t0 = time.perf_counter()

@@ -14,7 +14,7 @@ from ctendo_cli.errors import CtendoError
 from ctendo_cli.vision.config import load_detect_config
 from ctendo_cli.vision.heatmap import HeatmapLocator, axis_from_mask, patch_at, resample
 from ctendo_cli.vision.numeric import peak_centroid
-from ctendo_cli.vision.heatmap_train import frame_samples, samples_from, train_heatmap
+from ctendo_cli.vision.heatmap_train import frame_samples, outranking_peaks, samples_from, train_heatmap
 
 
 def _dot(shape, uv, sigma=1.0):
@@ -95,6 +95,14 @@ def test_frames_without_a_scope_give_no_tip_and_no_fine_patch():
     assert fine is None and all(np.all(np.isnan(t)) and not y.any() for _, y, t in crops)
 
 
+def test_hard_examples_are_the_peaks_that_outrank_the_tip():
+    peaks = [(10, 10), (50, 20), (30, 31), (5, 60)]            # (v, u), highest first
+    assert outranking_peaks(peaks, np.array([32.0, 29.0]), 3.0) == [(10, 10), (20, 50)]
+    assert outranking_peaks(peaks, np.array([11.0, 10.0]), 3.0) == []     # the tip the highest
+    assert outranking_peaks(peaks, np.array([90.0, 90.0]), 3.0) == [(u, v) for v, u in peaks]
+    assert outranking_peaks(peaks, np.full(2, np.nan), 3.0) == [(u, v) for v, u in peaks]
+
+
 def test_trained_weights_round_trip_and_detect(tmp_path):
     rng = np.random.default_rng(2)
     frames = [_frame(rng, tip=(rng.uniform(60, 200), rng.uniform(40, 160))) for _ in range(12)]
@@ -149,6 +157,22 @@ def test_train_tip_heatmap_command(tmp_path):
     coarse = [torch.load(p, weights_only=True)["coarse"]["state_dict"] for p in (out, fine)]
     assert all(torch.equal(a, b) for a, b in zip(coarse[0].values(), coarse[1].values()))
     assert set(torch.load(fine, weights_only=True)["onnx"]) == {"coarse", "fine"}
+    # both nets on from an earlier file, the coarse one with its hard examples on fresh frames
+    again = tmp_path / "again.pt"
+    r = subprocess.run([*args[:5], str(again), *args[6:], "--init", str(fine), "--hard-frames", "3",
+                        "--mine-frames", "3", "--fine-epochs", "1", "--lr", "1e-3"],
+                       capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0 and "coarse crops on 3 frames" in r.stderr, r.stderr
+    meta = HeatmapLocator.load(again).meta
+    assert meta["init"] == str(fine) and meta["hard_frames"] == 3 and meta["lr"] == 1e-3
+    nets = [torch.load(p, weights_only=True) for p in (fine, again)]
+    for key in ("coarse", "fine"):   # one step on from the earlier nets' kernels: moved, but not far
+        a, b = (n[key]["state_dict"] for n in nets)
+        diff = [float((a[k] - b[k]).abs().max()) for k in a if a[k].ndim == 4]
+        assert 0 < max(diff) < 1e-2
+    r = subprocess.run([*args[:5], str(again), "--init", str(tmp_path / "none.pt")],
+                       capture_output=True, text=True, timeout=60)
+    assert r.returncode == 1 and "weights not found" in r.stderr
     r = subprocess.run([sys.executable, "-m", "ctendo_cli.cli.main", "train-tip-heatmap", "--out", str(out),
                         "--background-ct", str(tmp_path / "nope")], capture_output=True, text=True, timeout=60)
     assert r.returncode == 1 and "CT not found" in r.stderr

@@ -18,7 +18,9 @@ earlier sessions reported on repeatedly, so its figure is a claim on a seen rend
 
 Per family and method: success (tip within :data:`TOLERANCE_PX` of the truth) over frames
 with a scope, with a 95 % Wilson interval; the median and 90th percentile error of the
-successes; false "found" over frames without a scope; time per frame, median and p99 (ms).
+successes; false "found" over frames without a scope; time per frame, median and p99 (ms);
+for a method that reports the places it judged (``heatmap``: its coarse peaks), the fraction of
+frames whose tip was among them (*candidate recall*: a miss the judging could not have avoided).
 The detector is given the frame's pixel size only where the family says a user would know it
 (``scale-*``: the acceptance asks for the same success at 0.25 and 0.8 mm/px); elsewhere it
 assumes ``detect.toml: pixel_mm`` as a user with the shipped defaults does.
@@ -34,6 +36,9 @@ import numpy as np
 from ctendo_cli.evaluation.stats import wilson
 
 TOLERANCE_PX = 3.0
+# A method's candidate this near the truth (scope widths) holds it: the heatmap method's fine
+# patch is trained on the coarse peak displaced up to 2 widths from the tip (heatmap_train)
+CANDIDATE_NEAR_WIDTHS = 1.5
 OWN_RENDERER_SEEDS = ((300, 301, 302), (400, 401))  # anatomy, synthetic heads: outside training
 GENERATOR_SEED = 990_001  # the training generator's held-out stream
 HELD_OUT_HEAD_SEEDS = (880_001, 880_002, 880_003)  # procedural heads training never draws
@@ -138,9 +143,13 @@ def run_family(detector: Detectors, frames: list[EvalFrame], *, pixel_known: boo
         det = detector.detect(f.image, pixel_mm=f.pixel_mm if pixel_known and math.isfinite(f.pixel_mm) else None)
         err = (float(np.linalg.norm(det.uv - f.tip_uv)) if f.has_scope and np.all(np.isfinite(det.uv))
                else math.inf)
-        rows.append({"index": k, "has_scope": bool(f.has_scope), "found": bool(det.found),
-                     "error_px": err, "confidence": float(det.confidence), "time_s": float(det.time_s),
-                     "truth": [float(x) for x in f.tip_uv], "uv": [float(x) for x in det.uv]})
+        row = {"index": k, "has_scope": bool(f.has_scope), "found": bool(det.found),
+               "error_px": err, "confidence": float(det.confidence), "time_s": float(det.time_s),
+               "truth": [float(x) for x in f.tip_uv], "uv": [float(x) for x in det.uv]}
+        if det.candidates_uv is not None and len(det.candidates_uv) and f.has_scope:
+            d = np.linalg.norm(np.asarray(det.candidates_uv, float) - f.tip_uv, axis=1)
+            row["in_candidates"] = bool(d.min() <= CANDIDATE_NEAR_WIDTHS * det.width_px)
+        rows.append(row)
     return rows
 
 
@@ -152,6 +161,7 @@ def figures(rows: list[dict]) -> dict:
     errs = np.array([r["error_px"] for r in ok])
     t = np.array([r["time_s"] for r in rows]) * 1e3
     n_ff = sum(r["found"] for r in empty)
+    judged = [r["in_candidates"] for r in scope if "in_candidates" in r]
     return {
         "n_scope": len(scope), "n_success": len(ok),
         "success": len(ok) / len(scope) if scope else math.nan,
@@ -160,6 +170,8 @@ def figures(rows: list[dict]) -> dict:
         "p90_error_px": float(np.percentile(errs, 90)) if len(errs) else math.nan,
         "n_empty": len(empty), "n_false_found": int(n_ff),
         "false_found": n_ff / len(empty) if empty else math.nan,
+        # where the method reports what it judged: the frames whose tip was among it
+        "candidate_recall": float(np.mean(judged)) if judged else math.nan,
         "median_ms": float(np.median(t)) if len(t) else math.nan,
         "p99_ms": float(np.percentile(t, 99)) if len(t) else math.nan,
     }
@@ -230,4 +242,6 @@ def format_row(family: str, method: str, f: dict) -> str:
     return (f"{family:<13} {method:<8} success {100 * f['success']:6.2f} % ({f['n_success']}/{f['n_scope']}, "
             f"95 % {100 * lo:.1f}-{100 * hi:.1f})  median {f['median_error_px']:.2f} px  "
             f"false found {f['n_false_found']}/{f['n_empty']}  time median {f['median_ms']:.1f} / "
-            f"p99 {f['p99_ms']:.1f} ms")
+            f"p99 {f['p99_ms']:.1f} ms"
+            + (f"  tip among candidates {100 * f['candidate_recall']:.1f} %"
+               if math.isfinite(f.get("candidate_recall", math.nan)) else ""))

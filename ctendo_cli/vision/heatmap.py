@@ -65,7 +65,8 @@ class HeatmapTip:
     input scale and that scale (frame px per input px); with a path model, the ``path``
     (M, 2) frame px from the window's edge to the tip
     (:func:`~ctendo_cli.vision.tube_path.border_path`) and its ``features``
-    (:data:`~ctendo_cli.vision.tube_path.FEATURES`)."""
+    (:data:`~ctendo_cli.vision.tube_path.FEATURES`); ``candidates_uv`` (K, 2) frame px, the
+    coarse peaks the fine net judged, highest first."""
 
     tip_uv: np.ndarray
     confidence: float
@@ -75,6 +76,7 @@ class HeatmapTip:
     coarse_px: float
     path: np.ndarray | None = None
     features: dict | None = None
+    candidates_uv: np.ndarray | None = None
 
 
 def local_peaks(heat: np.ndarray, k: int, *, floor: float = CANDIDATE_FLOOR, sep_px: int = 3) -> list[tuple[int, int]]:
@@ -218,7 +220,8 @@ class HeatmapLocator:
             if best is None or score > best[0]:
                 best = (score, tip if f_peak >= FINE_FLOOR else coarse_uv, coarse_uv)
         score, tip, coarse_uv = best
-        out = HeatmapTip(tip, self.confidence(score), score, coarse_uv, mask, 0.5 * (s_u + s_v))
+        out = HeatmapTip(tip, self.confidence(score), score, coarse_uv, mask, 0.5 * (s_u + s_v),
+                         candidates_uv=np.array([c for c, _ in coarse]))
         if self.path_model is not None and path_model:
             self._judge_path(image, scope_width_px, out, config)
         return out
@@ -360,4 +363,5 @@ class HeatmapSegmenter:
                 f = t.features
                 reason += (f" (tube behind it: {f['gap']:.1f} scope widths of gap, mask cover "
                            f"{f['mask_cover']:.2f}, heat map alone {self.locator.confidence(t.peak):.2f})")
-        return TipDetection(found, t.tip_uv.copy(), t.confidence, 0.0, self.scope_width_px, axis, reason)
+        return TipDetection(found, t.tip_uv.copy(), t.confidence, 0.0, self.scope_width_px, axis, reason,
+                            candidates_uv=t.candidates_uv)

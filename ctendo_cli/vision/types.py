@@ -23,6 +23,9 @@ class TipDetection:
     width_px: float = float("nan")
     axis: np.ndarray = field(default_factory=lambda: np.full(2, np.nan))  # unit, toward the tip
     reason: str = ""
+    # (K, 2) px: the places the method judged as the tip (heatmap: its coarse net's peaks), where
+    # it has such; evaluation asks whether the truth was among them (detect_eval: candidate recall)
+    candidates_uv: np.ndarray | None = None
 
 
 @runtime_checkable

@@ -75,6 +75,32 @@ def test_evaluation_runs_a_detector_per_pixel_size():
         assert r["has_scope"] == f.has_scope and np.isfinite(r["time_s"])
 
 
+def test_candidate_recall_counts_frames_whose_tip_the_method_judged():
+    from ctendo_cli.vision.types import TipDetection
+
+    class Judged:
+        """Answers the first candidate; the truth lies 2 px from the second in frame 0 and 20 px
+        from every candidate in frame 1."""
+
+        def detect(self, image, pixel_mm=None):
+            cands = np.array([[10.0, 10.0], [50.0, 52.0]])
+            return TipDetection(True, cands[0].copy(), 0.9, 0.001, 7.0, candidates_uv=cands)
+
+    frames = [de.EvalFrame(np.zeros((64, 64)), np.array([50.0, 50.0]), True, 0.42),
+              de.EvalFrame(np.zeros((64, 64)), np.array([30.0, 30.0]), True, 0.42),
+              de.EvalFrame(np.zeros((64, 64)), np.full(2, np.nan), False, 0.42)]
+    rows = de.run_family(Judged(), frames, pixel_known=False)
+    assert [r.get("in_candidates") for r in rows] == [True, False, None]
+    f = de.figures(rows)
+    assert f["candidate_recall"] == pytest.approx(0.5) and f["n_success"] == 0
+    assert "tip among candidates 50.0 %" in de.format_row("x", "heatmap", f)
+    # a method that reports no candidates has no such figure
+    for r in rows:
+        r.pop("in_candidates", None)
+    assert math.isnan(de.figures(rows)["candidate_recall"])
+    assert "candidates" not in de.format_row("x", "classic", de.figures(rows))
+
+
 def _tube_frames(tmp_path):
     """Three 200 x 260 frames: two with a dark tube from the left border to a tip, one empty;
     written as a TIFF stack, with the true tips."""

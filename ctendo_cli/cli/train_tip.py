@@ -16,8 +16,8 @@ from ctendo_cli.cli.app import app
 from ctendo_cli.cli.common import int_list, require_suffix
 from ctendo_cli.errors import CtendoError
 from ctendo_cli.vision.heatmap_train import FINE_CANDIDATES
-from ctendo_cli.vision.unet_train import DEFAULT_LR
 from ctendo_cli.vision.pixel_size import PIXEL_MM_RANGE
+from ctendo_cli.vision.unet_train import DEFAULT_LR
 
 
 # ----------------------------------------------------------------------------- train-tip

@@ -115,7 +115,7 @@ sweep-cohort: $(COHORT)/cts/.stamp
 # net, the fine net on the coarse net's peaks in fresh frames, then the calibration. Each step is
 # a file, so an interrupted run resumes at its step; the drawn samples are cached. Not installed
 # over the shipped weights: use them with detect.toml's heatmap_weights. 89 min on two cores
-# (50, 34 and 5 min).
+# (50, 34 and 5 min), measured with the generator's version 2 (version 3 is not timed idle).
 TRAIN ?= out/train
 TRAIN_ARGS ?= --generator-frames 24000 --n-frames 3000 --seed 11 --jobs 2 --threads 2 --cache-dir $(TRAIN)/cache
 COARSE_ARGS ?= --epochs 8

@@ -22,9 +22,10 @@ of ``mu * length`` along each ray; unit-less) and then imaged:
    markers (spheres, scattered or in a grid), screws (some with a head) and plates, a second
    tube through the frame, collimator and table edges; from none to a crowd per frame
    (:data:`DISTRACTOR_RATE`);
-4. **imaging and display**: photons ``N0 exp(-P)``, vignetting, blur, Poisson-Gaussian noise,
-   log or linear intensity, a random window, gamma, sometimes contrast equalisation (CLAHE),
-   either polarity, 8- or 16-bit quantisation; 256-1024 px, 0.2-0.8 mm/px.
+4. **imaging and display**: photons ``N0 exp(-P)``, vignetting, blur (the detector's in px and
+   the focal spot's in mm), Poisson-Gaussian noise, log or linear intensity, a random window,
+   gamma, sometimes contrast equalisation (CLAHE), either polarity, 8- or 16-bit quantisation;
+   256-1024 px, 0.2-0.8 mm/px.
 
 The truth tip is the centre of the distal end cap (the centreline's last point), in pixels
 (u column, v row) of the frame, pixel centres at integers; the mask is the tube's footprint.
@@ -42,7 +43,7 @@ from ctendo_cli.phantom.drr import parallel_drr, random_view
 
 #: Bumped whenever a change draws different frames from the same seed: training caches of
 #: generator samples carry it in their key (``train-tip-heatmap --cache-dir``).
-GENERATOR_VERSION = 3
+GENERATOR_VERSION = 4
 
 # Ranges drawn per frame; lengths in mm unless named _px.
 IMAGE_PX = (256, 1024)
@@ -52,7 +53,12 @@ INVERTED_FRACTION = 0.15
 SCOPE_INTEGRAL = (0.12, 4.0)       # the scope's peak line integral, log-uniform: 10 % local contrast to near-black
 TIP_MARGIN_MM = 6.0                # the tip stays this far inside the frame
 PHOTONS = (200.0, 1e5)             # per pixel, log-uniform
-BLUR_MM = (0.1, 0.7)               # detector + focal-spot blur sigma
+# Blur sigma, in quadrature: the detector's own (scintillator spread, pixel aperture) in its
+# pixels, and the focal spot's geometric unsharpness in mm at the object. v3 drew one blur in mm
+# (0.1-0.7), which at 0.8 mm/px stays under 0.9 px (a quarter of the scope's width), less than a
+# real detector spreads at its coarsest binning.
+DETECTOR_BLUR_PX = (0.3, 1.5)
+FOCAL_BLUR_MM = (0.1, 0.6)
 VISIBLE_CONTRAST = 0.04            # the tip's darkness below its surroundings, display range ...
 VISIBLE_SNR = 3.0                  # ... and in units of the pixel noise, for a visible tip
 VISIBILITY_BOOST = 1.6             # the scope's integral is raised by this factor ...
@@ -451,7 +457,8 @@ def image_chain(rng: np.random.Generator, p: np.ndarray, pixel_mm: float) -> np.
         yy, xx = np.mgrid[0:h, 0:w]
         r2 = ((xx - w / 2) ** 2 + (yy - h / 2) ** 2) / (0.25 * (w * w + h * h))
         i *= (1.0 - rng.uniform(0.1, 0.5) * r2).astype(np.float32)
-    i = cv2.GaussianBlur(i, (0, 0), rng.uniform(*BLUR_MM) / pixel_mm)
+    sigma_px = float(np.hypot(rng.uniform(*DETECTOR_BLUR_PX), rng.uniform(*FOCAL_BLUR_MM) / pixel_mm))
+    i = cv2.GaussianBlur(i, (0, 0), sigma_px)
     i = rng.poisson(np.maximum(i, 0)).astype(np.float32) + rng.normal(0, rng.uniform(0, 3), i.shape).astype(np.float32)
     if rng.random() < 0.7:
         y = np.log(n0) - np.log(np.maximum(i, 0.5))  # attenuation bright here, flipped below

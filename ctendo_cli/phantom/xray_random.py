@@ -21,7 +21,7 @@ of ``mu * length`` along each ray; unit-less) and then imaged:
    open arcs, leads with beads along them (their wire from unseen to plain), radio-opaque
    markers (spheres, scattered or in a grid), screws (some with a head) and plates, a second
    tube through the frame, collimator and table edges; from none to a crowd per frame
-   (:data:`DISTRACTOR_RATE`);
+   (:mod:`ctendo_cli.phantom.xray_clutter`);
 4. **imaging and display**: photons ``N0 exp(-P)``, vignetting, blur (the detector's in px and
    the focal spot's in mm), Poisson-Gaussian noise, log or linear intensity, a random window,
    gamma, sometimes contrast equalisation (CLAHE), either polarity, 8- or 16-bit quantisation;
@@ -40,6 +40,8 @@ import numpy as np
 
 from ctendo_cli.errors import CtendoError
 from ctendo_cli.phantom.drr import parallel_drr, random_view
+from ctendo_cli.phantom.xray_clutter import collimate, distractors
+from ctendo_cli.phantom.xray_shapes import kinematic_centreline, random_curve_2d, tube_integral
 
 #: Bumped whenever a change draws different frames from the same seed: training caches of
 #: generator samples carry it in their key (``train-tip-heatmap --cache-dir``).
@@ -63,22 +65,6 @@ VISIBLE_CONTRAST = 0.04            # the tip's darkness below its surroundings, 
 VISIBLE_SNR = 3.0                  # ... and in units of the pixel noise, for a visible tip
 VISIBILITY_BOOST = 1.6             # the scope's integral is raised by this factor ...
 VISIBILITY_BOOSTS = 4              # ... at most this many times until the tip is visible
-# Clutter: the mean number of distractors, log-uniform per frame, so some frames are nearly
-# clean and some crowded with the ends of wires, arcs, leads and screws (the distractors a
-# local look takes for a tip); at a fixed mean of 1.6 the heat-map nets, trained on these
-# frames, were most sure of exactly such ends on renderers they had not seen (issue #20).
-DISTRACTOR_RATE = (0.8, 6.0)
-ARC_FRACTION = 0.5                 # rings drawn as open arcs (two ends each) ...
-ARC_SPAN_RAD = (1.0, 5.0)          # ... over this much of the ellipse
-LEAD_BEAD_STEP = (3.0, 10.0)       # bead spacing of an ECG lead, beads along its whole length
-LEAD_WIRE_DARKNESS = (0.0, 0.6)    # the lead's wire, over its beads' darkness: from unseen (beads alone) to plain
-# Radio-opaque markers (registration fiducials, BBs, electrodes): spheres scattered or in a grid,
-# none with a tube behind it. v2 had no isolated dark disc, and the nets trained on it took the
-# beads of a lead whose wire was faint, one by one, for tips (issue #20, dev frames, seed 1).
-MARKER_DIAMETER_MM = (1.0, 5.0)
-MARKER_COUNT = (1, 12)
-MARKER_SPREAD_MM = (4.0, 40.0)     # a group's radius (scattered) or grid pitch times its side
-SCREW_HEAD_FRACTION = 0.5          # screws with a head (a disc at one end)
 
 
 @dataclass
@@ -173,60 +159,7 @@ def texture_background(rng: np.random.Generator, shape: tuple[int, int], pixel_m
     return p - p.min() + rng.uniform(0.5, 3.0)  # soft tissue under everything
 
 
-# ------------------------------------------------------------------------------ curves
-def kinematic_centreline(rng: np.random.Generator, endoscope) -> np.ndarray:
-    """(N, 3) mm: a random pose of the endoscope model, mount -> tip, tip at the origin frame.
-
-    A straight shaft, the notched section bent by random yaw and pitch within the bend limit,
-    the wrist's two joints within theirs (``EndoscopeConfig``); each step 0.5 mm.
-    """
-    step = 0.5
-    pts = [np.zeros(3)]
-    R = np.eye(3)
-
-    def advance(length: float) -> None:
-        for _ in range(max(int(round(length / step)), 1)):
-            pts.append(pts[-1] + R[:, 2] * (length / max(int(round(length / step)), 1)))
-
-    def rot(axis: int, ang: float) -> np.ndarray:
-        c, s = np.cos(ang), np.sin(ang)
-        m = np.eye(3)
-        i, j = [(1, 2), (2, 0), (0, 1)][axis]
-        m[i, i], m[i, j], m[j, i], m[j, j] = c, -s, s, c
-        return m
-
-    advance(rng.uniform(20.0, endoscope.shaft_length_mm))
-    lim = np.deg2rad(endoscope.bend_limit_deg) * 1.1
-    yaw, pitch = rng.uniform(-lim, lim) * rng.random(), rng.uniform(-lim, lim) * rng.random() ** 2
-    n = endoscope.n_notch_pairs * 2
-    for _ in range(n):
-        R = R @ rot(1, yaw / n) @ rot(0, pitch / n)
-        advance(endoscope.flexible_length_mm / n)
-    advance(endoscope.wrist_d_c_mm)
-    wl = np.deg2rad(endoscope.wrist_limit_deg)
-    R = R @ rot(0, rng.uniform(-wl, wl)) @ rot(1, rng.uniform(-wl, wl))
-    advance(endoscope.wrist_d_f_mm)
-    return np.array(pts)
-
-
-def random_curve_2d(rng: np.random.Generator, length_mm: float) -> np.ndarray:
-    """(N, 2) mm: a smooth curve from the origin along +x with a random curvature profile
-    (straight shaft, then up to ~150 deg of total turn, sometimes S-shaped), 0.5 mm steps."""
-    n = max(int(length_mm / 0.5), 4)
-    s = np.linspace(0, 1, n)
-    k = np.zeros(n)
-    start = rng.uniform(0.3, 0.95)
-    for _ in range(int(rng.integers(1, 4))):
-        c, wid = rng.uniform(start, 1.0), rng.uniform(0.03, 0.3)
-        k += rng.normal(0, 1) * np.exp(-0.5 * ((s - c) / wid) ** 2)
-    k *= (s > start)
-    total = rng.uniform(0, 2.6)
-    if np.abs(k).sum() > 0:
-        k *= total / (np.abs(k).sum() / n * 1.0) / n
-    th = np.cumsum(k)
-    return np.column_stack([np.cumsum(np.cos(th)), np.cumsum(np.sin(th))]) * (length_mm / n)
-
-
+# ------------------------------------------------------------------------------ the scope in the frame
 def place_in_frame(rng: np.random.Generator, curve_mm: np.ndarray, size_wh: tuple[int, int],
                    pixel_mm: float) -> np.ndarray | None:
     """(N, 2) px of a curve (mount -> tip, mm) rotated and moved so that its tip lies inside the
@@ -247,183 +180,7 @@ def place_in_frame(rng: np.random.Generator, curve_mm: np.ndarray, size_wh: tupl
     return None
 
 
-# ------------------------------------------------------------------------------ rendering
-def tube_integral(shape: tuple[int, int], centre_px: np.ndarray, radius_px: float, *,
-                  chord_gain: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
-    """``(chord (H, W) float32 in px, footprint (H, W) bool)`` of a tube along ``centre_px``
-    (N, 2), the last point the centre of its distal end.
-
-    The chord is ``2 sqrt(r^2 - d^2)`` with ``d`` the distance to the densely resampled
-    centreline, so the end is a hemisphere.
-    ``chord_gain`` (N,) scales it per centreline point (foreshortening, denser parts).
-    """
-    from scipy.spatial import cKDTree
-
-    h, w = shape
-    seg = np.linalg.norm(np.diff(centre_px, axis=0), axis=1)
-    s = np.concatenate([[0.0], np.cumsum(seg)])
-    ss = np.arange(0.0, s[-1], 0.25)
-    ss = np.append(ss, s[-1])
-    dense = np.column_stack([np.interp(ss, s, centre_px[:, k]) for k in range(2)])
-    gain = np.interp(ss, s, chord_gain) if chord_gain is not None else None
-    inside = ((dense[:, 0] > -radius_px - 2) & (dense[:, 0] < w + radius_px + 2)
-              & (dense[:, 1] > -radius_px - 2) & (dense[:, 1] < h + radius_px + 2))
-    chord = np.zeros(shape, np.float32)
-    mask = np.zeros(shape, bool)
-    if not inside.any():
-        return chord, mask
-    lo = np.maximum(np.floor(dense[inside].min(0) - radius_px - 1), 0).astype(int)
-    hi = np.minimum(np.ceil(dense[inside].max(0) + radius_px + 2), [w, h]).astype(int)
-    vv, uu = np.mgrid[lo[1]:hi[1], lo[0]:hi[0]]
-    q = np.column_stack([uu.ravel(), vv.ravel()]).astype(float)
-    tree = cKDTree(dense)
-    d, idx = tree.query(q, distance_upper_bound=radius_px + 0.5)
-    near = np.isfinite(d)
-    d, idx, q = d[near], idx[near], q[near]
-    c = 2.0 * np.sqrt(np.maximum(radius_px ** 2 - d ** 2, 0.0))
-    if gain is not None:
-        c *= gain[idx]
-    qi = q.astype(int)
-    chord[qi[:, 1], qi[:, 0]] = c
-    mask[qi[:, 1], qi[:, 0]] = d <= radius_px
-    return chord, mask
-
-
-def _polyline_canvas(shape: tuple[int, int], pts_px: list[np.ndarray], thickness_px: float,
-                     closed: bool = False) -> np.ndarray:
-    """Anti-aliased line drawing (H, W) float32 in [0, 1] at 4x supersampling."""
-    import cv2
-
-    h, w = shape
-    s = 4
-    canvas = np.zeros((h * s, w * s), np.uint8)
-    t = max(int(round(thickness_px * s)), 1)
-    for p in pts_px:
-        q = np.round((np.asarray(p) + 0.5) * s - 0.5).astype(np.int32).reshape(-1, 1, 2)
-        cv2.polylines(canvas, [q], closed, 255, t, cv2.LINE_AA)
-    return cv2.resize(canvas, (w, h), interpolation=cv2.INTER_AREA).astype(np.float32) / 255.0
-
-
-def distractors(rng: np.random.Generator, shape: tuple[int, int], pixel_mm: float,
-                scope_px: np.ndarray | None, level: float) -> np.ndarray:
-    """Line integrals (H, W) of wires, rings, leads, markers, screws, plates and a second tube, as dark
-    as the scope (``level``, its peak integral) or darker; they pass over the scope's shaft
-    and tip region half the time."""
-    import cv2
-
-    h, w = shape
-    p = np.zeros(shape, np.float32)
-
-    def anchor() -> np.ndarray:
-        if scope_px is not None and rng.random() < 0.6:
-            k = int(rng.integers(max(len(scope_px) - 1, 1)))
-            return scope_px[k] + rng.normal(0, 3.0 / pixel_mm, 2)
-        return np.array([rng.uniform(0, w), rng.uniform(0, h)])
-
-    rate = float(np.exp(rng.uniform(*np.log(DISTRACTOR_RATE))))
-    for _ in range(int(rng.poisson(rate))):
-        kind = rng.choice(["wire", "ring", "lead", "marker", "screw", "plate", "tube"],
-                          p=[0.27, 0.22, 0.11, 0.12, 0.11, 0.07, 0.10])
-        dark = level * rng.uniform(0.7, 2.5)
-        c = anchor()
-        if kind == "wire":
-            curve = random_curve_2d(rng, rng.uniform(30, 250)) * rng.choice([-1, 1])
-            a = rng.uniform(0, 2 * np.pi)
-            R = np.array([[np.cos(a), -np.sin(a)], [np.sin(a), np.cos(a)]])
-            px = (curve - curve[len(curve) // 2]) @ R.T / pixel_mm + c
-            p += dark * _polyline_canvas(shape, [px], rng.uniform(0.2, 1.0) / pixel_mm)
-        elif kind == "ring":
-            ax = rng.uniform(2, 30, 2) / pixel_mm
-            arc = rng.random() < ARC_FRACTION
-            t0 = rng.uniform(0, 2 * np.pi)
-            t = t0 + np.linspace(0, rng.uniform(*ARC_SPAN_RAD) if arc else 2 * np.pi, 120)
-            a = rng.uniform(0, np.pi)
-            e = np.column_stack([ax[0] * np.cos(t), ax[1] * np.sin(t)])
-            R = np.array([[np.cos(a), -np.sin(a)], [np.sin(a), np.cos(a)]])
-            p += dark * _polyline_canvas(shape, [e @ R.T + c], rng.uniform(0.2, 1.2) / pixel_mm, not arc)
-        elif kind == "lead":
-            curve = random_curve_2d(rng, rng.uniform(40, 200))
-            px = (curve - curve[0]) / pixel_mm + c
-            p += dark * rng.uniform(*LEAD_WIRE_DARKNESS) * _polyline_canvas(shape, [px], rng.uniform(0.1, 0.8) / pixel_mm)
-            step = max(int(rng.uniform(*LEAD_BEAD_STEP) / 0.5), 1)  # the curve's points are 0.5 mm apart
-            r_bead = rng.uniform(0.6, 2.0) / pixel_mm
-            beads = np.zeros(shape, np.float32)
-            for b in px[int(rng.integers(step)):: step]:
-                cv2.circle(beads, tuple(int(x) for x in b), max(int(r_bead), 1), 1.0, -1)
-            p += dark * cv2.GaussianBlur(beads, (0, 0), 0.6)
-        elif kind == "marker":
-            p += dark * _markers(rng, shape, c, pixel_mm)
-        elif kind in ("screw", "plate"):
-            size = (rng.uniform(2, 5), rng.uniform(8, 25)) if kind == "screw" else \
-                (rng.uniform(5, 12), rng.uniform(20, 60))
-            box = ((float(c[0]), float(c[1])), (size[0] / pixel_mm, size[1] / pixel_mm), rng.uniform(0, 180))
-            blob = np.zeros(shape, np.float32)
-            cv2.fillPoly(blob, [cv2.boxPoints(box).astype(np.int32)], 1.0)
-            if kind == "screw" and rng.random() < SCREW_HEAD_FRACTION:
-                a = np.deg2rad(box[2])
-                end = c + 0.5 * size[1] / pixel_mm * np.array([-np.sin(a), np.cos(a)]) * rng.choice([-1, 1])
-                r_head = max(int(size[0] * rng.uniform(0.7, 1.2) / pixel_mm), 1)
-                cv2.circle(blob, tuple(int(x) for x in end), r_head, 1.0, -1)
-            if kind == "plate":  # holes along the plate
-                for t in np.linspace(-0.35, 0.35, int(rng.integers(2, 6))):
-                    a = np.deg2rad(box[2])
-                    q = c + t * size[1] / pixel_mm * np.array([-np.sin(a), np.cos(a)])
-                    cv2.circle(blob, tuple(int(x) for x in q), max(int(size[0] * 0.25 / pixel_mm), 1), 0.0, -1)
-            p += dark * rng.uniform(0.6, 1.5) * cv2.GaussianBlur(blob, (0, 0), 0.6)
-        else:  # a second tube straight through the frame (no end inside it)
-            a = rng.uniform(0, np.pi)
-            d = np.array([np.cos(a), np.sin(a)]) * 2 * (w + h)
-            chord, _ = tube_integral(shape, np.array([c - d, c + d]), rng.uniform(0.5, 1.3) * 1.5 / pixel_mm)
-            p += dark * chord / max(chord.max(), 1e-6)
-    return p
-
-
-def _markers(rng: np.random.Generator, shape: tuple[int, int], centre_px: np.ndarray,
-             pixel_mm: float) -> np.ndarray:
-    """A group of radio-opaque spheres around ``centre_px`` (2,): their chords over their
-    diameter (H, W) float32, 1 through a sphere's centre; scattered or on a square grid
-    (:data:`MARKER_COUNT`, :data:`MARKER_DIAMETER_MM`, :data:`MARKER_SPREAD_MM`)."""
-    h, w = shape
-    k = int(rng.integers(MARKER_COUNT[0], MARKER_COUNT[1] + 1))
-    spread = rng.uniform(*MARKER_SPREAD_MM) / pixel_mm
-    if rng.random() < 0.5:
-        side = int(np.ceil(np.sqrt(k)))
-        a = rng.uniform(0, np.pi)
-        R = np.array([[np.cos(a), -np.sin(a)], [np.sin(a), np.cos(a)]])
-        g = np.stack(np.meshgrid(np.arange(side), np.arange(side)), -1).reshape(-1, 2)[:k] - (side - 1) / 2
-        pts = centre_px + (g * spread / max(side, 1)) @ R.T
-    else:
-        pts = centre_px + rng.uniform(-spread, spread, (k, 2))
-    out = np.zeros(shape, np.float32)
-    for q in pts:
-        r = 0.5 * rng.uniform(*MARKER_DIAMETER_MM) / pixel_mm
-        u0, v0 = int(np.floor(q[0] - r - 1)), int(np.floor(q[1] - r - 1))
-        u1, v1 = int(np.ceil(q[0] + r + 2)), int(np.ceil(q[1] + r + 2))
-        uc, vc = max(u0, 0), max(v0, 0)
-        uu, vv = np.meshgrid(np.arange(uc, min(u1, w)), np.arange(vc, min(v1, h)))
-        if uu.size == 0:
-            continue
-        d2 = (uu - q[0]) ** 2 + (vv - q[1]) ** 2
-        chord = np.sqrt(np.clip(r * r - d2, 0.0, None)) / max(r, 0.5)
-        out[vc:vc + chord.shape[0], uc:uc + chord.shape[1]] += chord.astype(np.float32)
-    return out
-
-
-def collimate(rng: np.random.Generator, p: np.ndarray) -> np.ndarray:
-    """Collimator leaves (very dense) or a table edge (a step) near the borders, in place."""
-    h, w = p.shape
-    yy, xx = np.mgrid[0:h, 0:w]
-    for _ in range(int(rng.integers(1, 3))):
-        side = int(rng.integers(4))
-        depth = rng.uniform(0.02, 0.15) * (w if side < 2 else h)
-        tilt = rng.uniform(-0.15, 0.15)
-        coord = [xx, w - 1 - xx, yy, h - 1 - yy][side]
-        other = [yy, yy, xx, xx][side]
-        region = coord < depth + tilt * (other - other.mean())
-        p[region] += rng.uniform(3.0, 8.0) if rng.random() < 0.7 else rng.uniform(0.3, 1.0)
-    return p
-
-
+# ------------------------------------------------------------------------------ imaging
 def tip_visible(img: np.ndarray, tip: np.ndarray, mask: np.ndarray, radius_px: float) -> bool:
     """Whether the tip (u, v) of a scope of ``radius_px`` is darker than its surroundings (2-3.5
     radii away, off the scope's ``mask``) by :data:`VISIBLE_CONTRAST` of the display range and

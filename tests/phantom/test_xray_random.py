@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from ctendo_cli.phantom import xray_clutter, xray_shapes
 from ctendo_cli.phantom import xray_random as xr
 
 
@@ -29,7 +30,7 @@ def test_frames_cover_the_ranges_and_are_deterministic(frames):
 
 
 def test_truth_tip_is_the_centre_of_the_end_cap():
-    chord, mask = xr.tube_integral((64, 96), np.array([[-10.0, 30.0], [50.0, 30.0]]), 4.0)
+    chord, mask = xray_shapes.tube_integral((64, 96), np.array([[-10.0, 30.0], [50.0, 30.0]]), 4.0)
     # The cap's far edge lies one radius past the tip point (50, 30); the chord is 2 r there.
     assert chord[30, 50] == pytest.approx(8.0, abs=0.01)
     assert mask[30, 53] and not mask[30, 55] and chord[30, 55] == 0.0
@@ -50,7 +51,7 @@ def test_kinematic_centreline_respects_the_endoscope_geometry():
     from ctendo_cli.kinematics.endoscope_config import load_endoscope_config
 
     e = load_endoscope_config()
-    c = xr.kinematic_centreline(np.random.default_rng(2), e)
+    c = xray_shapes.kinematic_centreline(np.random.default_rng(2), e)
     seg = np.linalg.norm(np.diff(c, axis=0), axis=1)
     distal = e.flexible_length_mm + e.wrist_d_c_mm + e.wrist_d_f_mm
     assert distal + 20.0 - 1.0 <= seg.sum() <= e.scope_length_mm + 1.0
@@ -86,11 +87,11 @@ def test_markers_are_separate_spheres_without_a_tube():
 
     rng = np.random.default_rng(3)
     pixel_mm = 0.25
-    d_max_px = xr.MARKER_DIAMETER_MM[1] / pixel_mm
+    d_max_px = xray_clutter.MARKER_DIAMETER_MM[1] / pixel_mm
     for _ in range(20):
-        m = xr._markers(rng, (400, 400), np.array([200.0, 200.0]), pixel_mm)
+        m = xray_clutter._markers(rng, (400, 400), np.array([200.0, 200.0]), pixel_mm)
         labels, k = ndimage.label(m > 0)
-        assert 1 <= k <= xr.MARKER_COUNT[1]
+        assert 1 <= k <= xray_clutter.MARKER_COUNT[1]
         for sl in ndimage.find_objects(labels):
             blob = m[sl]
             # a sphere's chord over its diameter: ~1 through its centre, no longer than it is wide

@@ -270,32 +270,46 @@ def _net_state(m) -> dict:
     return {"channels": list(m.channels), "out_channels": int(m.out_channels), "state_dict": m.state_dict()}
 
 
+def _mining_frames(n: int, seed: int, coarse_state: dict, n_heads: int):
+    """The miners' common part, in a worker process (one thread): ``(locator, frames)``, a
+    :class:`~ctendo_cli.vision.heatmap.HeatmapLocator` running the coarse net of
+    ``coarse_state`` (no fine net), and a generator of ``n`` fresh generator frames of stream
+    ``seed`` as ``(frame, normalised image, scale jitter)`` (the jitter as :data:`SCALE_JITTER`
+    draws it: true over assumed scope width)."""
+    import cv2
+    import torch
+
+    from ctendo_cli.phantom.xray_random import BackgroundBank, RandomXray, default_volumes
+    from ctendo_cli.vision.heatmap import HeatmapLocator
+    from ctendo_cli.vision.preprocess import normalise_image
+    from ctendo_cli.vision.unet import model_from_state
+
+    cv2.setNumThreads(1)
+    torch.set_num_threads(1)
+    loc = HeatmapLocator(model_from_state(coarse_state), None)
+    rng = np.random.default_rng(seed)
+    gen = RandomXray(BackgroundBank(default_volumes(rng, n_heads=n_heads), rng))
+
+    def frames():
+        for _ in range(n):
+            fr = gen.frame(rng)
+            img = normalise_image(1.0 - fr.image if fr.inverted else fr.image)
+            yield fr, img, float(np.exp(rng.uniform(*np.log(SCALE_JITTER))))
+
+    return loc, frames(), rng
+
+
 def _mine_job(args):
     """Patches at the coarse net's ``candidates`` highest peaks in ``n`` generator frames, at
     ``scope_px`` and ``patch_px``: ``(x, y, t)`` lists, ``t`` the tip in patch px where it lies
     in the patch, else NaN."""
     n, seed, coarse_state, candidates, n_heads, scope_px, patch_px = args
-    import cv2
-    import torch
+    from ctendo_cli.vision.heatmap import local_peaks
 
-    from ctendo_cli.phantom.xray_random import BackgroundBank, RandomXray, default_volumes
-    from ctendo_cli.vision.heatmap import HeatmapLocator, local_peaks
-    from ctendo_cli.vision.preprocess import normalise_image
-    from ctendo_cli.vision.unet import build_unet, fold_batchnorm
-
-    cv2.setNumThreads(1)
-    torch.set_num_threads(1)
-    coarse = build_unet(tuple(coarse_state["channels"]), out_channels=coarse_state["out_channels"])
-    coarse.load_state_dict(coarse_state["state_dict"])
-    loc = HeatmapLocator(fold_batchnorm(coarse.eval()), None)
-    rng = np.random.default_rng(seed)
-    gen = RandomXray(BackgroundBank(default_volumes(rng, n_heads=n_heads), rng))
+    loc, frames, _ = _mining_frames(n, seed, coarse_state, n_heads)
     rows = []
     c = (patch_px - 1) / 2.0
-    for _ in range(n):
-        fr = gen.frame(rng)
-        img = normalise_image(1.0 - fr.image if fr.inverted else fr.image)
-        j = float(np.exp(rng.uniform(*np.log(SCALE_JITTER))))
+    for fr, img, j in frames:
         width = fr.width_px / j          # the width the detector assumes
         heat, _, (s_u, s_v) = loc.coarse_maps(img, width)
         f = width / scope_px
@@ -328,32 +342,18 @@ def _mine_coarse_job(args):
     frame has no scope), and the tip where a false peak outranks it: ``(x, y, t)`` rows and the
     number of frames whose highest peak was not the tip."""
     n, seed, coarse_state, peaks, n_heads, crop_px = args
-    import cv2
-    import torch
-
-    from ctendo_cli.phantom.xray_random import BackgroundBank, RandomXray, default_volumes
     from ctendo_cli.vision.heatmap import local_peaks
     from ctendo_cli.vision.numeric import sigmoid
-    from ctendo_cli.vision.preprocess import normalise_image
-    from ctendo_cli.vision.unet import model_from_state
 
-    cv2.setNumThreads(1)
-    torch.set_num_threads(1)
-    coarse = model_from_state(coarse_state)
-    rng = np.random.default_rng(seed)
-    gen = RandomXray(BackgroundBank(default_volumes(rng, n_heads=n_heads), rng))
+    loc, frames, rng = _mining_frames(n, seed, coarse_state, n_heads)
     rows, missed = [], 0
-    for _ in range(n):
-        fr = gen.frame(rng)
-        img = normalise_image(1.0 - fr.image if fr.inverted else fr.image)
-        j = float(np.exp(rng.uniform(*np.log(SCALE_JITTER))))
+    for fr, img, j in frames:
         s = fr.width_px / (COARSE_SCOPE_PX * j)   # frame px per coarse px, as frame_samples draws it
         small = resample(img, s)
         m_small = resample(fr.mask.astype(np.float32), s) > 0.25
         h, w = small.shape
         t_small = (fr.tip_uv + 0.5) / np.array([img.shape[1] / w, img.shape[0] / h]) - 0.5
-        with torch.no_grad():
-            heat = sigmoid(coarse(torch.from_numpy(small[None, None]))[0, 1].numpy())
+        heat = sigmoid(loc.coarse(small[None, None])[0, 1])
         false = outranking_peaks(local_peaks(heat, peaks), t_small, HARD_TIP_WIDTHS * COARSE_SCOPE_PX)
         for u, v in false:
             centre = np.array([u, v], float) + rng.uniform(-TIP_CROP_SHIFT, TIP_CROP_SHIFT, 2) * crop_px

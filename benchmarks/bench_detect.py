@@ -5,7 +5,9 @@
 
 Every method on the project's renderer's 512 x 512 frames and on frames without a scope; with
 ``--families``, ``classic`` and ``heatmap`` also on those families of ``eval_detect`` (their
-512 px frames, hard ones included: clutter, rings, wires). The learned method is also timed
+512 px frames, hard ones included: clutter, rings, wires; ``scale-0.25`` and ``scale-0.8`` also
+with their pixel size stated, as ``eval_detect`` states it, where the scope's width in px and so
+every scale the detectors work at follow it). The learned method is also timed
 without its tip refiner, and the refiner per call; the heat-map method also with its nets on
 torch (its default runs them on ONNX Runtime). ``--stages`` and ``--against DIR`` time the
 skeleton method per stage, and against the ``classic`` method of another checkout (e.g. a
@@ -34,7 +36,7 @@ PAPER_S = 1.16
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--n", type=int, default=100)
-    ap.add_argument("--families", default="rings,wires,head-drr,scale-0.8,no-scope",
+    ap.add_argument("--families", default="rings,wires,head-drr,scale-0.25,scale-0.8,no-scope",
                     help="eval_detect families whose 512 px frames classic and heatmap are also "
                          "timed on (comma-separated, empty: none; --n // 2 frames each)")
     ap.add_argument("--stages", action="store_true",
@@ -83,14 +85,21 @@ def main() -> None:
             _print_second_looks(det, imgs)
         _time_method(det, f"{method}, frames without a scope", target, empty)
     if a.families:
-        from ctendo_cli.evaluation.detect_eval import family_frames
+        from ctendo_cli.evaluation.detect_eval import PIXEL_KNOWN, Detectors, family_frames
 
         for fam in a.families.split(","):
-            fam_imgs = [f.image for f in family_frames(fam, max(a.n // 2, 5), seed=0)
-                        if max(f.image.shape) <= 512]
+            fam_frames = [f for f in family_frames(fam, max(a.n // 2, 5), seed=0) if max(f.image.shape) <= 512]
+            fam_imgs = [f.image for f in fam_frames]
             for method in ("classic", "heatmap"):
                 _time_method(dets[method], f"{method}, {fam} ({len(fam_imgs)} frames)",
                              targets[method], fam_imgs)
+            # a family of one stated pixel size (eval_detect states it too): also timed at it
+            sizes = {f.pixel_mm for f in fam_frames}
+            if fam in PIXEL_KNOWN and len(sizes) == 1:
+                px = sizes.pop()
+                for method in ("classic", "heatmap"):
+                    _time_method(Detectors(method), f"{method}, {fam} at its {px:.2f} mm/px ({len(fam_imgs)} frames)",
+                                 targets[method], fam_imgs, pixel_mm=px)
     # The heat-map nets on torch, beside ONNX Runtime (heatmap_engine "auto" above).
     _time_method(detector.TipDetector("heatmap", config=load_detect_config({"heatmap_engine": "torch"})),
                  "heatmap on torch", None, imgs)
@@ -104,14 +113,19 @@ def main() -> None:
         _print_against(detector, a.against, imgs)
 
 
-def _time_method(det, label: str, target: float | None, imgs: list) -> None:
-    """Print the median wall and CPU time per frame of ``det`` over ``imgs`` (after a warm-up)."""
+def _time_method(det, label: str, target: float | None, imgs: list, pixel_mm: float | None = None) -> None:
+    """Print the median wall and CPU time per frame of ``det`` over ``imgs`` (after a warm-up);
+    ``pixel_mm``: the frames' pixel size, stated to ``det`` (a ``detect_eval.Detectors``) as a
+    user who knows it states it (the scope's width in px, and so every scale, follows it)."""
+    def detect(im):
+        return det.detect(im) if pixel_mm is None else det.detect(im, pixel_mm=pixel_mm)
+
     for im in imgs[:3]:
-        det.detect(im)  # warm-up (imports, first-call allocations)
+        detect(im)  # warm-up (imports, first-call allocations)
     ts, cpu = [], []
     for im in imgs:
         t, c = time.perf_counter(), time.process_time()
-        det.detect(im)
+        detect(im)
         ts.append(time.perf_counter() - t)
         cpu.append(time.process_time() - c)
     med = float(np.median(ts))

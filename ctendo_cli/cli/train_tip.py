@@ -347,10 +347,11 @@ def calibrate_tip_heatmap_cmd(
     from ctendo_cli.vision.heatmap import HeatmapLocator
 
     torch.set_num_threads(1)
-    locator = HeatmapLocator.load(weights, calibrated=False)  # a stale calibration is what this replaces
+    cfg = load_detect_config()
+    # a stale calibration is what this replaces; the coarse input bounded as detect-tip bounds it
+    locator = HeatmapLocator.load(weights, calibrated=False, coarse_max_px=cfg.heatmap_coarse_max_px)
     if candidates is not None:
         locator.candidates = candidates
-    cfg = load_detect_config()
     if frames is not None:
         source = heatmap_calibrate.labelled_frames(frames, pixel_mm=pixel_mm, invert=cfg.invert,
                                                    scope_diameter_mm=2 * cfg.scope_radius_mm, truth=truth)

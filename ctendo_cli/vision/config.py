@@ -79,6 +79,7 @@ class DetectConfig(StrictModel):
     heatmap_weights: str = ""
     heatmap_min_confidence: float = Field(default=0.7, ge=0.0, le=1.0)
     heatmap_engine: Engine = "auto"
+    heatmap_coarse_max_px: int = Field(default=224, ge=0)
     plugin: str = ""
     plugin_weights: str = ""
     track_accel_px_s2: float = 400.0

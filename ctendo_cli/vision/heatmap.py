@@ -40,7 +40,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ctendo_cli.vision.numeric import peak_centroid, sigmoid
+from ctendo_cli.vision.numeric import bounded_scale, peak_centroid, sigmoid
 from ctendo_cli.vision.unet import WEIGHTS_DIR, load_checkpoint
 
 HEATMAP_FORMAT = "ctendo.tip_heatmap/1"
@@ -132,7 +132,7 @@ class HeatmapLocator:
     def __init__(self, coarse, fine, *, coarse_scope_px: float = COARSE_SCOPE_PX,
                  fine_scope_px: float = FINE_SCOPE_PX, fine_patch_px: int = FINE_PATCH_PX,
                  meta: dict | None = None, calibration: tuple | None = None, candidates: int = 1,
-                 path_model: np.ndarray | None = None) -> None:
+                 path_model: np.ndarray | None = None, coarse_max_px: float | None = None) -> None:
         from ctendo_cli.vision.net_runtime import TorchNet
 
         # the nets as numpy functions (net_runtime): a torch module given here runs in torch
@@ -145,6 +145,8 @@ class HeatmapLocator:
         # logistic weights over tube_path.feature_vector; None: the table's confidence stands
         self.path_model = path_model
         self.coarse_scope_px = float(coarse_scope_px)
+        # the coarse input at most this many px squared (None or 0: unbounded; coarse_scale)
+        self.coarse_max_px = float(coarse_max_px) if coarse_max_px else None
         self.fine_scope_px = float(fine_scope_px)
         self.fine_patch_px = int(fine_patch_px)
         self.meta = meta or {}
@@ -152,11 +154,12 @@ class HeatmapLocator:
 
     @classmethod
     def load(cls, path: str | Path | None = None, *, engine: str = "auto",
-             calibrated: bool = True) -> "HeatmapLocator":
+             calibrated: bool = True, coarse_max_px: float | None = None) -> "HeatmapLocator":
         """Both nets from one weights file (default: the shipped ``tip_heatmap.pt``), run on
         ``engine`` (:func:`~ctendo_cli.vision.net_runtime.runtime_net`: ONNX Runtime where the
         file carries the nets' graphs); ``calibrated=False`` leaves the file's calibration out
-        (to calibrate again, also where it was fitted over other measures)."""
+        (to calibrate again, also where it was fitted over other measures); ``coarse_max_px``:
+        :meth:`coarse_scale`'s bound."""
         from ctendo_cli.errors import CtendoError
         from ctendo_cli.vision.net_runtime import runtime_net
 
@@ -172,14 +175,22 @@ class HeatmapLocator:
                        fine_patch_px=int(scales["fine_patch_px"]), meta=ck.get("meta", {}),
                        calibration=_calibration(ck.get("calibration")) if calibrated else None,
                        candidates=int(scales.get("candidates", 1)),
-                       path_model=_path_model(ck.get("calibration")) if calibrated else None)
+                       path_model=_path_model(ck.get("calibration")) if calibrated else None,
+                       coarse_max_px=coarse_max_px)
         except (KeyError, TypeError, ValueError) as exc:
             raise CtendoError(f"cannot load tip heat-map weights ({exc})", p) from None
+
+    def coarse_scale(self, shape: tuple[int, int], scope_width_px: float) -> float:
+        """Frame px per coarse input px for a frame of ``shape`` (H, W) whose scope is
+        ``scope_width_px`` wide: the scope ``coarse_scope_px`` wide at the input, or narrower
+        where that input would exceed ``coarse_max_px`` squared (a frame that is wide in
+        scope widths: a large pixel size's, 0.8 mm/px makes the scope 3.75 px, or a large detector's)."""
+        return 1.0 / bounded_scale(shape, self.coarse_scope_px / float(scope_width_px), self.coarse_max_px)
 
     def coarse_maps(self, image: np.ndarray, scope_width_px: float):
         """The coarse net on the frame: ``(heat (h, w), mask logits > 0 (h, w), (s_u, s_v)
         frame px per input px)``."""
-        small = resample(image, float(scope_width_px) / self.coarse_scope_px)
+        small = resample(image, self.coarse_scale(image.shape, scope_width_px))
         out = self.coarse(small[None, None])
         s = (image.shape[1] / small.shape[1], image.shape[0] / small.shape[0])
         return sigmoid(out[0, 1]), out[0, 0] > 0, s
@@ -340,7 +351,8 @@ class HeatmapSegmenter:
     def from_config(cls, config) -> "HeatmapSegmenter":
         """From a :class:`~ctendo_cli.vision.config.DetectConfig`: its weights, its pixel size
         and the scope's diameter (the scope's width in px), its peak threshold."""
-        return cls(HeatmapLocator.load(config.heatmap_weights or None, engine=config.heatmap_engine),
+        return cls(HeatmapLocator.load(config.heatmap_weights or None, engine=config.heatmap_engine,
+                                       coarse_max_px=config.heatmap_coarse_max_px),
                    scope_width_px=config.scope_width_px,
                    min_confidence=config.heatmap_min_confidence, config=config)
 
@@ -355,7 +367,7 @@ class HeatmapSegmenter:
         t = self.locator.locate(image, self.scope_width_px, config=self.config)
         found = bool(t.confidence >= self.min_confidence)
         tip_small = (t.tip_uv + 0.5) / t.coarse_px - 0.5
-        axis = axis_from_mask(t.mask, tip_small, 3.0 * self.locator.coarse_scope_px)
+        axis = axis_from_mask(t.mask, tip_small, 3.0 * self.scope_width_px / t.coarse_px)
         reason = ""
         if not found:
             reason = f"heat-map confidence {t.confidence:.2f} below heatmap_min_confidence"

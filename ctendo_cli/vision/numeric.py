@@ -108,6 +108,17 @@ def _unit(v: np.ndarray) -> np.ndarray:
     return v / max(_norm2(v), 1e-9)
 
 
+def bounded_scale(shape: tuple[int, int], scale: float, max_px: float | None) -> float:
+    """``scale`` (analysis px per frame px), lowered where a frame of ``shape`` (H, W) would
+    give more than ``max_px`` squared analysis pixels (None or 0: unbounded). An analysis at a
+    set number of px per scope width costs the frame's area in scope widths, which a large
+    pixel size (0.8 mm/px: the scope 3.75 px) or a large detector makes several times the
+    usual; the bound is the time budget's."""
+    if max_px:
+        scale = min(scale, float(max_px) / math.sqrt(shape[0] * shape[1]))
+    return scale
+
+
 def sigmoid(x):
     """The logistic function of logits (a float or an array), without overflow."""
     return 0.5 * (1.0 + np.tanh(0.5 * x))

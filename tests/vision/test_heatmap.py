@@ -264,3 +264,39 @@ def test_simulator_calibration_frames_carry_truth_and_width(sim):
         assert tip.shape == (2,) and (np.all(np.isfinite(tip)) or np.all(np.isnan(tip)))
         assert width == pytest.approx(3.0 / sim.carm.pixel_mm_at_iso)
     assert sum(np.all(np.isfinite(t)) for _, t, _ in out) >= 8          # a tenth without a scope, on average
+
+
+def test_the_coarse_input_is_bounded_where_the_frame_is_wide_in_scope_widths():
+    seen = []
+
+    def coarse(x):            # a stand-in net: records its input, no peaks
+        seen.append(x.shape[-2:])
+        return np.zeros((1, 2, *x.shape[-2:]), np.float32)
+
+    image = np.zeros((512, 512), np.float32)
+    free = HeatmapLocator(coarse, coarse)
+    _, _, s = free.coarse_maps(image, 3.75)          # 0.8 mm/px: the scope 3.75 px wide
+    assert seen[-1] == (273, 273) and s[0] == pytest.approx(512 / 273)
+    bounded = HeatmapLocator(coarse, coarse, coarse_max_px=240)
+    _, _, s = bounded.coarse_maps(image, 3.75)
+    assert seen[-1] == (240, 240) and s[0] == pytest.approx(512 / 240)
+    bounded.coarse_maps(image, 7.0)                  # within the bound: the nets' own scale
+    assert seen[-1] == (146, 146)
+    from ctendo_cli.config import OptionValueError
+
+    with pytest.raises(OptionValueError, match="heatmap_coarse_max_px"):
+        load_detect_config({"heatmap_coarse_max_px": -1})
+
+
+def test_a_bounded_coarse_input_still_finds_the_tip(sim):
+    from ctendo_cli.vision.detector import detect_tip
+    from tests.vision.conftest import scope_frames
+
+    # the scope ~7 px wide: 100 px squared puts it ~1.4 px wide at the coarse input, the
+    # narrowest the nets were trained on (heatmap_train.SCALE_JITTER)
+    cfg = load_detect_config({"heatmap_coarse_max_px": 100})
+    errs = []
+    for fr, _ in scope_frames(sim, 6, seed=31):
+        d = detect_tip(fr.image, method="heatmap", config=cfg)
+        errs.append(np.linalg.norm(d.uv - fr.tip_uv))
+    assert np.median(errs) < 1.5

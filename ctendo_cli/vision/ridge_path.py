@@ -187,10 +187,16 @@ def candidate_paths(image: np.ndarray, config: DetectConfig):
             return
         grid_path = trace_path(parent, flat, end, w)
         cols, rows = grid_path[:, 0].astype(int), grid_path[:, 1].astype(int)
-        # This path and its surroundings hold no other candidate's end.
-        m = np.zeros((h, w), np.uint8)
-        m[rows, cols] = 1
-        taken |= cv2.dilate(m, disc).ravel()[flat].astype(bool)
+        # This path and its surroundings hold no other candidate's end (dilated within the
+        # path's box grown by r: the same pixels as over the whole grid, at a fraction of its
+        # cost where the grid is large, bench_detect's scale-0.8 at its pixel size).
+        r0, c0 = max(int(rows.min()) - r, 0), max(int(cols.min()) - r, 0)
+        r1, c1 = min(int(rows.max()) + r + 1, h), min(int(cols.max()) + r + 1, w)
+        m = np.zeros((r1 - r0, c1 - c0), np.uint8)
+        m[rows - r0, cols - c0] = 1
+        near = np.zeros((h, w), bool)
+        near[r0:r1, c0:c1] = cv2.dilate(m, disc).astype(bool)
+        taken |= near.ravel()[flat]
         cut = ridge_end(resp[rows, cols], cfg.ridge_end_fraction, int(round(width_grid)), int(min_len))
         yield (grid_path[: cut + 1] + 0.5) / s - 0.5
 

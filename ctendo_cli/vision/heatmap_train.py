@@ -79,6 +79,25 @@ def _coarse_crop(small: np.ndarray, m_small: np.ndarray, t_small: np.ndarray, ce
     return _crop(small, v0, u0, crop_px), _crop(m_small.astype(np.uint8), v0, u0, crop_px), t
 
 
+def _coarse_input(image: np.ndarray, mask: np.ndarray, tip_uv: np.ndarray, s: float):
+    """The frame (H, W) and its scope mask at ``s`` frame px per coarse px, and the tip (2,) in
+    that grid's px (NaN stays NaN): ``(small, m_small bool, t_small)``."""
+    small = resample(image, s)
+    h, w = small.shape
+    t_small = (tip_uv + 0.5) / np.array([image.shape[1] / w, image.shape[0] / h]) - 0.5
+    return small, resample(mask.astype(np.float32), s) > 0.25, t_small
+
+
+def _stack_rows(rows, size: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(x, y, t)`` rows of ``size`` squares as arrays: x float32 (N, size, size), y uint8,
+    t float64 (N, 2); empty arrays of those shapes where there is no row."""
+    if not rows:
+        return (np.zeros((0, size, size), np.float32), np.zeros((0, size, size), np.uint8), np.zeros((0, 2)))
+    return (np.stack([r[0] for r in rows]).astype(np.float32, copy=False),
+            np.stack([r[1] for r in rows]).astype(np.uint8, copy=False),
+            np.stack([r[2] for r in rows]).astype(np.float64, copy=False))
+
+
 def frame_samples(rng: np.random.Generator, image: np.ndarray, mask: np.ndarray, tip_uv: np.ndarray,
                   width_px: float, *, coarse_scope_px: float = COARSE_SCOPE_PX,
                   fine_scope_px: float = FINE_SCOPE_PX, fine_patch_px: int = FINE_PATCH_PX,
@@ -87,11 +106,9 @@ def frame_samples(rng: np.random.Generator, image: np.ndarray, mask: np.ndarray,
     (H, W) whose scope is ``width_px`` wide: ``([(x, y, t)] , (x, y, t) | None)``."""
     j = float(np.exp(rng.uniform(*np.log(SCALE_JITTER))))
     s = width_px / (coarse_scope_px * j)   # frame px per coarse px
-    small = resample(image, s)
-    m_small = resample(mask.astype(np.float32), s) > 0.25
+    small, m_small, t_small = _coarse_input(image, mask, tip_uv, s)
     h, w = small.shape
     has = bool(np.all(np.isfinite(tip_uv)))
-    t_small = (tip_uv + 0.5) / np.array([image.shape[1] / w, image.shape[0] / h]) - 0.5
     crops = []
     for k in range(COARSE_CROPS):
         if k == 0 and has:
@@ -123,12 +140,7 @@ def samples_from(frames, rng: np.random.Generator, *, log=None) -> HeatmapSample
             fine.append(f)
         if log is not None and (k + 1) % 1000 == 0:
             log(f"{k + 1} frames ({time.perf_counter() - t0:.0f} s)")
-
-    def stack(rows):
-        return (np.stack([r[0] for r in rows]).astype(np.float32), np.stack([r[1] for r in rows]),
-                np.stack([r[2] for r in rows]).astype(np.float64))
-
-    return HeatmapSamples(*stack(coarse), *stack(fine))
+    return HeatmapSamples(*_stack_rows(coarse, COARSE_CROP_PX), *_stack_rows(fine, FINE_PATCH_PX))
 
 
 def generator_samples(n_frames: int, seed: int, *, n_heads: int = 4, anatomy_seeds=(), ct_paths=(),
@@ -349,10 +361,7 @@ def _mine_coarse_job(args):
     rows, missed = [], 0
     for fr, img, j in frames:
         s = fr.width_px / (COARSE_SCOPE_PX * j)   # frame px per coarse px, as frame_samples draws it
-        small = resample(img, s)
-        m_small = resample(fr.mask.astype(np.float32), s) > 0.25
-        h, w = small.shape
-        t_small = (fr.tip_uv + 0.5) / np.array([img.shape[1] / w, img.shape[0] / h]) - 0.5
+        small, m_small, t_small = _coarse_input(img, fr.mask, fr.tip_uv, s)
         heat = sigmoid(loc.coarse(small[None, None])[0, 1])
         false = outranking_peaks(local_peaks(heat, peaks), t_small, HARD_TIP_WIDTHS * COARSE_SCOPE_PX)
         for u, v in false:
@@ -377,11 +386,7 @@ def mine_coarse_samples(coarse, n_frames: int, seed: int, *, peaks: int = FINE_C
     if log is not None:
         log(f"mined {len(rows)} coarse crops on {n_frames} frames (a distractor above the tip in "
             f"{sum(m for _, m in parts)})")
-    if not rows:
-        return (np.zeros((0, COARSE_CROP_PX, COARSE_CROP_PX), np.float32),
-                np.zeros((0, COARSE_CROP_PX, COARSE_CROP_PX), np.uint8), np.zeros((0, 2)))
-    return (np.stack([r[0] for r in rows]).astype(np.float32), np.stack([r[1] for r in rows]),
-            np.stack([r[2] for r in rows]).astype(np.float64))
+    return _stack_rows(rows, COARSE_CROP_PX)
 
 
 def mine_patches(coarse, n_frames: int, seed: int, *, scope_px: float, patch_px: int,
@@ -391,9 +396,7 @@ def mine_patches(coarse, n_frames: int, seed: int, *, scope_px: float, patch_px:
     own stream ``seed``), split over ``jobs`` processes."""
     parts = _in_processes(_mine_job, n_frames, seed, jobs,
                           (_net_state(coarse), candidates, n_heads, scope_px, patch_px))
-    rows = [r for p in parts for r in p]
-    return (np.stack([r[0] for r in rows]).astype(np.float32), np.stack([r[1] for r in rows]),
-            np.stack([r[2] for r in rows]))
+    return _stack_rows([r for p in parts for r in p], patch_px)
 
 
 def mine_fine_samples(coarse, n_frames: int, seed: int, *, candidates: int = FINE_CANDIDATES, jobs: int = 1,

@@ -2,6 +2,7 @@
 
     .venv/bin/python benchmarks/eval_detect.py [--families all] [--methods learned,classic]
         [--n 300] [--seed 0] [--json out/eval/detect.json] [--config my.toml] [--thresholds 0.5,0.75]
+        [--false-finds 5,10]
         [--frames my_frames.tif --truth my_tips.json [--pixel-mm 0.3]]
 
 ``--frames`` (repeatable; alone, it replaces the generated families) evaluates the detectors on
@@ -32,6 +33,18 @@ import time
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 
+def _print_at(res: dict, method: str, thr: float, label: str) -> None:
+    """Each family's success and false finds of ``method`` as if found were confidence >= ``thr``."""
+    from ctendo_cli.evaluation.detect_eval import at_threshold, format_totals, totals
+
+    cells = []
+    for fam, by in res.items():
+        ok, ff, n_empty = at_threshold(by[method]["rows"], thr)
+        cells.append(f"{fam} {'-' if math.isnan(ok) else f'{100 * ok:.1f} %'}, ff {ff}/{n_empty}")
+    print(f"{method} {label}: " + "; ".join(cells))
+    print("  " + format_totals(method, totals(res, method, thr), thr))
+
+
 def _clean(x):
     if isinstance(x, float) and not math.isfinite(x):
         return None
@@ -43,8 +56,8 @@ def _clean(x):
 
 
 def main() -> None:
-    from ctendo_cli.evaluation.detect_eval import (at_threshold, evaluate_detection, family_names,
-                                                   format_totals, totals)
+    from ctendo_cli.evaluation.detect_eval import (evaluate_detection, family_names, format_totals,
+                                                   threshold_for_false_finds, totals)
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--families", default=None, help=f"comma-separated of {', '.join(family_names())} or all "
@@ -59,6 +72,9 @@ def main() -> None:
     ap.add_argument("--config", default=None, help="TOML with a [detect] table (overrides configs/detect.toml)")
     ap.add_argument("--thresholds", default="", help="comma-separated confidences: also print each family's "
                     "success and false found as if found were confidence >= each (a method's trade-off)")
+    ap.add_argument("--false-finds", default="", help="comma-separated counts k: also print each family's success "
+                    "at the lowest confidence threshold that leaves at most k false finds over all frames without "
+                    "a scope (two detectors or calibrations compared at the same false-find rate)")
     a = ap.parse_args()
     if a.config:
         from ctendo_cli.config import set_user_config
@@ -95,15 +111,12 @@ def main() -> None:
     print(f"done in {time.perf_counter() - t0:.0f} s; paper (LISA): 1.16 s per frame")
     for m in a.methods.split(","):
         print(format_totals(m, totals(res, m)))
-    if a.thresholds:
-        for m in a.methods.split(","):
-            for thr in (float(x) for x in a.thresholds.split(",") if x):
-                cells = []
-                for fam, by in res.items():
-                    ok, ff, n_empty = at_threshold(by[m]["rows"], thr)
-                    cells.append(f"{fam} {'-' if math.isnan(ok) else f'{100 * ok:.1f} %'}, ff {ff}/{n_empty}")
-                print(f"{m} confidence >= {thr:g}: " + "; ".join(cells))
-                print("  " + format_totals(m, totals(res, m, thr), thr))
+    for m in a.methods.split(","):
+        for thr in (float(x) for x in a.thresholds.split(",") if x):
+            _print_at(res, m, thr, f"confidence >= {thr:g}")
+        for k in (int(x) for x in a.false_finds.split(",") if x):
+            thr = threshold_for_false_finds(res, m, k)
+            _print_at(res, m, thr, f"at most {k} false found (confidence >= {thr:.3f})")
     if a.json:
         os.makedirs(os.path.dirname(a.json) or ".", exist_ok=True)
         with open(a.json, "w") as fh:

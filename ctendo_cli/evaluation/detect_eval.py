@@ -205,15 +205,25 @@ def at_threshold(rows: list[dict], threshold: float) -> tuple[float, int, int]:
     return (ok / len(scope) if scope else math.nan), int(ff), len(rows) - len(scope)
 
 
+def threshold_for_false_finds(res: dict, method: str, k: int) -> float:
+    """The lowest confidence threshold at which ``method`` reports a tip on at most ``k`` of
+    all of ``res``'s frames without a scope (:func:`evaluate_detection`'s): to compare
+    detectors, or calibrations, at the same false-find rate rather than at the same number."""
+    conf = sorted((r["confidence"] for by in res.values() for r in by[method]["rows"] if not r["has_scope"]),
+                  reverse=True)
+    return float(np.nextafter(conf[k], np.inf)) if k < len(conf) else 0.0
+
+
 def totals(res: dict, method: str, threshold: float | None = None) -> dict:
     """Over every family of ``res`` (:func:`evaluate_detection`'s) for ``method``, found as
     each row says or as ``confidence >= threshold``: ``false_found`` / ``n_empty`` over all
-    frames without a scope, and the lowest success among the independent renderer's families
-    (``worst_unseen``: (family, success), None where none was run)."""
+    frames without a scope, the lowest success among the independent renderer's families
+    (``worst_unseen``: (family, success), None where none was run) and their successes summed
+    (``unseen_points``, percentage points, over ``unseen_families`` of them)."""
     from ctendo_cli.evaluation.xray_families import FAMILIES
 
-    ff = n_empty = 0
-    worst = None
+    ff = n_empty = n_unseen = 0
+    worst, points = None, 0.0
     for fam, by in res.items():
         rows = by[method]["rows"]
         if threshold is None:
@@ -221,9 +231,12 @@ def totals(res: dict, method: str, threshold: float | None = None) -> dict:
         else:
             ok, f, e = at_threshold(rows, threshold)
         ff, n_empty = ff + f, n_empty + e
-        if fam in FAMILIES and not math.isnan(ok) and (worst is None or ok < worst[1]):
-            worst = (fam, ok)
-    return {"false_found": ff, "n_empty": n_empty, "worst_unseen": worst}
+        if fam in FAMILIES and not math.isnan(ok):
+            points, n_unseen = points + 100.0 * ok, n_unseen + 1
+            if worst is None or ok < worst[1]:
+                worst = (fam, ok)
+    return {"false_found": ff, "n_empty": n_empty, "worst_unseen": worst, "unseen_points": points,
+            "unseen_families": n_unseen}
 
 
 def format_totals(method: str, t: dict, threshold: float | None = None) -> str:
@@ -233,7 +246,8 @@ def format_totals(method: str, t: dict, threshold: float | None = None) -> str:
             f"({100 * t['false_found'] / max(t['n_empty'], 1):.1f} %, target <= 1 %)")
     if t["worst_unseen"] is not None:
         fam, ok = t["worst_unseen"]
-        line += f"; lowest success unseen {100 * ok:.1f} % ({fam}, target >= 97 %)"
+        line += (f"; lowest success unseen {100 * ok:.1f} % ({fam}, target >= 97 %); the unseen families "
+                 f"summed {t['unseen_points']:.1f} of {100 * t['unseen_families']} points")
     return line
 
 

@@ -56,6 +56,26 @@ def test_totals_over_families_count_every_frame_without_a_scope():
     assert "8/19 (42.1 %" in line and "25.0 % (wires" in line
 
 
+def test_a_threshold_leaves_at_most_k_false_finds_and_the_unseen_families_are_summed():
+    def rows(scope_conf, empty_conf):
+        return ([{"has_scope": True, "confidence": c, "error_px": 0.5} for c in scope_conf]
+                + [{"has_scope": False, "confidence": c, "error_px": math.inf} for c in empty_conf])
+
+    res = {"rings": {"m": {"rows": rows([0.9, 0.7, 0.5], [0.8, 0.6])}},
+           "wires": {"m": {"rows": rows([0.95, 0.3], [0.8, 0.2])}},
+           "own-renderer": {"m": {"rows": rows([0.99], [])}}}
+    # the frames without a scope, surest first: 0.8, 0.8, 0.6, 0.2
+    assert de.threshold_for_false_finds(res, "m", 0) > 0.8
+    assert de.threshold_for_false_finds(res, "m", 1) > 0.8   # a tie: both 0.8s, or neither
+    thr = de.threshold_for_false_finds(res, "m", 2)
+    assert 0.6 < thr <= 0.8
+    t = de.totals(res, "m", thr)
+    assert t["false_found"] == 2 and t["unseen_families"] == 2
+    assert t["unseen_points"] == pytest.approx(100 * (2 / 3 + 1 / 2))   # own-renderer not counted
+    assert de.threshold_for_false_finds(res, "m", 4) == 0.0              # every one allowed
+    assert "summed 116.7 of 200 points" in de.format_totals("m", t, thr)
+
+
 def test_every_family_is_named_and_an_unknown_one_is_refused():
     names = de.family_names()
     assert {"own-renderer", "generator", "rings", "ct-drr", "head-drr", "no-scope"} <= set(names)
@@ -174,9 +194,10 @@ def test_eval_detect_script_on_labelled_frames(tmp_path):
     script = Path(__file__).resolve().parents[2] / "benchmarks" / "eval_detect.py"
     out = tmp_path / "e.json"
     r = subprocess.run([sys.executable, str(script), "--methods", "classic", "--frames", str(p), "--truth",
-                        str(truth), "--pixel-mm", "0.42", "--json", str(out)], capture_output=True, text=True,
-                       timeout=300)
+                        str(truth), "--pixel-mm", "0.42", "--json", str(out), "--false-finds", "0"],
+                       capture_output=True, text=True, timeout=300)
     assert r.returncode == 0, r.stderr
+    assert "classic at most 0 false found (confidence >= " in r.stdout
     res = json.loads(out.read_text())
     assert list(res) == ["file:bench.tif"] and res["file:bench.tif"]["classic"]["n_success"] == 2
     r = subprocess.run([sys.executable, str(script), "--methods", "classic", "--frames", str(p)],
